@@ -1,0 +1,135 @@
+"""Pure losses: distances d_g, d_c, d_p, the cGen objectives and the VAE ELBO.
+
+Each distance is written for **one** instance and reduces to a scalar by a mean over its
+elements; a batch is the mean of per-instance values (``jax.vmap`` at the edge, or the
+``batch_*`` helpers). Weights are checked when they are concrete Python / NumPy numbers; traced
+weights (inside ``jit``) are the caller's responsibility and are checked at the API edge.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+Kind = Literal["mse", "bce"]
+
+
+def check_weight(name: str, value) -> None:
+    """Raise a one-line ``ValueError`` unless a concrete weight lies in [0, 1].
+
+    Traced values (inside ``jit``) pass through unchecked: validate at the API edge.
+    """
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except jax.errors.TracerArrayConversionError:
+        return  # traced inside jit: checked at the API edge
+    if v.shape != () or not np.isfinite(v) or not 0.0 <= float(v) <= 1.0:
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}; pass e.g. {name}=0.8")
+
+
+def d_g(x: jax.Array, x_cf: jax.Array, kind: Kind = "mse") -> jax.Array:
+    """Generator distance between an input and its counterfactual (one instance).
+
+    ``mse``: mean_i (x_i - x'_i)^2.  ``bce``: mean_i -[x_i log x'_i + (1 - x_i) log(1 - x'_i)],
+    with ``x'`` clipped to [1e-6, 1 - 1e-6] (x' is a sigmoid output, x the target in [0, 1]).
+
+    Args:
+      x: original, any shape, values in [0, 1].
+      x_cf: counterfactual, same shape.
+      kind: ``"mse"`` (the paper) or ``"bce"``.
+
+    Returns:
+      scalar float32.
+    """
+    if kind == "mse":
+        return jnp.mean((x - x_cf) ** 2)
+    if kind == "bce":
+        p = jnp.clip(x_cf, 1e-6, 1.0 - 1e-6)
+        return jnp.mean(-(x * jnp.log(p) + (1.0 - x) * jnp.log1p(-p)))
+    raise ValueError(f"d_g: unknown kind {kind!r}; use 'mse' or 'bce'")
+
+
+def d_c(logit: jax.Array, target: jax.Array, kind: Kind = "mse") -> jax.Array:
+    """Classifier distance between C's output on x' and the wanted label t_c (one instance).
+
+    ``mse``: mean (sigmoid(logit) - t_c)^2, as in the paper.
+    ``bce``: mean of the binary cross-entropy of ``logit`` against ``t_c``.
+
+    Args:
+      logit: C's logit(s), shape ``[]`` or ``[1]``.
+      target: t_c in [0, 1] (1 = target class / real), broadcastable to ``logit``.
+      kind: ``"mse"`` or ``"bce"``.
+
+    Returns:
+      scalar float32.
+    """
+    target = jnp.broadcast_to(jnp.asarray(target, logit.dtype), logit.shape)
+    if kind == "mse":
+        return jnp.mean((jax.nn.sigmoid(logit) - target) ** 2)
+    if kind == "bce":
+        return jnp.mean(optax.sigmoid_binary_cross_entropy(logit, target))
+    raise ValueError(f"d_c: unknown kind {kind!r}; use 'mse' or 'bce'")
+
+
+def d_p(pred: jax.Array, goal: jax.Array) -> jax.Array:
+    """Predictor distance to the regression goal t_r (one instance): mean (P(x') - t_r)^2."""
+    return jnp.mean((pred - jnp.reshape(goal, pred.shape)) ** 2)
+
+
+class LossParts(NamedTuple):
+    """The cGen loss parts, always reported separately (DESIGN.md)."""
+
+    l_g: jax.Array  # distance to the original
+    l_c: jax.Array  # classifier / discriminator term
+    l_p: jax.Array  # predictor-to-goal term (0 for classification)
+    l_cgen: jax.Array  # the weighted sum that is optimised
+
+
+def classification_objective(l_g, l_c, alpha=0.8) -> LossParts:
+    """Classification cGen objective: L = (1 - α)·L_g + α·L_c, α in [0, 1] (default 0.8)."""
+    check_weight("alpha", alpha)
+    total = (1.0 - alpha) * l_g + alpha * l_c
+    return LossParts(l_g, l_c, jnp.zeros_like(total), total)
+
+
+def regression_objective(l_g, l_c, l_p, alpha=0.8, beta=0.1, gamma=0.1) -> LossParts:
+    """Regression cGen objective: L = α·L_g + β·L_c + γ·L_p, each weight in [0, 1]
+    (defaults 0.8, 0.1, 0.1 as in the paper)."""
+    for name, w in (("alpha", alpha), ("beta", beta), ("gamma", gamma)):
+        check_weight(name, w)
+    return LossParts(l_g, l_c, l_p, alpha * l_g + beta * l_c + gamma * l_p)
+
+
+def single_classification_loss(
+    x, x_cf, logit, t_c=1.0, alpha=0.8, kind_g: Kind = "mse", kind_c: Kind = "mse"
+) -> LossParts:
+    """``(1-α)·d_g(x, x') + α·d_c(C(x'), t_c)`` for one instance (see ``d_g``, ``d_c``);
+    ``kind_g`` / ``kind_c`` choose MSE (the paper) or BCE for each distance."""
+    return classification_objective(d_g(x, x_cf, kind_g), d_c(logit, t_c, kind_c), alpha)
+
+
+def batch_classification_loss(
+    x, x_cf, logits, t_c=1.0, alpha=0.8, kind_g: Kind = "mse", kind_c: Kind = "mse"
+) -> LossParts:
+    """Mean over a batch ``[B, ...]`` of ``single_classification_loss``."""
+    check_weight("alpha", alpha)
+    parts = jax.vmap(single_classification_loss, in_axes=(0, 0, 0, None, None, None, None))(
+        x, x_cf, logits, t_c, alpha, kind_g, kind_c
+    )
+    return jax.tree.map(jnp.mean, parts)
+
+
+def gaussian_kl(mean: jax.Array, logvar: jax.Array) -> jax.Array:
+    """KL(N(mean, exp(logvar)) || N(0, I)) = -½ Σ (1 + logvar - mean² - exp(logvar))."""
+    return -0.5 * jnp.sum(1.0 + logvar - mean**2 - jnp.exp(logvar))
+
+
+def single_elbo_loss(x, x_recon, mean, logvar, beta_kl: float = 1.0) -> jax.Array:
+    """Negative ELBO of one instance with a Bernoulli decoder:
+    Σ_i BCE(x_i, x̂_i) + β_KL · KL(q(z|x) || N(0, I))."""
+    rec = d_g(x, x_recon, "bce") * x.size
+    return rec + beta_kl * gaussian_kl(mean, logvar)

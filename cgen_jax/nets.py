@@ -1,0 +1,237 @@
+"""Flax linen networks: convolutional encoder/decoder, autoencoder, VAE, classifier, predictor.
+
+Every module works on one image ``[H, W, C]`` or a batch ``[B, H, W, C]`` (NHWC, float32 in
+[0, 1]); ``module.apply`` is the pure function that training and search jit and vmap.
+
+The architecture follows the paper: an encoder of four strided convolutions and a fully
+connected layer to the latent; a decoder with a fully connected projection from the latent,
+four transposed convolutions and a fully connected sigmoid output layer (applied per pixel).
+Classifiers and predictors reuse the encoder trunk with a fully connected head.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class ConvArch:
+    """Sizes of the convolutional trunk shared by every network.
+
+    Attributes:
+      image_shape: ``(H, W, C)`` of the inputs.
+      features: channels of the four encoder convolutions (the decoder mirrors them).
+      strides: stride of each encoder convolution; ``H`` and ``W`` must be divisible by their
+        product so the decoder can mirror the encoder exactly.
+      latent_dim: size of the autoencoder / VAE latent.
+      kernel: square kernel size of every convolution.
+    """
+
+    image_shape: tuple[int, int, int] = (28, 28, 1)
+    features: tuple[int, ...] = (16, 32, 32, 32)
+    strides: tuple[int, ...] = (2, 2, 1, 1)
+    latent_dim: int = 32
+    kernel: int = 3
+
+    def __post_init__(self):
+        if len(self.features) != len(self.strides):
+            raise ValueError(
+                f"ConvArch: features {self.features} and strides {self.strides} differ in length; "
+                "give one stride per convolution"
+            )
+        h, w, _ = self.image_shape
+        total = math.prod(self.strides)
+        if h % total or w % total:
+            raise ValueError(
+                f"ConvArch: image {h}x{w} is not divisible by the product of strides {total}; "
+                "choose strides whose product divides the image size"
+            )
+
+    @property
+    def bottleneck_hw(self) -> tuple[int, int]:
+        total = math.prod(self.strides)
+        return self.image_shape[0] // total, self.image_shape[1] // total
+
+
+def mnist_arch(width: int = 16, latent_dim: int = 32) -> ConvArch:
+    """28x28x1: features (w, 2w, 2w, 2w), strides (2, 2, 1, 1), so the bottleneck is 7x7."""
+    return ConvArch((28, 28, 1), (width, 2 * width, 2 * width, 2 * width), (2, 2, 1, 1),
+                    latent_dim)
+
+
+def rgb64_arch(width: int = 16, latent_dim: int = 64) -> ConvArch:
+    """64x64x3 (CelebA, robot scenes): strides (2, 2, 2, 2), so the bottleneck is 4x4."""
+    return ConvArch(
+        (64, 64, 3), (width, 2 * width, 4 * width, 8 * width), (2, 2, 2, 2), latent_dim
+    )
+
+
+def act(x: jax.Array) -> jax.Array:
+    """The hidden activation of every network: leaky ReLU (slope 0.2), which keeps gradients
+    alive where plain ReLU units die during MSE-through-sigmoid training."""
+    return nn.leaky_relu(x, 0.2)
+
+
+def _check_image(x: jax.Array, arch: ConvArch, who: str) -> None:
+    if x.ndim < 3 or tuple(x.shape[-3:]) != tuple(arch.image_shape):
+        raise ValueError(
+            f"{who}: expected images [..., {', '.join(map(str, arch.image_shape))}] (NHWC), "
+            f"got shape {tuple(x.shape)}; resize the input or build the net with a matching ConvArch"
+        )
+
+
+class ConvTrunk(nn.Module):
+    """Four strided convolutions: ``[..., H, W, C] -> [..., F]`` flattened; with
+    ``return_maps=True`` also the list of the four feature maps (for skip connections)."""
+
+    arch: ConvArch
+
+    @nn.compact
+    def __call__(self, x: jax.Array, return_maps: bool = False):
+        k = (self.arch.kernel, self.arch.kernel)
+        maps = []
+        for f, s in zip(self.arch.features, self.arch.strides):
+            x = act(nn.Conv(f, k, strides=(s, s), padding="SAME")(x))
+            maps.append(x)
+        flat = x.reshape(x.shape[:-3] + (-1,))
+        return (flat, maps) if return_maps else flat
+
+
+class Encoder(nn.Module):
+    """Image ``[..., H, W, C]`` -> latent ``[..., latent_dim]`` (or ``out_dim`` when given);
+    with ``return_maps=True`` also the trunk's feature maps."""
+
+    arch: ConvArch
+    out_dim: int | None = None
+
+    @nn.compact
+    def __call__(self, x: jax.Array, return_maps: bool = False):
+        _check_image(x, self.arch, "Encoder")
+        h, maps = ConvTrunk(self.arch)(x, return_maps=True)
+        z = nn.Dense(self.out_dim or self.arch.latent_dim)(h)
+        return (z, maps) if return_maps else z
+
+
+class Decoder(nn.Module):
+    """Latent ``[..., latent_dim]`` -> image ``[..., H, W, C]`` in (0, 1).
+
+    ``skips`` (optional): the encoder's four feature maps; each is concatenated to the decoder's
+    input at the same resolution (a U-Net-style autoencoder that keeps the input's detail).
+    """
+
+    arch: ConvArch
+
+    @nn.compact
+    def __call__(self, z: jax.Array, skips: Sequence[jax.Array] | None = None) -> jax.Array:
+        a = self.arch
+        h0, w0 = a.bottleneck_hw
+        feats = tuple(reversed(a.features))
+        x = act(nn.Dense(h0 * w0 * feats[0])(z))
+        x = x.reshape(z.shape[:-1] + (h0, w0, feats[0]))
+        k = (a.kernel, a.kernel)
+        for i, (f, s) in enumerate(zip(feats, reversed(a.strides))):
+            if skips is not None:
+                x = jnp.concatenate([x, skips[-1 - i]], axis=-1)
+            x = act(nn.ConvTranspose(f, k, strides=(s, s), padding="SAME")(x))
+        # Fully connected sigmoid output, applied to every pixel's feature vector. Its bias is
+        # named so training can start it at the data mean (``train.init_output_bias``).
+        return nn.sigmoid(nn.Dense(a.image_shape[-1], name="out")(x))
+
+
+class Autoencoder(nn.Module):
+    """Deterministic autoencoder; the cGen generator ``G``: ``x -> x'``.
+
+    ``skips=True`` adds U-Net skip connections from each encoder convolution to the decoder
+    layer of the same resolution: the generator then starts near the identity and learns
+    local edits, which keeps the original's shape in its counterfactual. Autoencoders used as
+    density models (IM1 / IM2, the VAE) keep ``skips=False``: a pure bottleneck.
+    """
+
+    arch: ConvArch
+    skips: bool = False
+
+    def setup(self):
+        self.encoder = Encoder(self.arch)
+        self.decoder = Decoder(self.arch)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        if not self.skips:
+            return self.decoder(self.encoder(x))
+        z, maps = self.encoder(x, return_maps=True)
+        return self.decoder(z, maps)
+
+    def encode(self, x: jax.Array) -> jax.Array:
+        return self.encoder(x)
+
+    def decode(self, z: jax.Array) -> jax.Array:
+        return self.decoder(z)
+
+
+class VAE(nn.Module):
+    """Variational autoencoder with a reparameterised Gaussian latent.
+
+    ``__call__(x, key)`` returns ``(x_recon, mean, logvar)``; ``decode(z)`` maps latents to
+    images, which is what the latent search optimises through.
+    """
+
+    arch: ConvArch
+
+    def setup(self):
+        self.encoder = Encoder(self.arch, out_dim=2 * self.arch.latent_dim)
+        self.decoder = Decoder(self.arch)
+
+    def encode(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        stats = self.encoder(x)
+        mean, logvar = jnp.split(stats, 2, axis=-1)
+        return mean, jnp.clip(logvar, -10.0, 10.0)
+
+    def decode(self, z: jax.Array) -> jax.Array:
+        return self.decoder(z)
+
+    def __call__(self, x: jax.Array, key: jax.Array):
+        mean, logvar = self.encode(x)
+        z = mean + jnp.exp(0.5 * logvar) * jax.random.normal(key, mean.shape, mean.dtype)
+        return self.decode(z), mean, logvar
+
+
+class Classifier(nn.Module):
+    """Image -> logits ``[..., num_outputs]``.
+
+    With ``num_outputs=1`` it is the binary classifier / discriminator ``C`` (one logit,
+    ``sigmoid`` gives P(target class) or P(real)); with more it is a multi-class classifier
+    such as the independent MNIST oracle.
+    """
+
+    arch: ConvArch
+    num_outputs: int = 1
+    hidden: int = 64
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        _check_image(x, self.arch, "Classifier")
+        h = ConvTrunk(self.arch)(x)
+        h = act(nn.Dense(self.hidden)(h))
+        return nn.Dense(self.num_outputs)(h)
+
+
+class Predictor(nn.Module):
+    """Regression predictor ``P``: image -> ``[..., out_dim]`` (Husky: 10 future coordinates;
+    arm: 1 distance, squeezed by the caller)."""
+
+    arch: ConvArch
+    out_dim: int = 10
+    hidden: Sequence[int] = (128,)
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        _check_image(x, self.arch, "Predictor")
+        h = ConvTrunk(self.arch)(x)
+        for n in self.hidden:
+            h = act(nn.Dense(n)(h))
+        return nn.Dense(self.out_dim)(h)

@@ -1,0 +1,74 @@
+"""Figures saved as PNG next to the JSON results (matplotlib, headless Agg backend)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _show(ax, img: np.ndarray) -> None:
+    img = np.clip(np.asarray(img), 0.0, 1.0)
+    if img.shape[-1] == 1:
+        ax.imshow(img[..., 0], cmap="gray", vmin=0.0, vmax=1.0)
+    else:
+        ax.imshow(img)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def counterfactual_grid(originals: np.ndarray, counterfactuals: np.ndarray, path,
+                        *, title: str = "", row_labels: Sequence[str] = ("original",
+                                                                         "counterfactual"),
+                        captions: Sequence[str] | None = None) -> Path:
+    """Top row originals, bottom row their counterfactuals (as in the paper's figures).
+
+    Args:
+      originals, counterfactuals: [N, H, W, C] in [0, 1].
+      captions: optional text under each counterfactual (e.g. the oracle's label).
+    """
+    n = len(originals)
+    fig, axes = plt.subplots(2, n, figsize=(1.2 * n, 2.7), squeeze=False)
+    for j in range(n):
+        _show(axes[0, j], originals[j])
+        _show(axes[1, j], counterfactuals[j])
+        if captions is not None:
+            axes[1, j].set_xlabel(captions[j], fontsize=8)
+    for i, lab in enumerate(row_labels):
+        axes[i, 0].set_ylabel(lab, fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def alpha_tradeoff(sweep: list[dict], path, *, title: str = "") -> Path:
+    """Validity (oracle) against proximity (mean L2) for each α of a sweep, annotated with α."""
+    fig, ax = plt.subplots(figsize=(4.6, 3.6))
+    l2 = [r["proximity_l2"] for r in sweep]
+    val = [r["validity"] for r in sweep]
+    ax.plot(l2, val, "o-", color="tab:blue")
+    for r in sweep:
+        ax.annotate(f"α={r['alpha']:g}", (r["proximity_l2"], r["validity"]),
+                    textcoords="offset points", xytext=(5, -10), fontsize=8)
+    ax.set_xlabel("proximity: mean L2 distance to the original")
+    ax.set_ylabel("validity (independent oracle)")
+    ax.set_ylim(-0.03, 1.03)
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=10)
+    return _save(fig, path)

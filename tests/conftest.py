@@ -1,0 +1,50 @@
+"""Shared fixtures: a PRNG key, the shared real-data folders (skip when absent)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def shared_data_root() -> Path | None:
+    """``$CGEN_DATA_DIR`` if set, else ``../shared/data`` next to the repository."""
+    env = os.environ.get("CGEN_DATA_DIR")
+    for cand in ([Path(env)] if env else []) + [REPO.parent / "shared" / "data"]:
+        if cand.is_dir():
+            return cand
+    return None
+
+
+@pytest.fixture
+def key():
+    return jax.random.key(0)
+
+
+@pytest.fixture(scope="session")
+def mnist_dir() -> Path:
+    root = shared_data_root()
+    d = root / "mnist" if root else None
+    if d is None or not (d / "t10k-images-idx3-ubyte.gz").is_file():
+        pytest.skip("real MNIST folder not found (set CGEN_DATA_DIR)")
+    return d
+
+
+@pytest.fixture(scope="session")
+def celeba_dir() -> Path:
+    root = shared_data_root()
+    for name in ("celeba", "celeba_subset"):
+        d = root / name if root else None
+        if d is not None and (d / "list_attr_celeba.txt").is_file():
+            return d
+    pytest.skip("real CelebA folder not found (set CGEN_DATA_DIR)")
+
+
+@pytest.fixture(autouse=True)
+def _isolated_cache(tmp_path_factory, monkeypatch):
+    """Keep every test's cache writes out of the user's ~/.cache."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.getbasetemp() / "xdg_cache"))

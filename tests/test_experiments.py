@@ -1,0 +1,94 @@
+"""End-to-end smoke tests of the experiment scripts on their tiny presets, and CLI errors."""
+
+import importlib.util
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from tests.conftest import REPO
+
+
+def _load_script(name):
+    spec = importlib.util.spec_from_file_location(f"exp_{name}", REPO / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _check_outputs(out, h, w, c):
+    res = json.loads((out / "results.json").read_text())
+    for k in ("validity", "proximity_l1", "proximity_l2", "sparsity", "im1", "im2",
+              "ms_per_counterfactual", "n", "alpha"):
+        assert k in res and np.isfinite(res[k]), k
+        assert k in res["identity_baseline"] or k in ("n", "alpha")
+    assert 0.0 <= res["validity"] <= 1.0
+    assert res["identity_baseline"]["proximity_l2"] == 0.0
+    arr = np.load(out / "counterfactuals.npz")
+    assert arr["originals"].shape == arr["counterfactuals"].shape == (res["n"], h, w, c)
+    assert arr["counterfactuals"].dtype == np.float32
+    assert 0.0 <= arr["counterfactuals"].min() and arr["counterfactuals"].max() <= 1.0
+    for png in ("counterfactuals.png", "alpha_tradeoff.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "checkpoints" / "generator").is_dir()
+    return res
+
+
+@pytest.mark.slow
+def test_mnist_tiny_end_to_end(mnist_dir, tmp_path):
+    out = tmp_path / "mnist"
+    rc = _load_script("mnist").main(["--preset", "tiny", "--data-dir", str(mnist_dir),
+                                     "--out", str(out), "--no-progress"])
+    assert rc == 0
+    res = _check_outputs(out, 28, 28, 1)
+    assert res["original_class"] == "0" and res["target_class"] == "8"
+    assert [r["alpha"] for r in res["alpha_sweep"]] == [0.2, 0.8]
+
+
+@pytest.mark.slow
+def test_celeba_tiny_end_to_end(celeba_dir, tmp_path):
+    out = tmp_path / "celeba"
+    rc = _load_script("celeba").main(["--preset", "tiny", "--attribute", "Eyeglasses",
+                                      "--data-dir", str(celeba_dir), "--out", str(out),
+                                      "--no-progress"])
+    assert rc == 0
+    res = _check_outputs(out, 64, 64, 3)
+    assert res["target_class"] == "Eyeglasses"
+
+
+def test_cli_missing_data_is_one_line(tmp_path, capsys):
+    rc = _load_script("mnist").main(["--data-dir", str(tmp_path / "absent"),
+                                     "--out", str(tmp_path / "o"), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.count("\n") == 0
+    assert err.startswith("error: MNIST folder") and "--data-dir" in err
+    assert not (tmp_path / "o").exists()  # nothing half-written
+
+
+def test_cli_rejects_alpha_out_of_range(mnist_dir, tmp_path, capsys):
+    rc = _load_script("mnist").main(["--alpha", "1.5", "--data-dir", str(mnist_dir),
+                                     "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err == "error: alpha must be a number in [0, 1], got 1.5; pass e.g. alpha=0.8"
+    assert not (tmp_path / "o").exists()
+
+
+def test_celeba_cli_unknown_attribute(celeba_dir, tmp_path, capsys):
+    rc = _load_script("celeba").main(["--attribute", "Glasses", "--data-dir", str(celeba_dir),
+                                      "--out", str(tmp_path / "o"), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "unknown CelebA attribute 'Glasses'" in err and "Eyeglasses" in err
+
+
+@pytest.mark.slow
+def test_notebook_executes(mnist_dir, tmp_path, monkeypatch):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    monkeypatch.setenv("CGEN_DATA_DIR", str(mnist_dir.parent))
+    monkeypatch.setenv("CGEN_NOTEBOOK_PRESET", "tiny")
+    nb = nbformat.read(REPO / "notebooks" / "01_mnist_counterfactuals.ipynb", as_version=4)
+    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()
+    assert (tmp_path / "runs" / "notebook_mnist_tiny" / "results.json").is_file()

@@ -1,0 +1,68 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cgen_jax import nets
+
+ARCHS = {"mnist": nets.mnist_arch(4, 8), "rgb64": nets.rgb64_arch(4, 8)}
+
+
+@pytest.mark.parametrize("name", list(ARCHS))
+def test_shapes_batched_and_single(name, key):
+    arch = ARCHS[name]
+    x = jax.random.uniform(key, (3,) + arch.image_shape)
+    for module, out_tail in [
+        (nets.Autoencoder(arch), arch.image_shape),
+        (nets.Classifier(arch), (1,)),
+        (nets.Classifier(arch, num_outputs=10), (10,)),
+        (nets.Predictor(arch, out_dim=10), (10,)),
+        (nets.Encoder(arch), (arch.latent_dim,)),
+    ]:
+        params = module.init(key, x[:1])
+        y = module.apply(params, x)
+        assert y.shape == (3,) + out_tail
+        assert np.isfinite(np.asarray(y)).all()
+        # One instance gives the same as its row of the batch.
+        y0 = module.apply(params, x[0])
+        np.testing.assert_allclose(y0, y[0], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", list(ARCHS))
+def test_decoder_output_in_unit_interval(name, key):
+    arch = ARCHS[name]
+    ae = nets.Autoencoder(arch)
+    x = jax.random.uniform(key, (2,) + arch.image_shape)
+    params = ae.init(key, x)
+    y = np.asarray(ae.apply(params, x))
+    assert y.min() >= 0.0 and y.max() <= 1.0
+
+
+def test_vae_reparameterised(key):
+    arch = ARCHS["mnist"]
+    vae = nets.VAE(arch)
+    x = jax.random.uniform(key, (2,) + arch.image_shape)
+    k1, k2 = jax.random.split(key)
+    params = vae.init(key, x, k1)
+    r1, mean, logvar = vae.apply(params, x, k1)
+    r2, _, _ = vae.apply(params, x, k2)
+    assert r1.shape == x.shape and mean.shape == logvar.shape == (2, arch.latent_dim)
+    assert not np.allclose(r1, r2)  # sampling depends on the key
+    # Gradients flow through the sample (reparameterisation), not only through the mean.
+    g = jax.grad(lambda p: jnp.sum(vae.apply(p, x, k1)[0]))(params)
+    assert all(np.isfinite(np.asarray(l)).all() for l in jax.tree.leaves(g))
+    z = jnp.zeros((arch.latent_dim,))
+    assert vae.apply(params, z, method=nets.VAE.decode).shape == arch.image_shape
+
+
+def test_wrong_image_shape_is_a_clear_error(key):
+    clf = nets.Classifier(ARCHS["mnist"])
+    with pytest.raises(ValueError, match=r"expected images \[\.\.\., 28, 28, 1\]"):
+        clf.init(key, jnp.zeros((2, 32, 32, 1)))
+
+
+def test_arch_rejects_bad_strides():
+    with pytest.raises(ValueError, match="not divisible"):
+        nets.ConvArch((30, 30, 1), (4, 4, 4, 4), (2, 2, 2, 2))
+    with pytest.raises(ValueError, match="one stride per convolution"):
+        nets.ConvArch((28, 28, 1), (4, 4), (2, 2, 1))
