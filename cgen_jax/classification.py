@@ -87,7 +87,7 @@ PRESETS: dict[str, dict[str, Config]] = {
     "mnist": {
         "quick": Config(nets.mnist_arch(16, 32), nets.mnist_arch(24, 32), ae_epochs=30,
                         clf_epochs=3, oracle_epochs=4, im_ae_epochs=5, rounds=6,
-                        kind_g="bce", c_noise_std=0.3),
+                        sweep_rounds=6, kind_g="bce", c_noise_std=0.3),
         "paper": Config(nets.mnist_arch(32, 64), nets.mnist_arch(32, 64), ae_epochs=60,
                         clf_epochs=10, oracle_epochs=10, im_ae_epochs=30, rounds=4,
                         sweep_alphas=(0.0, 0.1, 0.2, 0.4, 0.6, 0.8, 0.9, 0.95, 1.0),
@@ -98,9 +98,9 @@ PRESETS: dict[str, dict[str, Config]] = {
                        max_eval=32, kind_g="bce", c_noise_std=0.3),
     },
     "celeba": {
-        "quick": Config(nets.rgb64_arch(16, 64), nets.rgb64_arch(16, 64), ae_epochs=8,
-                        clf_epochs=4, oracle_epochs=5, im_ae_epochs=3, rounds=3,
-                        sweep_alphas=(0.2, 0.5, 0.8, 0.95), sweep_rounds=3, kind_g="bce",
+        "quick": Config(nets.rgb64_arch(8, 64), nets.rgb64_arch(16, 64), ae_epochs=6,
+                        clf_epochs=3, oracle_epochs=4, im_ae_epochs=2, rounds=3, g_epochs=2,
+                        sweep_alphas=(0.2, 0.8, 0.95), sweep_rounds=3, kind_g="bce",
                         c_noise_std=0.1),
         "paper": Config(nets.rgb64_arch(32, 128), nets.rgb64_arch(32, 128), ae_epochs=40,
                         clf_epochs=10, oracle_epochs=10, im_ae_epochs=20, rounds=6,

@@ -27,6 +27,8 @@ def check_weight(name: str, value) -> None:
         v = np.asarray(value, dtype=np.float64)
     except jax.errors.TracerArrayConversionError:
         return  # traced inside jit: checked at the API edge
+    except (TypeError, ValueError):
+        v = np.asarray(np.nan)
     if v.shape != () or not np.isfinite(v) or not 0.0 <= float(v) <= 1.0:
         raise ValueError(f"{name} must be a number in [0, 1], got {value!r}; pass e.g. {name}=0.8")
 

@@ -20,11 +20,17 @@ from tqdm.auto import tqdm
 from cgen_jax import losses
 
 
+def new_state(apply_fn: Callable, params, lr: float) -> TrainState:
+    """``TrainState`` with Adam(lr). The step counter starts as an int32 array, not a Python
+    int, so the first and later calls of a jitted step share one compilation."""
+    state = TrainState.create(apply_fn=apply_fn, params=params, tx=optax.adam(lr))
+    return state.replace(step=jnp.zeros((), jnp.int32))
+
+
 def create_state(module: nn.Module, key: jax.Array, sample: jax.Array, lr: float,
                  *init_args) -> TrainState:
     """Initialise ``module`` on one example and wrap it with Adam(lr) in a ``TrainState``."""
-    params = module.init(key, sample, *init_args)["params"]
-    return TrainState.create(apply_fn=module.apply, params=params, tx=optax.adam(lr))
+    return new_state(module.apply, module.init(key, sample, *init_args)["params"], lr)
 
 
 def init_output_bias(params, x: np.ndarray):
@@ -44,15 +50,14 @@ def init_output_bias(params, x: np.ndarray):
 def create_autoencoder_state(module: nn.Module, key: jax.Array, x: np.ndarray, lr: float,
                              *init_args) -> TrainState:
     """``create_state`` for an ``Autoencoder`` / ``VAE`` with ``init_output_bias`` applied."""
-    state = create_state(module, key, x[:1], lr, *init_args)
-    params = init_output_bias(state.params, x)
-    return TrainState.create(apply_fn=module.apply, params=params, tx=optax.adam(lr))
+    params = module.init(key, x[:1], *init_args)["params"]
+    return new_state(module.apply, init_output_bias(params, x), lr)
 
 
 def with_new_optimizer(state: TrainState, lr: float) -> TrainState:
     """The same params with a fresh Adam(lr) state (e.g. a smaller step for the adversarial
     phase after pre-training)."""
-    return TrainState.create(apply_fn=state.apply_fn, params=state.params, tx=optax.adam(lr))
+    return new_state(state.apply_fn, state.params, lr)
 
 
 def batch_indices(key: jax.Array, n: int, batch_size: int) -> Iterator[np.ndarray]:

@@ -100,20 +100,24 @@ def test_jitted_steps_do_not_recompile(key, toy_images):
 
 
 def test_cgen_alternation_raises_classifier_score(key, toy_images):
-    """With α=0.8 the generator moves its outputs towards what C calls the target class."""
+    """With α=0.8 the generator moves its outputs towards what C calls the target class.
+
+    BCE for d_c here: C starts certain (sigmoid ≈ 0) and MSE's gradient vanishes there."""
     G, C, g_state, c_state, a, b = _cgen_setup(key, toy_images)
     y = np.concatenate([np.zeros(64, np.int32), np.ones(64, np.int32)])
     c_state, _ = train.train_classifier(c_state, np.concatenate([a, b]), y, key, epochs=3,
                                         batch_size=16, num_classes=2, progress=False)
-    g_state, _ = train.train_autoencoder(g_state, a, key, epochs=3, batch_size=16,
+    g_state = train.create_autoencoder_state(G, key, a, 3e-3)
+    g_state, _ = train.train_autoencoder(g_state, a, key, epochs=8, batch_size=16,
                                          progress=False)
-    steps = train.make_cgen_steps(G, C)
+    steps = train.make_cgen_steps(G, C, kind_c="bce")
     g_new, c_new, hist = train.train_cgen(steps, g_state, c_state, a, b, key, rounds=3,
                                           alpha=0.8, batch_size=16, progress=False)
     assert len(hist) == 3 and {"l_g", "l_c", "l_cgen", "c_loss", "c_acc"} <= set(hist[0])
     score = lambda g: float(jnp.mean(jax.nn.sigmoid(  # noqa: E731
         C.apply({"params": c_state.params}, G.apply({"params": g}, a)))))
-    assert score(g_new.params) > score(g_state.params)
+    assert score(g_state.params) < 0.5  # G starts as an autoencoder of the original class
+    assert score(g_new.params) > score(g_state.params) + 0.2
 
 
 def test_train_cgen_rejects_bad_alpha(key, toy_images):
