@@ -87,7 +87,7 @@ PRESETS: dict[str, dict[str, Config]] = {
     "mnist": {
         "quick": Config(nets.mnist_arch(16, 32), nets.mnist_arch(24, 32), ae_epochs=30,
                         clf_epochs=3, oracle_epochs=4, im_ae_epochs=5, rounds=6,
-                        sweep_rounds=6, kind_g="bce", c_noise_std=0.3),
+                        kind_g="bce", c_noise_std=0.3),
         "paper": Config(nets.mnist_arch(32, 64), nets.mnist_arch(32, 64), ae_epochs=60,
                         clf_epochs=10, oracle_epochs=10, im_ae_epochs=30, rounds=4,
                         sweep_alphas=(0.0, 0.1, 0.2, 0.4, 0.6, 0.8, 0.9, 0.95, 1.0),

@@ -87,57 +87,44 @@ def _check_image(x: jax.Array, arch: ConvArch, who: str) -> None:
 
 
 class ConvTrunk(nn.Module):
-    """Four strided convolutions: ``[..., H, W, C] -> [..., F]`` flattened; with
-    ``return_maps=True`` also the list of the four feature maps (for skip connections)."""
+    """Four strided convolutions, flattened: ``[..., H, W, C] -> [..., F]``."""
 
     arch: ConvArch
 
     @nn.compact
-    def __call__(self, x: jax.Array, return_maps: bool = False):
+    def __call__(self, x: jax.Array) -> jax.Array:
         k = (self.arch.kernel, self.arch.kernel)
-        maps = []
         for f, s in zip(self.arch.features, self.arch.strides):
             x = act(nn.Conv(f, k, strides=(s, s), padding="SAME")(x))
-            maps.append(x)
-        flat = x.reshape(x.shape[:-3] + (-1,))
-        return (flat, maps) if return_maps else flat
+        return x.reshape(x.shape[:-3] + (-1,))
 
 
 class Encoder(nn.Module):
-    """Image ``[..., H, W, C]`` -> latent ``[..., latent_dim]`` (or ``out_dim`` when given);
-    with ``return_maps=True`` also the trunk's feature maps."""
+    """Image ``[..., H, W, C]`` -> latent ``[..., latent_dim]`` (or ``out_dim`` when given)."""
 
     arch: ConvArch
     out_dim: int | None = None
 
     @nn.compact
-    def __call__(self, x: jax.Array, return_maps: bool = False):
+    def __call__(self, x: jax.Array) -> jax.Array:
         _check_image(x, self.arch, "Encoder")
-        h, maps = ConvTrunk(self.arch)(x, return_maps=True)
-        z = nn.Dense(self.out_dim or self.arch.latent_dim)(h)
-        return (z, maps) if return_maps else z
+        return nn.Dense(self.out_dim or self.arch.latent_dim)(ConvTrunk(self.arch)(x))
 
 
 class Decoder(nn.Module):
-    """Latent ``[..., latent_dim]`` -> image ``[..., H, W, C]`` in (0, 1).
-
-    ``skips`` (optional): the encoder's four feature maps; each is concatenated to the decoder's
-    input at the same resolution (a U-Net-style autoencoder that keeps the input's detail).
-    """
+    """Latent ``[..., latent_dim]`` -> image ``[..., H, W, C]`` in (0, 1)."""
 
     arch: ConvArch
 
     @nn.compact
-    def __call__(self, z: jax.Array, skips: Sequence[jax.Array] | None = None) -> jax.Array:
+    def __call__(self, z: jax.Array) -> jax.Array:
         a = self.arch
         h0, w0 = a.bottleneck_hw
         feats = tuple(reversed(a.features))
         x = act(nn.Dense(h0 * w0 * feats[0])(z))
         x = x.reshape(z.shape[:-1] + (h0, w0, feats[0]))
         k = (a.kernel, a.kernel)
-        for i, (f, s) in enumerate(zip(feats, reversed(a.strides))):
-            if skips is not None:
-                x = jnp.concatenate([x, skips[-1 - i]], axis=-1)
+        for f, s in zip(feats, reversed(a.strides)):
             x = act(nn.ConvTranspose(f, k, strides=(s, s), padding="SAME")(x))
         # Fully connected sigmoid output, applied to every pixel's feature vector. Its bias is
         # named so training can start it at the data mean (``train.init_output_bias``).
@@ -145,26 +132,16 @@ class Decoder(nn.Module):
 
 
 class Autoencoder(nn.Module):
-    """Deterministic autoencoder; the cGen generator ``G``: ``x -> x'``.
-
-    ``skips=True`` adds U-Net skip connections from each encoder convolution to the decoder
-    layer of the same resolution: the generator then starts near the identity and learns
-    local edits, which keeps the original's shape in its counterfactual. Autoencoders used as
-    density models (IM1 / IM2, the VAE) keep ``skips=False``: a pure bottleneck.
-    """
+    """Deterministic autoencoder; the cGen generator ``G``: ``x -> x'``."""
 
     arch: ConvArch
-    skips: bool = False
 
     def setup(self):
         self.encoder = Encoder(self.arch)
         self.decoder = Decoder(self.arch)
 
     def __call__(self, x: jax.Array) -> jax.Array:
-        if not self.skips:
-            return self.decoder(self.encoder(x))
-        z, maps = self.encoder(x, return_maps=True)
-        return self.decoder(z, maps)
+        return self.decoder(self.encoder(x))
 
     def encode(self, x: jax.Array) -> jax.Array:
         return self.encoder(x)
