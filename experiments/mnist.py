@@ -16,8 +16,9 @@ def main(argv=None) -> int:
     p.add_argument("--alpha", type=float, default=None, help="classifier weight α (default 0.8)")
     p.add_argument("--original", type=int, default=0, help="original digit (default 0)")
     p.add_argument("--target", type=int, default=8, help="target digit (default 8)")
-    p.add_argument("--download", action="store_true",
-                   help="download MNIST (checksums verified) if it is not found")
+    p.add_argument("--no-download", dest="download", action="store_false",
+                   help="do not download MNIST when it is not found (by default it is "
+                        "fetched into the cache folder, checksums verified)")
     args = p.parse_args(argv)
 
     def run():

@@ -58,7 +58,7 @@ def test_celeba_tiny_end_to_end(celeba_dir, tmp_path):
 
 
 def test_cli_missing_data_is_one_line(tmp_path, capsys):
-    rc = _load_script("mnist").main(["--data-dir", str(tmp_path / "absent"),
+    rc = _load_script("mnist").main(["--data-dir", str(tmp_path / "absent"), "--no-download",
                                      "--out", str(tmp_path / "o"), "--no-progress"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.count("\n") == 0
