@@ -9,6 +9,7 @@ cGen never sees, sweeps α, and writes ``results.json``, ``counterfactuals.npz``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -221,7 +222,7 @@ def run(task: ClassTask, cfg: Config, key: jax.Array, out_dir: str | os.PathLike
                      "val_balanced_accuracy": float(np.mean(per_class)),
                      "train_history": o_hist}
     g_apply = train.make_predict(G)
-    ae_predict, im_states = {}, {}
+    im_states = {}
     im_data = {"target": x_tgt, "original": x_orig, "all": task.train_x}
     for (name, data), k_init, k_train in zip(im_data.items(),
                                              jax.random.split(keys["im_init"], 3),
@@ -230,7 +231,7 @@ def run(task: ClassTask, cfg: Config, key: jax.Array, out_dir: str | os.PathLike
         s, _ = train.train_autoencoder(s, data, k_train, epochs=cfg.im_ae_epochs,
                                        batch_size=bs, desc=f"AE_{name}", progress=progress)
         im_states[name] = s.params
-        ae_predict[name] = (lambda p: (lambda x: g_apply(p, x)))(s.params)
+    ae_predict = {name: functools.partial(g_apply, p) for name, p in im_states.items()}
     timings["oracle_and_im_autoencoders_s"] = time.perf_counter() - t
 
     steps = train.make_cgen_steps(G, C, cfg.kind_g, cfg.kind_c)
