@@ -1,0 +1,151 @@
+"""Pure-JAX orthographic top-down renderer: rounded boxes drawn in order, soft anti-aliased edges.
+
+Every shape is a *rounded box* in the ground plane (a disc is a rounded box whose rounding
+equals its half size), so one scene is a handful of fixed-size arrays (`Shapes`) and a batch of
+scenes vmaps without recompiling. A pixel's coverage of a shape is ``clip(0.5 - sd / px, 0, 1)``
+with ``sd`` the shape's signed distance at the pixel centre and ``px`` the pixel size: exact for
+straight edges (a box filter), accurate to a fraction of a pixel for curved ones, and
+differentiable in the shapes' poses on the edge pixels.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class Shapes:
+    """Shapes to draw, in drawing order (later ones cover earlier ones). World frame, metres.
+
+    Attributes:
+      xy: [N, 2] float32 centres.
+      half: [N, 2] float32 half sizes along the shape's own x / y axes.
+      yaw: [N] float32 rotation of the shape's x axis from world x, radians.
+      rounding: [N] float32 corner radius (0: sharp box; ``half`` both equal to it: disc).
+      rgb: [N, 3] float32 colours in [0, 1].
+      mask: [N] bool; False shapes are not drawn (padding).
+    """
+
+    xy: jax.Array
+    half: jax.Array
+    yaw: jax.Array
+    rounding: jax.Array
+    rgb: jax.Array
+    mask: jax.Array
+
+
+def boxes(xy, half, yaw, rgb, mask=None) -> Shapes:
+    """Oriented rectangles. ``xy [N,2], half [N,2], yaw [N], rgb [N,3] or [3], mask [N]``."""
+    xy = jnp.asarray(xy, jnp.float32).reshape(-1, 2)
+    n = xy.shape[0]
+    return Shapes(xy=xy,
+                  half=jnp.broadcast_to(jnp.asarray(half, jnp.float32), (n, 2)),
+                  yaw=jnp.broadcast_to(jnp.asarray(yaw, jnp.float32), (n,)),
+                  rounding=jnp.zeros((n,), jnp.float32),
+                  rgb=jnp.broadcast_to(jnp.asarray(rgb, jnp.float32), (n, 3)),
+                  mask=jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool))
+
+
+def discs(xy, radius, rgb, mask=None) -> Shapes:
+    """Discs. ``xy [N,2], radius [N] or scalar, rgb [N,3] or [3], mask [N]``."""
+    xy = jnp.asarray(xy, jnp.float32).reshape(-1, 2)
+    n = xy.shape[0]
+    r = jnp.broadcast_to(jnp.asarray(radius, jnp.float32), (n,))
+    return Shapes(xy=xy, half=jnp.stack([r, r], -1), yaw=jnp.zeros((n,), jnp.float32),
+                  rounding=r, rgb=jnp.broadcast_to(jnp.asarray(rgb, jnp.float32), (n, 3)),
+                  mask=jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool))
+
+
+def concat(*parts: Shapes) -> Shapes:
+    """Shapes of ``parts`` one after the other (drawing order kept)."""
+    return jax.tree.map(lambda *a: jnp.concatenate(a, 0), *parts)
+
+
+@struct.dataclass
+class Camera:
+    """An orthographic top-down camera.
+
+    Attributes:
+      center: [2] world point at the image centre, metres.
+      yaw: scalar world direction that points *up* in the image, radians (pi/2: world +y up).
+      extent_m: [2] (width, height) of the ground area seen, metres.
+    """
+
+    center: jax.Array
+    yaw: jax.Array
+    extent_m: jax.Array
+
+
+def camera(center, yaw, extent_m) -> Camera:
+    """A `Camera` from array-likes (``extent_m`` a scalar means a square view)."""
+    ext = jnp.broadcast_to(jnp.asarray(extent_m, jnp.float32), (2,))
+    return Camera(jnp.asarray(center, jnp.float32), jnp.asarray(yaw, jnp.float32), ext)
+
+
+def egocentric_camera(xy, heading, extent_m) -> Camera:
+    """The robot-centred camera: image centre on the robot, its heading pointing up."""
+    return camera(xy, heading, extent_m)
+
+
+def pixel_world_xy(cam: Camera, height: int, width: int) -> jax.Array:
+    """World coordinates of every pixel centre. Returns [H, W, 2] float32, metres."""
+    u = ((jnp.arange(width) + 0.5) / width - 0.5) * cam.extent_m[0]  # image right
+    v = (0.5 - (jnp.arange(height) + 0.5) / height) * cam.extent_m[1]  # image up
+    up = jnp.stack([jnp.cos(cam.yaw), jnp.sin(cam.yaw)])
+    right = jnp.stack([jnp.sin(cam.yaw), -jnp.cos(cam.yaw)])
+    return cam.center + v[:, None, None] * up + u[None, :, None] * right
+
+
+def world_to_pixel(cam: Camera, xy, height: int, width: int) -> jax.Array:
+    """Inverse of `pixel_world_xy`: world points [..., 2] to (row, col) [..., 2], float pixels."""
+    rel = jnp.asarray(xy, jnp.float32) - cam.center
+    up = jnp.stack([jnp.cos(cam.yaw), jnp.sin(cam.yaw)])
+    right = jnp.stack([jnp.sin(cam.yaw), -jnp.cos(cam.yaw)])
+    u, v = rel @ right, rel @ up
+    col = (u / cam.extent_m[0] + 0.5) * width - 0.5
+    row = (0.5 - v / cam.extent_m[1]) * height - 0.5
+    return jnp.stack([row, col], -1)
+
+
+def signed_distance(p: jax.Array, xy, half, yaw, rounding) -> jax.Array:
+    """Signed distance from points ``p [..., 2]`` to one rounded box (negative inside).
+
+    sd(q) = |max(|q| - h + r, 0)| + min(max_i(|q_i| - h_i + r), 0) - r, with q the point in the
+    box frame, h the half sizes and r the rounding.
+    """
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    d = p - xy
+    q = jnp.stack([d[..., 0] * c + d[..., 1] * s, -d[..., 0] * s + d[..., 1] * c], -1)
+    e = jnp.abs(q) - half + rounding
+    outside = jnp.sqrt(jnp.sum(jnp.maximum(e, 0.0) ** 2, -1) + 1e-12)
+    inside = jnp.minimum(jnp.max(e, -1), 0.0)
+    return outside + inside - rounding
+
+
+def coverage(shapes: Shapes, cam: Camera, height: int, width: int) -> jax.Array:
+    """Per-shape pixel coverage in [0, 1]. Returns [N, H, W] float32 (0 for masked shapes)."""
+    p = pixel_world_xy(cam, height, width)
+    px = cam.extent_m[0] / width
+    sd = jax.vmap(lambda *a: signed_distance(p, *a))(shapes.xy, shapes.half, shapes.yaw,
+                                                      shapes.rounding)
+    return jnp.clip(0.5 - sd / px, 0.0, 1.0) * shapes.mask[:, None, None]
+
+
+def render(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
+           background=(0.0, 0.0, 0.0)) -> jax.Array:
+    """Draw ``shapes`` in order over ``background``. Returns [H, W, 3] float32 in [0, 1].
+
+    Example:
+      >>> img = render(discs([[0., 0.]], 1.0, (1., .5, 0.)), camera([0., 0.], jnp.pi / 2, 4.))
+    """
+    alpha = coverage(shapes, cam, height, width)  # [N, H, W]
+    img = jnp.broadcast_to(jnp.asarray(background, jnp.float32), (height, width, 3))
+
+    def over(img, a_rgb):
+        a, rgb = a_rgb
+        return img * (1.0 - a[..., None]) + a[..., None] * rgb, None
+
+    img, _ = jax.lax.scan(over, img, (alpha, shapes.rgb))
+    return jnp.clip(img, 0.0, 1.0)
