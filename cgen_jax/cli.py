@@ -9,15 +9,18 @@ from typing import Callable, Sequence
 from cgen_jax.data.common import DataError
 
 
-def base_parser(description: str, presets: Sequence[str]) -> argparse.ArgumentParser:
-    """A parser with the flags every experiment takes: --preset, --seed, --out, --data-dir."""
+def base_parser(description: str, presets: Sequence[str], *, data_dir: bool = True
+                ) -> argparse.ArgumentParser:
+    """A parser with the flags every experiment takes: --preset, --seed, --out, --no-progress,
+    and --data-dir for those that read a dataset."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--preset", choices=list(presets), default="quick",
                    help="configuration preset (default: quick)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
     p.add_argument("--out", default=None, help="output folder (default: runs/<experiment>)")
-    p.add_argument("--data-dir", default=None,
-                   help="dataset folder (default: $CGEN_DATA_DIR/<dataset>, then the cache)")
+    if data_dir:
+        p.add_argument("--data-dir", default=None,
+                       help="dataset folder (default: $CGEN_DATA_DIR/<dataset>, then the cache)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     return p
 

@@ -72,3 +72,55 @@ def alpha_tradeoff(sweep: list[dict], path, *, title: str = "") -> Path:
     if title:
         ax.set_title(title, fontsize=10)
     return _save(fig, path)
+
+
+def husky_gallery(rows: list[dict], path, *, title: str = "") -> Path:
+    """One row per regime: the whole deck with the demonstrated path, then egocentric frames
+    with the demonstrated next positions (+1..+5 s) as yellow dots.
+
+    Each row: ``name``; ``overview`` [h, w, 3]; ``extent`` (x0, x1, y0, y1) metres of the
+    overview; ``trajectory`` [T, 2]; ``frames`` [F, H, W, 3]; ``dots`` [F, 5, 2] in pixels
+    (row, col) of the frames.
+    """
+    n_f = max(len(r["frames"]) for r in rows)
+    fig, axes = plt.subplots(len(rows), n_f + 1, figsize=(2.0 * n_f + 3.2, 2.3 * len(rows)),
+                             squeeze=False, gridspec_kw={"width_ratios": [1.6] + [1] * n_f})
+    for i, r in enumerate(rows):
+        ax = axes[i, 0]
+        ax.imshow(np.clip(r["overview"], 0, 1), extent=r["extent"])
+        ax.plot(r["trajectory"][:, 0], r["trajectory"][:, 1], "-", color="cyan", lw=1.0)
+        ax.plot(*r["trajectory"][0], "o", color="white", ms=4)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_ylabel(r["name"], fontsize=9)
+        for j in range(n_f):
+            ax = axes[i, j + 1]
+            if j < len(r["frames"]):
+                _show(ax, r["frames"][j])
+                ax.plot(r["dots"][j][:, 1], r["dots"][j][:, 0], ".", color="yellow", ms=5)
+            else:
+                ax.axis("off")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def arm_gallery(images: np.ndarray, chains: list[np.ndarray], traces: list[np.ndarray] | None,
+                captions: list[str], path, *, n_cols: int = 6, title: str = "") -> Path:
+    """Arm scenes with the hop chain (white, pixel (row, col) points) and the simulated
+    end-effector trace (cyan) drawn over each image."""
+    n = len(images)
+    n_rows = -(-n // n_cols)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(1.9 * n_cols, 2.1 * n_rows), squeeze=False)
+    for k, ax in enumerate(axes.flat):
+        if k >= n:
+            ax.axis("off")
+            continue
+        _show(ax, images[k])
+        ax.plot(chains[k][:, 1], chains[k][:, 0], "-", color="white", lw=1.2)
+        if traces is not None:
+            ax.plot(traces[k][:, 1], traces[k][:, 0], ":", color="cyan", lw=1.2)
+        ax.set_xlabel(captions[k], fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)

@@ -326,7 +326,7 @@ class ArmScene:
             state = self.step(state, cmd)
             return state, (self.ee(state), cmd)
 
-        state, (ee, cmd) = jax.lax.scan(body, self.reset(key, layout), jnp.arange(steps))
+        _, (ee, cmd) = jax.lax.scan(body, self.reset(key, layout), jnp.arange(steps))
         return {"ee": ee, "command": cmd, "final_xy": ee[-1, :2]}
 
     # ------------------------------------------------------------------ rendering

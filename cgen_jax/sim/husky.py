@@ -258,6 +258,15 @@ def mjcf(cfg: HuskyConfig, n_slots: int) -> str:
 </mujoco>"""
 
 
+def robot_to_pixel(cfg: HuskyConfig, points, size: int) -> np.ndarray:
+    """Robot-frame points ``[..., 2]`` (x forward, y left, metres) to egocentric image pixels
+    (row, col) ``[..., 2]`` (the robot at the centre, heading up)."""
+    p = np.asarray(points, np.float32)
+    col = (-p[..., 1] / cfg.view_m + 0.5) * size - 0.5
+    row = (0.5 - p[..., 0] / cfg.view_m) * size - 0.5
+    return np.stack([row, col], -1)
+
+
 def contact_dist(data: mjx.Data) -> jax.Array:
     """Signed distances of all candidate contacts (negative: touching / penetrating). [C]."""
     impl = getattr(data, "_impl", None)

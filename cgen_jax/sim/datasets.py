@@ -1,0 +1,327 @@
+"""Datasets generated in MJX: Husky demonstrations per regime and arm scenes, saved as .npz.
+
+Images are stored as uint8 (0..255) to keep files small; `load_dataset` returns them as
+float32 in [0, 1], NHWC, as everywhere else in the package. Each file carries its metadata
+(regime, seed, image size, the hop threshold, ...) as a JSON string under the key ``meta``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from cgen_jax.data.common import DataError
+from cgen_jax.sim import arm as am
+from cgen_jax.sim import demos as dm
+from cgen_jax.sim import husky as hk
+from cgen_jax.sim import render as rd
+
+
+def to_uint8(images: jax.Array) -> jax.Array:
+    return (jnp.clip(images, 0.0, 1.0) * 255.0 + 0.5).astype(jnp.uint8)
+
+
+# ----------------------------------------------------------------------------- Husky demos
+@functools.lru_cache(maxsize=8)
+def _demo_batch(scene: hk.HuskyScene, cfg: dm.DemoConfig, record_every: int):
+    """A jitted function: (keys [B], layouts [B]) -> rollouts, images, labels at sample times."""
+    steps = dm.n_steps(scene.cfg, cfg)
+    ts = jnp.arange(0, steps, record_every)
+    per_s = dm.steps_per_second(scene.cfg)
+
+    def one(key, layout):
+        r = dm.rollout(scene, cfg, key, layout)
+        poses = r.pose[ts]
+        images = jax.vmap(lambda p: to_uint8(scene.render_pose(layout, p)))(poses)
+        labels = jax.vmap(lambda t: dm.future_positions(r.pose, t, per_s))(ts)
+        return r, images, labels, poses
+
+    return jax.jit(jax.vmap(one)), np.asarray(ts)
+
+
+def husky_demos(scene: hk.HuskyScene, key: jax.Array, regime: str, n_demos: int, *,
+                demo_cfg: dm.DemoConfig = dm.DemoConfig(), batch_size: int = 32,
+                record_every: int = 2, progress: bool = True) -> tuple[dict, dict]:
+    """Demonstrations of the tour on ``n_demos`` random layouts of ``regime``.
+
+    Only demos that complete the tour without any collision give samples (the others are
+    counted in the metadata). Samples are taken every ``record_every`` control steps up to the
+    step at which the tour is done.
+
+    Returns:
+      (arrays, meta). arrays: ``images`` [N, H, W, 3] uint8; ``waypoints`` [N, 10] float32 (next
+      five positions at +1..+5 s, robot frame, metres); ``pose`` [N, 3]; ``demo`` [N] int32,
+      ``t`` [N] int32 control step; per demo: ``demo_completed``, ``demo_collisions``,
+      ``demo_done_s``, ``demo_path_error_m``, and the layouts as ``layout_*``.
+    """
+    if n_demos < 1 or batch_size < 1 or record_every < 1:
+        raise ValueError("n_demos, batch_size and record_every must be positive")
+    if regime not in hk.REGIMES:
+        raise ValueError(f"unknown regime {regime!r}; choose one of {', '.join(hk.REGIMES)}")
+    fn, ts = _demo_batch(scene, demo_cfg, record_every)
+    sample = jax.jit(jax.vmap(lambda k: scene.sample_layout(k, regime)))
+    out = {k: [] for k in ("images", "waypoints", "pose", "demo", "t")}
+    per_demo = {k: [] for k in ("demo_completed", "demo_collisions", "demo_done_s",
+                                "demo_path_error_m")}
+    layouts = []
+    n_batches = -(-n_demos // batch_size)
+    for b in tqdm(range(n_batches), desc=f"husky demos [{regime}]", disable=not progress):
+        key, k_layout, k_demo = jax.random.split(key, 3)
+        layout = sample(jax.random.split(k_layout, batch_size))
+        r, images, labels, poses = fn(jax.random.split(k_demo, batch_size), layout)
+        r, images, labels, poses = jax.device_get((r, images, labels, poses))
+        # Distance of the driven positions to the planned path: how closely the operator drove.
+        err = np.linalg.norm(r.pose[:, :, None, :2] - r.path[:, None], axis=-1).min(-1).max(-1)
+        for i in range(min(batch_size, n_demos - b * batch_size)):
+            idx = b * batch_size + i
+            good = bool(r.completed[i]) and int(r.collisions[i]) == 0
+            keep = np.nonzero(ts <= r.done_t[i])[0] if good else np.zeros((0,), int)
+            out["images"].append(images[i, keep])
+            out["waypoints"].append(labels[i, keep])
+            out["pose"].append(poses[i, keep])
+            out["demo"].append(np.full((keep.size,), idx, np.int32))
+            out["t"].append(ts[keep].astype(np.int32))
+            per_demo["demo_completed"].append(bool(r.completed[i]))
+            per_demo["demo_collisions"].append(int(r.collisions[i]))
+            per_demo["demo_done_s"].append(float(r.done_t[i]) * scene.cfg.control_dt_s
+                                           if r.completed[i] else float("nan"))
+            per_demo["demo_path_error_m"].append(float(err[i]))
+            layouts.append(jax.tree.map(lambda a, i=i: np.asarray(a[i]), layout))
+    arrays = {k: np.concatenate(v, 0) for k, v in out.items()}
+    arrays.update({k: np.asarray(v) for k, v in per_demo.items()})
+    stacked = jax.tree.map(lambda *a: np.stack(a), *layouts)
+    arrays.update({f"layout_{f.name}": getattr(stacked, f.name)
+                   for f in dataclasses.fields(hk.Layout)})
+    completed = arrays["demo_completed"]
+    meta = {
+        "kind": "husky_demos", "regime": regime, "n_demos": n_demos,
+        "n_samples": int(arrays["images"].shape[0]),
+        "image_size": scene.cfg.image_size, "view_m": scene.cfg.view_m,
+        "control_dt_s": scene.cfg.control_dt_s, "record_every": record_every,
+        "labels": "waypoints[i] = (x1, y1, ..., x5, y5): positions at +1..+5 s in the robot "
+                  "frame at sample i (x forward, y left), metres",
+        "demo_completion_rate": float(completed.mean()),
+        "demo_collisions": int(arrays["demo_collisions"].sum()),
+        "demos_with_collision": int((arrays["demo_collisions"] > 0).sum()),
+        "mean_tour_s": float(np.nanmean(arrays["demo_done_s"])) if completed.any() else None,
+        "max_path_error_m": float(arrays["demo_path_error_m"].max()),
+        "scene": dataclasses.asdict(scene.cfg), "demo": dataclasses.asdict(demo_cfg),
+    }
+    return arrays, meta
+
+
+# ----------------------------------------------------------------------------- arm scenes
+def arm_scenes(scene: am.ArmScene, key: jax.Array, n: int, *, balanced: bool = True,
+               batch_size: int = 256, simulate: bool = True, progress: bool = True
+               ) -> tuple[dict, dict]:
+    """``n`` arm scenes with their hop-rule outcome; with ``simulate`` the chain is also driven
+    in MJX and the outcome measured on the simulated end effector.
+
+    Returns:
+      (arrays, meta). arrays: ``images`` [N, H, W, 3] uint8; ``outcome`` [N] float32 metres (0:
+      target reached); ``reached_target`` [N] bool; ``n_hops`` [N]; ``waypoints`` [N, K+2, 2];
+      with ``simulate``: ``sim_outcome``, ``sim_reached_target``, ``sim_final_xy``; and the
+      layouts as ``layout_*``.
+    """
+    if n < 1 or batch_size < 1:
+        raise ValueError("n and batch_size must be positive")
+    cfg = scene.cfg
+
+    def one(key, want):
+        k_layout, k_sim = jax.random.split(key)
+        layout = am.sample_layout(k_layout, cfg, want if balanced else None)
+        chain = am.hop_chain(layout, cfg.delta_m)
+        res = {"images": to_uint8(scene.render(layout)), "outcome": chain["outcome"],
+               "reached_target": chain["reached_target"], "n_hops": chain["n_hops"],
+               "waypoints": chain["waypoints"]}
+        if simulate:
+            final = scene.follow(k_sim, layout, chain["waypoints"])["final_xy"]
+            sim = am.simulated_outcome(layout, final, cfg.reach_tol_m)
+            res.update(sim_outcome=sim["outcome"], sim_reached_target=sim["reached_target"],
+                       sim_final_xy=final)
+        return res, layout
+
+    fn = jax.jit(jax.vmap(one))
+    chunks, layouts = [], []
+    for b in tqdm(range(-(-n // batch_size)), desc="arm scenes", disable=not progress):
+        key, k_b, k_want = jax.random.split(key, 3)
+        want = jax.random.bernoulli(k_want, 0.5, (batch_size,))
+        res, layout = jax.device_get(fn(jax.random.split(k_b, batch_size), want))
+        m = min(batch_size, n - b * batch_size)
+        chunks.append({k: v[:m] for k, v in res.items()})
+        layouts.append(jax.tree.map(lambda a, m=m: a[:m], layout))
+    arrays = {k: np.concatenate([c[k] for c in chunks], 0) for k in chunks[0]}
+    stacked = jax.tree.map(lambda *a: np.concatenate(a, 0), *layouts)
+    arrays.update({f"layout_{f.name}": getattr(stacked, f.name)
+                   for f in dataclasses.fields(am.Layout)})
+    meta = {"kind": "arm_scenes", "n": n, "balanced": balanced, "delta_m": cfg.delta_m,
+            "image_size": cfg.image_size, "table_m": 2 * cfg.table_half_m,
+            "reachable_fraction": float(arrays["reached_target"].mean()),
+            "scene": dataclasses.asdict(cfg)}
+    if simulate:
+        meta["sim_agreement"] = float((arrays["sim_reached_target"]
+                                       == arrays["reached_target"]).mean())
+        meta["sim_outcome_max_abs_error_m"] = float(
+            np.abs(arrays["sim_outcome"] - arrays["outcome"]).max())
+    return arrays, meta
+
+
+# ----------------------------------------------------------------------------- files
+def save_dataset(path, arrays: dict, meta: dict) -> Path:
+    """Write ``arrays`` and ``meta`` (JSON) to ``path`` (.npz) atomically: a crash leaves no
+    half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.savez_compressed(f, meta=np.asarray(json.dumps(meta)), **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+def load_dataset(path) -> tuple[dict, dict]:
+    """Read a dataset written by `save_dataset`. Images come back float32 in [0, 1].
+
+    Raises:
+      DataError: the file is missing, not an .npz of this package, or corrupt (one line).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: no such dataset; generate it with experiments/make_data.py")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+        raise DataError(f"{path}: corrupt dataset file ({e}); delete it and regenerate") from None
+    if "meta" not in arrays:
+        raise DataError(f"{path}: not a cgen_jax dataset (no 'meta' entry)")
+    meta = json.loads(str(arrays.pop("meta")))
+    if "images" in arrays and arrays["images"].dtype == np.uint8:
+        arrays["images"] = arrays["images"].astype(np.float32) / 255.0
+    return arrays, meta
+
+
+# ----------------------------------------------------------------------------- make_data
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """What `make_data` generates."""
+
+    husky_demos: int = 24  # per regime
+    husky_batch: int = 24
+    record_every: int = 2  # control steps between recorded samples (0.4 s at 5 Hz)
+    arm_scenes: int = 2048
+    arm_batch: int = 256
+    demo: dm.DemoConfig = dm.DemoConfig()
+    gallery_frames: int = 4
+
+
+PRESETS = {
+    "quick": DataConfig(),
+    "paper": DataConfig(husky_demos=256, husky_batch=64, record_every=1, arm_scenes=20000,
+                        arm_batch=1000),
+    "tiny": DataConfig(husky_demos=2, husky_batch=2, record_every=10, arm_scenes=16,
+                       arm_batch=16, gallery_frames=2),
+}
+
+
+def regime_filename(regime: str) -> str:
+    return "husky_" + regime.replace("+", "_") + ".npz"
+
+
+def _husky_row(scene: hk.HuskyScene, arrays: dict, regime: str, n_frames: int) -> dict:
+    """The gallery row of a regime: its first kept demo."""
+    d = int(arrays["demo"][0])
+    layout = hk.Layout(*(arrays[f"layout_{f.name}"][d] for f in dataclasses.fields(hk.Layout)))
+    mine = arrays["demo"] == d
+    pose, frames, labels = arrays["pose"][mine], arrays["images"][mine], arrays["waypoints"][mine]
+    ov = np.asarray(scene.render_overview(layout, jnp.asarray(pose[len(pose) // 3]), 288))
+    hx, hy = scene.cfg.deck_half_m
+    sel = np.linspace(0, len(pose) - 1, n_frames + 2).astype(int)[1:-1]
+    dots = np.stack([hk.robot_to_pixel(scene.cfg, labels[i].reshape(-1, 2), frames.shape[1])
+                     for i in sel])
+    frames = frames[sel].astype(np.float32) / (255.0 if frames.dtype == np.uint8 else 1.0)
+    return {"name": regime, "overview": ov, "extent": (-hx - 0.5, hx + 0.5, -hy - 0.5, hy + 0.5),
+            "trajectory": pose[:, :2], "frames": frames, "dots": dots}
+
+
+def make_data(cfg: DataConfig, out_dir, *, seed: int = 0, preset: str | None = None,
+              progress: bool = True) -> dict:
+    """Generate every dataset into ``out_dir``: ``husky_<regime>.npz`` for the three regimes,
+    ``arm.npz``, ``summary.json`` and the galleries ``gallery_husky.png``, ``gallery_arm.png``.
+
+    Returns the summary (also written as JSON).
+    """
+    import time
+
+    from cgen_jax import plots
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    husky_scene, arm_scene = hk.HuskyScene(), am.ArmScene()
+    k_husky, k_arm = jax.random.split(jax.random.key(seed))
+    summary = {"preset": preset, "seed": seed, "device": jax.devices()[0].device_kind,
+               "husky": {}, "config": dataclasses.asdict(cfg)}
+    rows = []
+    for regime, k in zip(hk.REGIMES, jax.random.split(k_husky, len(hk.REGIMES))):
+        t0 = time.perf_counter()
+        arrays, meta = husky_demos(husky_scene, k, regime, cfg.husky_demos, demo_cfg=cfg.demo,
+                                   batch_size=cfg.husky_batch, record_every=cfg.record_every,
+                                   progress=progress)
+        meta.update(time_s=time.perf_counter() - t0, seed=seed)
+        save_dataset(out / regime_filename(regime), arrays, meta)
+        summary["husky"][regime] = {k: meta[k] for k in (
+            "demo_completion_rate", "demo_collisions", "demos_with_collision", "n_demos",
+            "n_samples", "mean_tour_s", "max_path_error_m", "time_s")}
+        if arrays["demo"].size:
+            rows.append(_husky_row(husky_scene, arrays, regime, cfg.gallery_frames))
+    t0 = time.perf_counter()
+    arrays, meta = arm_scenes(arm_scene, k_arm, cfg.arm_scenes, batch_size=cfg.arm_batch,
+                              progress=progress)
+    meta.update(time_s=time.perf_counter() - t0, seed=seed)
+    save_dataset(out / "arm.npz", arrays, meta)
+    summary["arm"] = {k: meta[k] for k in ("n", "delta_m", "reachable_fraction", "sim_agreement",
+                                           "sim_outcome_max_abs_error_m", "time_s")}
+    if rows:
+        plots.husky_gallery(rows, out / "gallery_husky.png",
+                            title="Husky demonstrations: deck with the driven tour; egocentric "
+                                  "frames with the next five positions (+1..+5 s)")
+    _arm_figure(arm_scene, arrays, out / "gallery_arm.png")
+    with open(out / "summary.json", "w") as f:
+        json.dump(summary, f, indent=2)
+    return summary
+
+
+def _arm_figure(scene: am.ArmScene, arrays: dict, path, n_each: int = 6):
+    """Reachable and unreachable scenes with their hop chains and simulated end-effector paths."""
+    from cgen_jax import plots
+
+    cam = scene.camera()
+    size = arrays["images"].shape[1]
+    pick = np.array([i for want in (True, False)
+                     for i in np.nonzero(arrays["reached_target"] == want)[0][:n_each]])
+    layouts = am.Layout(*(jnp.asarray(arrays[f"layout_{f.name}"][pick])
+                          for f in dataclasses.fields(am.Layout)))
+    ee = jax.jit(jax.vmap(scene.follow))(jax.random.split(jax.random.key(0), len(pick)), layouts,
+                                        jnp.asarray(arrays["waypoints"][pick]))["ee"]
+    chains, traces, caps = [], [], []
+    for j, i in enumerate(pick):
+        k = int(arrays["n_hops"][i]) + 1
+        chains.append(np.asarray(rd.world_to_pixel(cam, arrays["waypoints"][i][:k], size, size)))
+        traces.append(np.asarray(rd.world_to_pixel(cam, ee[j, :, :2], size, size)))
+        caps.append("target reached" if arrays["reached_target"][i]
+                    else f"outcome {arrays['outcome'][i]:.2f} m")
+    images = arrays["images"][pick]
+    if images.dtype == np.uint8:
+        images = images.astype(np.float32) / 255.0
+    plots.arm_gallery(images, chains, traces, caps, path, n_cols=n_each,
+                      title=f"Arm scenes (δ = {scene.cfg.delta_m} m): hop chain (white), "
+                            "simulated end effector (cyan); top row reachable")

@@ -1,0 +1,107 @@
+"""The scripted demonstrator and the simulated datasets."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cgen_jax.data.common import DataError
+from cgen_jax.sim import datasets as ds
+from cgen_jax.sim import demos as dm
+from cgen_jax.sim import husky as hk
+
+
+def test_future_positions_on_a_straight_drive():
+    # Heading pi/2 (world +y) at 1 m/s, 5 steps per second: +k s is k metres straight ahead.
+    t = np.arange(40)
+    poses = jnp.stack([jnp.full(40, 2.0), 0.2 * t, jnp.full(40, np.pi / 2)], -1)
+    labels = dm.future_positions(poses, 3, 5).reshape(5, 2)
+    np.testing.assert_allclose(labels, np.stack([np.arange(1, 6), np.zeros(5)], -1), atol=1e-5)
+    # Past the end the last pose is held.
+    end = dm.future_positions(poses, 38, 5).reshape(5, 2)
+    np.testing.assert_allclose(end[:, 0], [0.2] * 5, atol=1e-5)
+
+
+def test_planned_path_keeps_clear_of_obstacles():
+    cfg, dcfg = hk.HuskyConfig(), dm.DemoConfig()
+    keys = jax.random.split(jax.random.key(4), 16)
+
+    @jax.jit
+    @jax.vmap
+    def plan(k):
+        layout = hk.sample_layout(k, cfg, "cones+barriers")
+        path = dm.plan_path(jax.random.fold_in(k, 1), cfg, dcfg, layout)
+        return path, dm.clearance(cfg, layout, path).min()
+
+    path, clear = plan(keys)
+    n = int(round(hk.loop_length(cfg) / dcfg.path_ds_m)) + 1
+    assert path.shape == (16, n, 2)
+    np.testing.assert_allclose(path[:, 0], path[:, -1], atol=1e-3)  # a closed tour
+    # The robot's half width plus some room fits between the path and every obstacle.
+    assert float(clear.min()) > cfg.robot_half_m[1] + 0.1
+
+
+@pytest.mark.slow
+def test_demonstrator_completes_the_tour_without_collisions():
+    scene = hk.HuskyScene()
+    cfg = dm.DemoConfig()
+    keys = jax.random.split(jax.random.key(11), 4)
+    layouts = jax.vmap(lambda k: scene.sample_layout(k, "cones+barriers"))(keys)
+    r = dm.batch_rollout(scene, cfg, keys, layouts)
+    assert r.pose.shape == (4, dm.n_steps(scene.cfg, cfg) + 1, 3)
+    assert np.all(np.isfinite(np.asarray(r.pose)))
+    assert bool(r.completed.all()), np.asarray(r.next_corner[:, -1])
+    assert int(r.collisions.sum()) == 0
+    # A single rollout equals its row of the batch (vmap = loop), and no recompilation.
+    one = jax.jit(lambda k, l: dm.rollout(scene, cfg, k, l))(
+        keys[1], jax.tree.map(lambda a: a[1], layouts))
+    np.testing.assert_allclose(one.pose, r.pose[1], atol=1e-4)
+    before = dm.batch_rollout._cache_size()
+    dm.batch_rollout(scene, cfg, keys, layouts)
+    assert dm.batch_rollout._cache_size() == before
+
+
+def test_dataset_files_round_trip_and_errors(tmp_path):
+    arrays = {"images": np.full((2, 4, 4, 3), 255, np.uint8), "outcome": np.array([0.0, 0.3])}
+    path = ds.save_dataset(tmp_path / "d.npz", arrays, {"kind": "test", "delta_m": 0.3})
+    got, meta = ds.load_dataset(path)
+    assert meta == {"kind": "test", "delta_m": 0.3}
+    assert got["images"].dtype == np.float32 and float(got["images"].max()) == 1.0
+    np.testing.assert_array_equal(got["outcome"], arrays["outcome"])
+    assert [p.name for p in tmp_path.iterdir()] == ["d.npz"]  # no temporary left behind
+    with pytest.raises(DataError, match="no such dataset"):
+        ds.load_dataset(tmp_path / "missing.npz")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(DataError, match="corrupt"):
+        ds.load_dataset(bad)
+    np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
+    with pytest.raises(DataError, match="not a cgen_jax dataset"):
+        ds.load_dataset(tmp_path / "foreign.npz")
+
+
+@pytest.mark.slow
+def test_make_data_tiny(tmp_path):
+    summary = ds.make_data(ds.PRESETS["tiny"], tmp_path, seed=1, preset="tiny", progress=False)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["husky"].keys() == set(hk.REGIMES)
+    for regime in hk.REGIMES:
+        s = summary["husky"][regime]
+        assert s["demo_completion_rate"] == 1.0 and s["demo_collisions"] == 0
+        arrays, meta = ds.load_dataset(tmp_path / ds.regime_filename(regime))
+        assert meta["regime"] == regime and meta["seed"] == 1 and meta["image_size"] == 64
+        n = meta["n_samples"]
+        assert n > 0 and arrays["images"].shape == (n, 64, 64, 3)
+        assert arrays["waypoints"].shape == (n, 10) and arrays["demo_completed"].shape == (2,)
+        # Labels are about 1 m apart at the demonstrated speed, mostly ahead of the robot.
+        step = np.linalg.norm(np.diff(arrays["waypoints"].reshape(n, 5, 2), axis=1), axis=-1)
+        assert 0.6 < float(np.median(step)) < 1.1
+    arm, meta = ds.load_dataset(tmp_path / "arm.npz")
+    assert meta["delta_m"] == 0.3 and arm["images"].shape == (16, 64, 64, 3)
+    assert summary["arm"]["sim_agreement"] == 1.0
+    for png in ("gallery_husky.png", "gallery_arm.png"):
+        assert (tmp_path / png).stat().st_size > 10_000

@@ -1,0 +1,65 @@
+"""The top-down renderer: coverage areas, drawing order, masks, cameras, gradients."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cgen_jax.sim import render as rd
+
+CAM = rd.camera([0.0, 0.0], jnp.pi / 2, 6.4)  # 64 px over 6.4 m: 0.1 m per pixel
+
+
+@pytest.mark.parametrize("radius_m,center", [(1.0, (0.0, 0.0)), (0.55, (0.33, -0.71)),
+                                             (2.2, (0.05, 0.12))])
+def test_disc_coverage_matches_area(radius_m, center):
+    alpha = rd.coverage(rd.discs([center], radius_m, (1, 1, 1)), CAM, 64, 64)
+    area = float(alpha.sum()) * 0.1 ** 2
+    assert area == pytest.approx(np.pi * radius_m ** 2, rel=0.02)
+
+
+def test_rotated_box_coverage_matches_area():
+    alpha = rd.coverage(rd.boxes([[0.2, -0.1]], [[1.5, 0.4]], 0.6, (1, 1, 1)), CAM, 64, 64)
+    assert float(alpha.sum()) * 0.01 == pytest.approx(4 * 1.5 * 0.4, rel=0.01)
+
+
+def test_render_shapes_range_order_and_mask():
+    red, blue = (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)
+    shapes = rd.concat(rd.discs([[0.0, 0.0]], 1.0, red), rd.discs([[0.0, 0.0]], 0.5, blue),
+                       rd.discs([[2.0, 2.0]], 0.5, blue, mask=[False]))
+    img = rd.render(shapes, CAM, height=64, width=64, background=(0.0, 1.0, 0.0))
+    assert img.shape == (64, 64, 3) and img.dtype == jnp.float32
+    assert float(img.min()) >= 0.0 and float(img.max()) <= 1.0
+    np.testing.assert_allclose(img[32, 32], blue, atol=1e-6)  # drawn last: on top
+    np.testing.assert_allclose(img[32, 24], red, atol=1e-6)
+    r, c = np.asarray(rd.world_to_pixel(CAM, jnp.array([2.0, 2.0]), 64, 64)).round().astype(int)
+    np.testing.assert_allclose(img[r, c], (0.0, 1.0, 0.0), atol=1e-6)  # masked: not drawn
+
+
+def test_world_to_pixel_inverts_pixel_centres():
+    cam = rd.camera([1.0, -2.0], 0.7, [8.0, 5.0])
+    p = rd.pixel_world_xy(cam, 20, 30)
+    rc = rd.world_to_pixel(cam, p, 20, 30)
+    rows, cols = np.meshgrid(np.arange(20), np.arange(30), indexing="ij")
+    np.testing.assert_allclose(rc, np.stack([rows, cols], -1), atol=1e-3)
+
+
+def test_egocentric_camera_puts_heading_up():
+    # A robot at (3, 1) heading along world -x: a point 2 m ahead of it is above the centre.
+    cam = rd.egocentric_camera(jnp.array([3.0, 1.0]), jnp.pi, 10.0)
+    row, col = np.asarray(rd.world_to_pixel(cam, jnp.array([1.0, 1.0]), 64, 64))
+    assert row == pytest.approx(31.5 - 2.0 * 6.4, abs=1e-3) and col == pytest.approx(31.5)
+    # ... and a point on its left (world -y when heading -x) is left of the centre.
+    _, col = np.asarray(rd.world_to_pixel(cam, jnp.array([3.0, -1.0]), 64, 64))
+    assert col < 31.5
+
+
+def test_image_is_differentiable_in_pose():
+    def brightness_right_half(x):
+        img = rd.render(rd.discs(jnp.array([[x, 0.0]]), 0.8, (1, 1, 1)), CAM)
+        return img[:, 32:].sum()
+
+    g = jax.grad(brightness_right_half)(0.13)
+    assert np.isfinite(float(g)) and float(g) > 0  # moving right brightens the right half
