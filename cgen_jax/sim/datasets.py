@@ -226,7 +226,7 @@ class DataConfig:
 
 PRESETS = {
     "quick": DataConfig(),
-    "paper": DataConfig(husky_demos=256, husky_batch=64, record_every=1, arm_scenes=20000,
+    "paper": DataConfig(husky_demos=256, husky_batch=64, record_every=2, arm_scenes=20000,
                         arm_batch=1000),
     "tiny": DataConfig(husky_demos=2, husky_batch=2, record_every=10, arm_scenes=16,
                        arm_batch=16, gallery_frames=2),

@@ -128,9 +128,17 @@ def coverage(shapes: Shapes, cam: Camera, height: int, width: int) -> jax.Array:
     """Per-shape pixel coverage in [0, 1]. Returns [N, H, W] float32 (0 for masked shapes)."""
     p = pixel_world_xy(cam, height, width)
     px = cam.extent_m[0] / width
-    sd = jax.vmap(lambda *a: signed_distance(p, *a))(shapes.xy, shapes.half, shapes.yaw,
-                                                      shapes.rounding)
-    return jnp.clip(0.5 - sd / px, 0.0, 1.0) * shapes.mask[:, None, None]
+    # `signed_distance` written out with [N, 1, 1] x [H, W] broadcasting (no per-shape stacking:
+    # about 2x faster on the CPU than vmapping it).
+    col = lambda a: a[:, None, None]  # noqa: E731
+    dx, dy = p[..., 0] - col(shapes.xy[:, 0]), p[..., 1] - col(shapes.xy[:, 1])
+    c, s = col(jnp.cos(shapes.yaw)), col(jnp.sin(shapes.yaw))
+    r = col(shapes.rounding)
+    ex = jnp.abs(dx * c + dy * s) - col(shapes.half[:, 0]) + r
+    ey = jnp.abs(dy * c - dx * s) - col(shapes.half[:, 1]) + r
+    outside = jnp.sqrt(jnp.maximum(ex, 0.0) ** 2 + jnp.maximum(ey, 0.0) ** 2 + 1e-12)
+    sd = outside + jnp.minimum(jnp.maximum(ex, ey), 0.0) - r
+    return jnp.clip(0.5 - sd / px, 0.0, 1.0) * col(shapes.mask)
 
 
 def render(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
@@ -142,10 +150,9 @@ def render(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
     """
     alpha = coverage(shapes, cam, height, width)  # [N, H, W]
     img = jnp.broadcast_to(jnp.asarray(background, jnp.float32), (height, width, 3))
-
-    def over(img, a_rgb):
-        a, rgb = a_rgb
-        return img * (1.0 - a[..., None]) + a[..., None] * rgb, None
-
-    img, _ = jax.lax.scan(over, img, (alpha, shapes.rgb))
+    # "Over" compositing, unrolled over the (few, static) shapes: XLA fuses the chain into one
+    # loop over pixels, several times faster on the CPU than a scan or a cumulative product.
+    for i in range(alpha.shape[0]):
+        a = alpha[i][..., None]
+        img = img * (1.0 - a) + a * shapes.rgb[i]
     return jnp.clip(img, 0.0, 1.0)
