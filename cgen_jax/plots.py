@@ -124,3 +124,53 @@ def arm_gallery(images: np.ndarray, chains: list[np.ndarray], traces: list[np.nd
     if title:
         fig.suptitle(title, fontsize=10)
     return _save(fig, path)
+
+
+def scatter_predictions(truth: np.ndarray, pred: np.ndarray, path, *, xlabel: str, ylabel: str,
+                        title: str = "") -> Path:
+    """Predicted against reference values with the identity line."""
+    fig, ax = plt.subplots(figsize=(4.2, 4.0))
+    ax.plot(truth, pred, ".", ms=3, alpha=0.6)
+    lo, hi = float(min(truth.min(), pred.min())), float(max(truth.max(), pred.max()))
+    ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=10)
+    return _save(fig, path)
+
+
+_SERIES_COLOURS = ("yellow", "red", "cyan", "magenta", "white")
+
+
+def waypoint_grid(images: np.ndarray, series: dict, path, *, title: str = "") -> Path:
+    """Images with point series drawn over them (``series[name]``: [N, 5, 2] pixel (row, col)).
+    The first series is drawn as large yellow dots (the demonstration, as in the paper)."""
+    n = len(images)
+    fig, axes = plt.subplots(1, n, figsize=(2.1 * n, 2.5), squeeze=False)
+    for j, ax in enumerate(axes[0]):
+        _show(ax, images[j])
+        for k, (name, pts) in enumerate(series.items()):
+            ax.plot(pts[j][:, 1], pts[j][:, 0], "o" if k == 0 else "x-",
+                    color=_SERIES_COLOURS[k % len(_SERIES_COLOURS)], ms=4 if k == 0 else 3,
+                    lw=0.8, label=name if j == 0 else None)
+    fig.legend(loc="lower center", ncol=len(series), fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def tours(rows: list[dict], path, *, title: str = "") -> Path:
+    """Deck overviews with a driven trajectory each (``name, overview, extent, trajectory``)."""
+    fig, axes = plt.subplots(1, len(rows), figsize=(4.0 * len(rows), 3.4), squeeze=False)
+    for ax, r in zip(axes[0], rows):
+        ax.imshow(np.clip(r["overview"], 0, 1), extent=r["extent"])
+        ax.plot(r["trajectory"][:, 0], r["trajectory"][:, 1], "-", color="cyan", lw=1.0)
+        ax.plot(*r["trajectory"][0], "o", color="white", ms=4)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(r["name"], fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)

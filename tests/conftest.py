@@ -48,3 +48,13 @@ def celeba_dir() -> Path:
 def _isolated_cache(tmp_path_factory, monkeypatch):
     """Keep every test's cache writes out of the user's ~/.cache."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.getbasetemp() / "xdg_cache"))
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory):
+    """The ``tiny`` simulated datasets, generated once per test session: (folder, summary)."""
+    from cgen_jax.sim import datasets
+
+    out = tmp_path_factory.mktemp("data_tiny")
+    return out, datasets.make_data(datasets.PRESETS["tiny"], out, seed=1, preset="tiny",
+                                   progress=False)

@@ -85,8 +85,8 @@ def test_dataset_files_round_trip_and_errors(tmp_path):
 
 
 @pytest.mark.slow
-def test_make_data_tiny(tmp_path):
-    summary = ds.make_data(ds.PRESETS["tiny"], tmp_path, seed=1, preset="tiny", progress=False)
+def test_make_data_tiny(tiny_data):
+    tmp_path, summary = tiny_data
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert on_disk["husky"].keys() == set(hk.REGIMES)
     for regime in hk.REGIMES:

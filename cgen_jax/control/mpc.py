@@ -1,0 +1,94 @@
+"""Closed-loop MPC in MJX: render, predict the next five positions, track them, step.
+
+At every control step the egocentric image is rendered, the learned predictor P gives the
+robot's next five positions (+1..+5 s, robot frame), and a unicycle pure-pursuit law steers
+towards the +1 s point at the speed it implies. The whole loop is one jitted ``lax.scan``; the
+predictor's params are an argument (shared, not batched) and the loop vmaps over worlds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cgen_jax.sim import husky as hk
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCConfig:
+    horizon_s: float = 75.0
+    min_lookahead_m: float = 0.3
+    speed_limit: float = 1.0  # m/s
+
+
+def waypoint_action(waypoints: jax.Array, cfg: MPCConfig) -> jax.Array:
+    """(v, omega) towards the predicted +1 s point. ``waypoints [10]`` robot frame, metres.
+
+    v = |p1| / 1 s * cos(a)^2 (slower when the point is off the heading), omega = 2 v sin(a) / L,
+    with a the bearing of p1 and L = max(|p1|, min_lookahead_m): pure pursuit onto p1."""
+    p1 = waypoints[:2]
+    dist = jnp.linalg.norm(p1)
+    alpha = jnp.arctan2(p1[1], p1[0])
+    v = jnp.clip(dist, 0.0, cfg.speed_limit) * jnp.clip(jnp.cos(alpha), 0.15, 1.0) ** 2
+    w = 2.0 * v * jnp.sin(alpha) / jnp.maximum(dist, cfg.min_lookahead_m)
+    return jnp.stack([v, w])
+
+
+def progress(scene_cfg: hk.HuskyConfig, xy: jax.Array, next_corner: jax.Array) -> jax.Array:
+    """Fraction of the tour done in [0, 1]: corners reached plus the position along the side
+    being driven, projected on the walkway centre-line."""
+    c = jnp.asarray(hk.corners(scene_cfg))
+    starts = jnp.asarray(hk.side_starts(scene_cfg))
+    side = jnp.minimum(next_corner, 3)
+    a, b = c[side], c[(side + 1) % 4]
+    along = jnp.clip(jnp.dot(xy - a, b - a) / jnp.sum((b - a) ** 2), 0.0, 1.0)
+    s = starts[side] + along * (starts[side + 1] - starts[side])
+    return jnp.where(next_corner >= 4, 1.0, s / starts[-1])
+
+
+def rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params, key: jax.Array,
+            layout: hk.Layout) -> dict:
+    """One closed-loop tour. ``predict(params, image [H, W, 3]) -> [10]``.
+
+    Returns {"pose" [T+1, 3], "waypoints" [T, 10], "collided" [T], "next_corner" [T],
+    "completed", "collisions", "progress"}.
+    """
+    steps = int(round(cfg.horizon_s / scene.cfg.control_dt_s))
+    state = scene.reset(key, layout)
+
+    def body(carry, _):
+        state, best = carry
+        wp = predict(params, scene.render(state))
+        done = state.next_corner >= 4
+        state = scene.step(state, jnp.where(done, 0.0, waypoint_action(wp, cfg)))
+        best = jnp.maximum(best, progress(scene.cfg, state.data.qpos[:2], state.next_corner))
+        return (state, best), (scene.pose(state), wp, state.collided, state.next_corner)
+
+    pose0 = scene.pose(state)
+    (state, best), (poses, wps, collided, nc) = jax.lax.scan(
+        body, (state, jnp.float32(0.0)), None, length=steps)
+    return {"pose": jnp.concatenate([pose0[None], poses], 0), "waypoints": wps,
+            "collided": collided, "next_corner": nc, "completed": nc[-1] >= 4,
+            "collisions": state.collisions, "progress": best}
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def batch_rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params,
+                  keys: jax.Array, layouts: hk.Layout) -> dict:
+    """`rollout` vmapped over worlds (``keys [B]``, ``layouts`` [B, ...]); params shared."""
+    return jax.vmap(functools.partial(rollout, scene, predict, cfg, params))(keys, layouts)
+
+
+def summarize(out: dict) -> dict:
+    """Tour completion rate, mean collision steps, share of tours with a collision, mean
+    progress, over a batch of rollouts."""
+    out = jax.device_get(out)
+    return {"completion_rate": float(np.mean(out["completed"])),
+            "mean_collision_steps": float(np.mean(out["collisions"])),
+            "tours_with_collision": float(np.mean(np.asarray(out["collisions"]) > 0)),
+            "mean_progress": float(np.mean(out["progress"]))}

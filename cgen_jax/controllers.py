@@ -1,0 +1,257 @@
+"""The controllers experiment: the arm's classical controller and its CNN surrogate, the Husky
+MPC predictors a / b / c learned from demonstrations, and their closed-loop tours in MJX.
+
+``run(cfg, data_dir, out_dir)`` reads the datasets of ``experiments/make_data.py`` (generating
+them first when absent) and writes ``results.json``, figures and orbax checkpoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cgen_jax import checkpoint, nets, plots
+from cgen_jax.control import classical, goals, mpc
+from cgen_jax.control import predictors as pr
+from cgen_jax.sim import datasets as ds
+from cgen_jax.sim import husky as hk
+
+# Controller name -> the regime of the demonstrations it learns from (the paper's a, b, c).
+CONTROLLERS = {"a": "cones+barriers", "b": "cones", "c": "none"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The controllers experiment."""
+
+    data_preset: str  # the make_data preset generated when the data folder lacks files
+    surrogate: pr.PredictorConfig
+    mpc: pr.PredictorConfig
+    val_fraction: float = 0.2  # held out: arm scenes, and whole Husky demos
+    success_threshold_m: float = 0.05  # surrogate output below this: "target reached"
+    closed_loop_layouts: int = 16  # per regime, the same layouts for every controller
+    mpc_loop: mpc.MPCConfig = mpc.MPCConfig()
+    n_figure: int = 6
+
+    def __post_init__(self):
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.closed_loop_layouts < 1:
+            raise ValueError("closed_loop_layouts must be positive")
+
+
+def _surrogate(width, epochs, **kw):
+    return pr.PredictorConfig(nets.rgb64_arch(width, 64), out_dim=1, hidden=(128,),
+                              epochs=epochs, shift_px=2, target_scale=0.3, **kw)
+
+
+def _mpc(width, epochs, **kw):
+    return pr.PredictorConfig(nets.rgb64_arch(width, 64), out_dim=10, hidden=(256,),
+                              epochs=epochs, target_scale=3.0, **kw)
+
+
+PRESETS = {
+    "quick": Config("quick", _surrogate(16, 30), _mpc(16, 15)),
+    "paper": Config("paper", _surrogate(32, 60), _mpc(32, 40), closed_loop_layouts=128),
+    "tiny": Config("tiny", _surrogate(4, 1), _mpc(4, 1), closed_loop_layouts=2, n_figure=2,
+                   mpc_loop=mpc.MPCConfig(horizon_s=4.0)),
+}
+
+
+def get_config(preset: str) -> Config:
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[preset]
+
+
+def _split(key, n: int, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    perm = np.asarray(jax.random.permutation(key, n))
+    n_val = max(1, int(round(n * val_fraction)))
+    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+
+
+def ensure_data(cfg: Config, data_dir: Path, seed: int, progress: bool) -> None:
+    """Generate the datasets into ``data_dir`` when any file is missing."""
+    need = ["arm.npz"] + [ds.regime_filename(r) for r in hk.REGIMES]
+    if all((data_dir / f).is_file() for f in need):
+        return
+    print(f"[controllers] generating the {cfg.data_preset} datasets into {data_dir}")
+    ds.make_data(ds.PRESETS[cfg.data_preset], data_dir, seed=seed, preset=cfg.data_preset,
+                 progress=progress)
+
+
+# ----------------------------------------------------------------------------- arm
+def arm_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dict:
+    arrays, meta = ds.load_dataset(data_dir / "arm.npz")
+    images, truth = arrays["images"], arrays["outcome"]
+    t0 = time.perf_counter()
+    cls = classical.batch_classical(images, meta["delta_m"], meta["table_m"] / 2)
+    t_cls = time.perf_counter() - t0
+    seen = np.isfinite(cls["outcome"])
+    verdict = (cls["outcome"] == 0) == arrays["reached_target"]
+    same = verdict & (cls["n_hops"] == arrays["n_hops"]) & (
+        np.abs(np.nan_to_num(cls["outcome"], nan=9.0) - truth) < 0.01)
+    res = {"n_scenes": int(len(images)), "delta_m": meta["delta_m"],
+           "classical_vs_ground_truth_agreement": float(same.mean()),
+           "classical_vs_ground_truth_verdict_agreement": float(verdict.mean()),
+           "classical_objects_found_exactly": float(
+               (cls["n_objects"] == arrays["layout_cube_mask"].sum(1)).mean()),
+           "classical_no_start_or_target": int((~seen).sum()),
+           "classical_ms_per_image": 1e3 * t_cls / len(images)}
+    # Surrogate: trained on (image, classical output) pairs; NaN verdicts are left out.
+    k_split, k_train = jax.random.split(key)
+    tr, va = _split(k_split, len(images), cfg.val_fraction)
+    tr, va = tr[seen[tr]], va[seen[va]]
+    y = cls["outcome"].astype(np.float32)[:, None]
+    state, hist = pr.train_predictor(cfg.surrogate, k_train, images[tr], y[tr],
+                                     x_val=images[va], y_val=y[va], desc="arm surrogate",
+                                     progress=progress)
+    pred = pr.make_predict_fn(cfg.surrogate)(state.params, images[va])[:, 0]
+    thr = cfg.success_threshold_m
+    res.update({
+        "surrogate_val_mae_m": float(np.abs(pred - y[va, 0]).mean()),
+        "surrogate_val_mae_vs_ground_truth_m": float(np.abs(pred - truth[va]).mean()),
+        "surrogate_success_accuracy": float(((pred < thr) == (y[va, 0] == 0)).mean()),
+        "surrogate_success_threshold_m": thr, "n_train": int(len(tr)), "n_val": int(len(va)),
+        "surrogate_history": hist})
+    checkpoint.save(out / "checkpoints" / "arm_surrogate", state.params)
+    plots.scatter_predictions(y[va, 0], pred, out / "surrogate_scatter.png",
+                              xlabel="classical controller output (m)",
+                              ylabel="surrogate prediction (m)",
+                              title=f"arm surrogate on {len(va)} held-out scenes")
+    return res
+
+
+# ----------------------------------------------------------------------------- Husky
+def _husky_data(data_dir: Path):
+    data = {}
+    for regime in hk.REGIMES:
+        arrays, meta = ds.load_dataset(data_dir / ds.regime_filename(regime))
+        if arrays["images"].shape[0] == 0:
+            raise ValueError(f"{regime}: the dataset holds no samples (no demo completed); "
+                             "regenerate it with experiments/make_data.py")
+        data[regime] = arrays
+    return data
+
+
+def husky_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dict:
+    data = _husky_data(data_dir)
+    splits = {}
+    for regime, k in zip(hk.REGIMES, jax.random.split(key, len(hk.REGIMES))):
+        demos = np.unique(data[regime]["demo"])
+        tr_d, va_d = _split(k, len(demos), cfg.val_fraction)
+        d = data[regime]["demo"]
+        splits[regime] = (np.isin(d, demos[tr_d]), np.isin(d, demos[va_d]))
+    speed = goals.demonstrated_speed(np.concatenate([a["waypoints"] for a in data.values()]))
+    res = {"demonstrated_speed_mps": speed, "controllers": {}}
+    params = {}
+    for name, regime in CONTROLLERS.items():
+        key, k = jax.random.split(key)
+        tr, va = splits[regime]
+        x, y = data[regime]["images"], data[regime]["waypoints"]
+        state, hist = pr.train_predictor(cfg.mpc, k, x[tr], y[tr], x_val=x[va], y_val=y[va],
+                                         desc=f"MPC predictor {name} [{regime}]",
+                                         progress=progress)
+        params[name] = state.params
+        checkpoint.save(out / "checkpoints" / f"mpc_{name}", state.params)
+        predict = pr.make_predict_fn(cfg.mpc)
+        errors = {}
+        for r in hk.REGIMES:
+            va_r = splits[r][1]
+            p = predict(state.params, data[r]["images"][va_r]).reshape(-1, 5, 2)
+            t = data[r]["waypoints"][va_r].reshape(-1, 5, 2)
+            dist = np.linalg.norm(p - t, axis=-1)
+            errors[r] = {"mae_m": float(np.abs(p - t).mean()),
+                         "mean_point_error_m": float(dist.mean()),
+                         "error_at_5s_m": float(dist[:, -1].mean()), "n": int(va_r.sum())}
+        res["controllers"][name] = {"trained_on": regime, "n_train": int(tr.sum()),
+                                    "history": hist, "held_out_error": errors}
+    _waypoint_figure(cfg, data, splits, params, out / "waypoints.png")
+    res["closed_loop"], tours = closed_loop(cfg, key, params)
+    _tour_figure(tours, out / "closed_loop.png")
+    return res
+
+
+def closed_loop(cfg: Config, key, params: dict) -> tuple[dict, dict]:
+    """Every controller on the same fresh layouts of every regime."""
+    scene = hk.HuskyScene()
+    apply = pr.apply_fn(cfg.mpc)
+    predict = lambda p, img: apply(p, img[None])[0]  # noqa: E731
+    results, tours = {}, {}
+    for regime, k in zip(hk.REGIMES, jax.random.split(key, len(hk.REGIMES))):
+        k_lay, k_run = jax.random.split(k)
+        layouts = jax.jit(jax.vmap(lambda kk, r=regime: scene.sample_layout(kk, r)))(
+            jax.random.split(k_lay, cfg.closed_loop_layouts))
+        keys = jax.random.split(k_run, cfg.closed_loop_layouts)
+        results[regime] = {}
+        for name in CONTROLLERS:
+            t0 = time.perf_counter()
+            out = mpc.batch_rollout(scene, predict, cfg.mpc_loop, params[name], keys, layouts)
+            results[regime][name] = mpc.summarize(out) | {
+                "n_layouts": cfg.closed_loop_layouts, "time_s": time.perf_counter() - t0}
+            print(f"[controllers] closed loop {name} on {regime}: "
+                  f"{results[regime][name]['completion_rate']:.2f} completed, "
+                  f"{results[regime][name]['tours_with_collision']:.2f} with collisions")
+            if regime == "cones+barriers":
+                tours[name] = (jax.tree.map(lambda a: np.asarray(a[0]), layouts),
+                               np.asarray(out["pose"][0]), bool(out["completed"][0]))
+    tours["scene"] = scene
+    return results, tours
+
+
+def _waypoint_figure(cfg: Config, data, splits, params, path):
+    """Held-out cones+barriers images with demonstrated (yellow) and predicted (one colour per
+    controller) next positions."""
+    regime = "cones+barriers"
+    va = np.nonzero(splits[regime][1])[0]
+    pick = va[np.linspace(0, len(va) - 1, cfg.n_figure).astype(int)]
+    images = data[regime]["images"][pick]
+    size = images.shape[1]
+    scfg = hk.HuskyConfig()
+    predict = pr.make_predict_fn(cfg.mpc)
+    series = {"demonstrated": hk.robot_to_pixel(scfg, data[regime]["waypoints"][pick].reshape(
+        -1, 5, 2), size)}
+    for name in CONTROLLERS:
+        p = predict(params[name], images).reshape(-1, 5, 2)
+        series[f"controller {name}"] = hk.robot_to_pixel(scfg, p, size)
+    plots.waypoint_grid(images, series, path,
+                        title="held-out cones+barriers frames: next five positions")
+
+
+def _tour_figure(tours: dict, path):
+    scene = tours.pop("scene")
+    rows = []
+    hx, hy = scene.cfg.deck_half_m
+    for name, (layout, pose, done) in tours.items():
+        ov = np.asarray(scene.render_overview(layout, jnp.asarray(pose[-1]), 288))
+        rows.append({"name": f"controller {name}: {'completed' if done else 'not completed'}",
+                     "overview": ov, "extent": (-hx - 0.5, hx + 0.5, -hy - 0.5, hy + 0.5),
+                     "trajectory": pose[:, :2]})
+    plots.tours(rows, path, title="closed-loop MPC tours on one cones+barriers layout")
+
+
+# ----------------------------------------------------------------------------- the run
+def run(cfg: Config, data_dir, out_dir, *, seed: int = 0, progress: bool = True) -> dict:
+    """The whole experiment; writes ``out_dir/results.json`` and returns it."""
+    out, data_dir = Path(out_dir), Path(data_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ensure_data(cfg, data_dir, seed, progress)
+    k_arm, k_husky = jax.random.split(jax.random.key(seed))
+    t0 = time.perf_counter()
+    results = {"seed": seed, "data_dir": str(data_dir), "device": jax.devices()[0].device_kind,
+               "arm": arm_part(cfg, k_arm, data_dir, out, progress)}
+    results["timings_s"] = {"arm_s": time.perf_counter() - t0}
+    t1 = time.perf_counter()
+    results["husky"] = husky_part(cfg, k_husky, data_dir, out, progress)
+    results["timings_s"]["husky_s"] = time.perf_counter() - t1
+    results["config"] = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+    tmp = out / ".results.json.tmp"
+    tmp.write_text(json.dumps(results, indent=2))
+    tmp.replace(out / "results.json")
+    return results

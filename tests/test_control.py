@@ -1,0 +1,154 @@
+"""Controllers: the classical arm controller, predictors, goals and the closed-loop MPC."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cgen_jax import controllers, nets
+from cgen_jax.control import classical, goals, mpc
+from cgen_jax.control import predictors as pr
+from cgen_jax.sim import arm as am
+from cgen_jax.sim import husky as hk
+
+
+@pytest.fixture(scope="module")
+def arm_batch():
+    scene = am.ArmScene()
+    keys = jax.random.split(jax.random.key(5), 48)
+    want = jnp.arange(48) % 2 == 0
+
+    @jax.jit
+    @jax.vmap
+    def make(k, w):
+        layout = am.sample_layout(k, scene.cfg, w)
+        return layout, scene.render(layout), am.hop_chain(layout, scene.cfg.delta_m)
+
+    layouts, images, chains = make(keys, want)
+    return scene, jax.device_get(layouts), np.asarray(images), jax.device_get(chains)
+
+
+def test_classical_controller_agrees_with_the_hop_rule(arm_batch):
+    scene, layouts, images, chains = arm_batch
+    res = classical.batch_classical(images, scene.cfg.delta_m, scene.cfg.table_half_m)
+    verdict = (res["outcome"] == 0) == chains["reached_target"]
+    assert verdict.mean() >= 0.95
+    close = np.abs(res["outcome"] - chains["outcome"]) < 0.01
+    assert close.mean() >= 0.95
+    assert (res["n_objects"] == layouts.cube_mask.sum(1)).mean() >= 0.95
+    # uint8 images give the same verdicts.
+    res8 = classical.batch_classical((images * 255 + 0.5).astype(np.uint8), scene.cfg.delta_m,
+                                     scene.cfg.table_half_m)
+    assert ((res8["outcome"] == 0) == (res["outcome"] == 0)).mean() >= 0.97
+
+
+def test_detect_objects_finds_centroids(arm_batch):
+    scene, layouts, images, _ = arm_batch
+    det = classical.detect_objects(images[0])
+    start = classical.pixels_to_table(det["start"], 64, scene.cfg.table_half_m)
+    target = classical.pixels_to_table(det["target"], 64, scene.cfg.table_half_m)
+    np.testing.assert_allclose(start, layouts.start_xy[0], atol=0.005)  # a third of a pixel
+    np.testing.assert_allclose(target, layouts.target_xy[0], atol=0.005)
+    with pytest.raises(ValueError, match=r"\[H, W, 3\]"):
+        classical.detect_objects(images[0, ..., 0])
+    blank = np.broadcast_to(np.asarray(am.TABLE, np.float32), (64, 64, 3))
+    assert np.isnan(classical.classical_controller(blank, 0.3, 0.45)["outcome"])
+
+
+def test_predictor_shapes_step_lowers_loss_and_no_recompile(key):
+    cfg = pr.PredictorConfig(nets.rgb64_arch(4, 8), out_dim=10, hidden=(16,), epochs=1,
+                             batch_size=8, noise_std=0.0, brightness=0.0)
+    x = jax.random.uniform(key, (8, 64, 64, 3))
+    y = jax.random.normal(jax.random.fold_in(key, 1), (8, 10))
+    from cgen_jax import train
+
+    state = train.create_state(pr.module(cfg), key, x[:1], 1e-3)
+    assert pr.apply_fn(cfg)(state.params, x).shape == (8, 10)
+    assert pr.apply_fn(cfg)(state.params, x[0]).shape == (10,)
+    step = pr.make_step(cfg)
+    losses = []
+    for i in range(30):
+        state, loss = step(state, x, y, jax.random.fold_in(key, i))
+        losses.append(float(loss))
+    assert losses[-1] < 0.5 * losses[0]
+    assert step._cache_size() == 1
+    with pytest.raises(ValueError, match="columns"):
+        pr.train_predictor(cfg, key, np.asarray(x), np.zeros((8, 3)), progress=False)
+    with pytest.raises(ValueError, match="NaN"):
+        pr.train_predictor(cfg, key, np.asarray(x), np.full((8, 10), np.nan), progress=False)
+
+
+def test_goals():
+    g = goals.ray_goal(0.0, 1.0)
+    np.testing.assert_allclose(g, np.stack([np.arange(1, 6), np.zeros(5)], -1), atol=1e-6)
+    left = goals.ray_goal(30.0, 0.9)
+    assert left.shape == (5, 2) and float(left[0, 1]) > 0  # positive angles turn left
+    np.testing.assert_allclose(np.linalg.norm(left, axis=-1), 0.9 * np.arange(1, 6), rtol=1e-5)
+    thetas, grid = goals.goal_grid(7, 1.0)
+    assert grid.shape == (7, 5, 2) and float(thetas[0]) == -45.0 and float(thetas[-1]) == 45.0
+    assert float(goals.goal_loss(grid[2].reshape(-1), grid[2])) == 0.0
+    with pytest.raises(ValueError, match="45"):
+        goals.ray_goal(60.0, 1.0)
+    with pytest.raises(ValueError, match="finite"):
+        goals.ray_goal(float("nan"), 1.0)
+
+
+def test_waypoint_action_and_progress():
+    cfg = mpc.MPCConfig()
+    ahead = mpc.waypoint_action(goals.ray_goal(0.0, 0.8).reshape(-1), cfg)
+    np.testing.assert_allclose(ahead, [0.8, 0.0], atol=1e-6)
+    left = mpc.waypoint_action(goals.ray_goal(30.0, 0.8).reshape(-1), cfg)
+    assert float(left[1]) > 0 and 0 < float(left[0]) < 0.8
+    scfg = hk.HuskyConfig()
+    c = hk.corners(scfg)
+    assert float(mpc.progress(scfg, jnp.asarray(c[0]), 0)) == pytest.approx(0.0)
+    assert float(mpc.progress(scfg, jnp.asarray(c[1]), 1)) == pytest.approx(0.2)  # 10 m of 50
+    assert float(mpc.progress(scfg, jnp.asarray(c[0]), 4)) == 1.0
+
+
+def test_closed_loop_vmapped_matches_loop_and_is_finite(key):
+    scene = hk.HuskyScene()
+    cfg = pr.PredictorConfig(nets.rgb64_arch(4, 8), out_dim=10, hidden=(16,))
+    from cgen_jax import train
+
+    params = train.create_state(pr.module(cfg), key, jnp.zeros((1, 64, 64, 3)), 1e-3).params
+    apply = pr.apply_fn(cfg)
+    predict = lambda p, img: apply(p, img[None])[0]  # noqa: E731
+    loop_cfg = mpc.MPCConfig(horizon_s=1.0)
+    keys = jax.random.split(key, 2)
+    layouts = jax.vmap(lambda k: scene.sample_layout(k, "cones"))(keys)
+    out = mpc.batch_rollout(scene, predict, loop_cfg, params, keys, layouts)
+    assert out["pose"].shape == (2, 6, 3) and out["waypoints"].shape == (2, 5, 10)
+    assert np.all(np.isfinite(np.asarray(out["pose"])))
+    one = jax.jit(lambda k, l: mpc.rollout(scene, predict, loop_cfg, params, k, l))(
+        keys[1], jax.tree.map(lambda a: a[1], layouts))
+    np.testing.assert_allclose(one["pose"], out["pose"][1], atol=1e-4)
+    summary = mpc.summarize(out)
+    assert set(summary) == {"completion_rate", "mean_collision_steps", "tours_with_collision",
+                            "mean_progress"}
+
+
+@pytest.mark.slow
+def test_controllers_experiment_tiny(tiny_data, tmp_path):
+    data_dir, _ = tiny_data
+    res = controllers.run(controllers.get_config("tiny"), data_dir, tmp_path, progress=False)
+    on_disk = json.loads((tmp_path / "results.json").read_text())
+    assert on_disk["arm"]["n_scenes"] == 16
+    for k in ("classical_vs_ground_truth_agreement", "surrogate_val_mae_m",
+              "surrogate_success_accuracy"):
+        assert 0 <= res["arm"][k] <= 1 or k == "surrogate_val_mae_m"
+    assert set(res["husky"]["controllers"]) == {"a", "b", "c"}
+    for name in "abc":
+        errs = res["husky"]["controllers"][name]["held_out_error"]
+        assert set(errs) == set(hk.REGIMES) and all(np.isfinite(e["mae_m"]) for e in errs.values())
+    for regime in hk.REGIMES:
+        assert set(res["husky"]["closed_loop"][regime]) == {"a", "b", "c"}
+    for f in ("waypoints.png", "closed_loop.png", "surrogate_scatter.png"):
+        assert (tmp_path / f).stat().st_size > 5_000
+    assert (tmp_path / "checkpoints" / "mpc_a").exists()
+    with pytest.raises(ValueError, match="unknown preset"):
+        controllers.get_config("huge")
