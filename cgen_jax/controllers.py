@@ -34,7 +34,12 @@ class Config:
     surrogate: pr.PredictorConfig
     mpc: pr.PredictorConfig
     val_fraction: float = 0.2  # held out: arm scenes, and whole Husky demos
-    success_threshold_m: float = 0.05  # surrogate output below this: "target reached"
+    # Surrogate output below this counts as "target reached"; None: delta / 2 (a failure's
+    # outcome is the length of a hop that was refused, so it is never below delta).
+    success_threshold_m: float | None = None
+    recovery_views: int = 1  # perturbed-pose copies of each MPC training sample
+    recovery_lateral_m: float = 0.4
+    recovery_yaw_rad: float = 0.25
     closed_loop_layouts: int = 16  # per regime, the same layouts for every controller
     mpc_loop: mpc.MPCConfig = mpc.MPCConfig()
     n_figure: int = 6
@@ -57,8 +62,9 @@ def _mpc(width, epochs, **kw):
 
 
 PRESETS = {
-    "quick": Config("quick", _surrogate(16, 30), _mpc(16, 15)),
-    "paper": Config("paper", _surrogate(32, 60), _mpc(32, 40), closed_loop_layouts=128),
+    "quick": Config("quick", _surrogate(16, 20), _mpc(16, 12)),
+    "paper": Config("paper", _surrogate(32, 30, batch_size=128), _mpc(32, 12, batch_size=256),
+                    closed_loop_layouts=64),
     "tiny": Config("tiny", _surrogate(4, 1), _mpc(4, 1), closed_loop_layouts=2, n_figure=2,
                    mpc_loop=mpc.MPCConfig(horizon_s=4.0)),
 }
@@ -113,7 +119,7 @@ def arm_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dic
                                      x_val=images[va], y_val=y[va], desc="arm surrogate",
                                      progress=progress)
     pred = pr.make_predict_fn(cfg.surrogate)(state.params, images[va])[:, 0]
-    thr = cfg.success_threshold_m
+    thr = cfg.success_threshold_m if cfg.success_threshold_m is not None else meta["delta_m"] / 2
     res.update({
         "surrogate_val_mae_m": float(np.abs(pred - y[va, 0]).mean()),
         "surrogate_val_mae_vs_ground_truth_m": float(np.abs(pred - truth[va]).mean()),
@@ -140,6 +146,12 @@ def _husky_data(data_dir: Path):
     return data
 
 
+def _samples(arrays: dict, mask: np.ndarray) -> dict:
+    """The samples selected by ``mask`` (per-demo arrays such as the layouts kept whole)."""
+    per_sample = ("images", "waypoints", "pose", "demo", "t")
+    return {k: (v[mask] if k in per_sample else v) for k, v in arrays.items()}
+
+
 def husky_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dict:
     data = _husky_data(data_dir)
     splits = {}
@@ -151,11 +163,21 @@ def husky_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> d
     speed = goals.demonstrated_speed(np.concatenate([a["waypoints"] for a in data.values()]))
     res = {"demonstrated_speed_mps": speed, "controllers": {}}
     params = {}
+    scene = hk.HuskyScene()
     for name, regime in CONTROLLERS.items():
-        key, k = jax.random.split(key)
+        key, k, k_views = jax.random.split(key, 3)
         tr, va = splits[regime]
         x, y = data[regime]["images"], data[regime]["waypoints"]
-        state, hist = pr.train_predictor(cfg.mpc, k, x[tr], y[tr], x_val=x[va], y_val=y[va],
+        x_tr, y_tr = [x[tr]], [y[tr]]
+        train_arrays = _samples(data[regime], tr)
+        for kv in jax.random.split(k_views, cfg.recovery_views):
+            xv, yv = ds.husky_perturbed_views(scene, kv, train_arrays,
+                                              lateral_m=cfg.recovery_lateral_m,
+                                              yaw_rad=cfg.recovery_yaw_rad)
+            x_tr.append(xv)
+            y_tr.append(yv)
+        x_tr, y_tr = np.concatenate(x_tr), np.concatenate(y_tr)
+        state, hist = pr.train_predictor(cfg.mpc, k, x_tr, y_tr, x_val=x[va], y_val=y[va],
                                          desc=f"MPC predictor {name} [{regime}]",
                                          progress=progress)
         params[name] = state.params
@@ -171,6 +193,7 @@ def husky_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> d
                          "mean_point_error_m": float(dist.mean()),
                          "error_at_5s_m": float(dist[:, -1].mean()), "n": int(va_r.sum())}
         res["controllers"][name] = {"trained_on": regime, "n_train": int(tr.sum()),
+                                    "n_train_with_recovery_views": int(len(x_tr)),
                                     "history": hist, "held_out_error": errors}
     _waypoint_figure(cfg, data, splits, params, out / "waypoints.png")
     res["closed_loop"], tours = closed_loop(cfg, key, params)

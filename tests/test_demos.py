@@ -105,3 +105,20 @@ def test_make_data_tiny(tiny_data):
     assert summary["arm"]["sim_agreement"] == 1.0
     for png in ("gallery_husky.png", "gallery_arm.png"):
         assert (tmp_path / png).stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_perturbed_views_keep_label_meaning(tiny_data):
+    data_dir, _ = tiny_data
+    arrays, _ = ds.load_dataset(data_dir / ds.regime_filename("cones"))
+    scene = hk.HuskyScene()
+    # No perturbation: the recorded images and labels come back.
+    im, lb = ds.husky_perturbed_views(scene, jax.random.key(0), arrays, lateral_m=0.0,
+                                      yaw_rad=0.0, batch_size=64)
+    np.testing.assert_allclose(im, arrays["images"], atol=2.5 / 255)
+    np.testing.assert_allclose(lb, arrays["waypoints"], atol=1e-4)
+    # Moved poses: the same world points, seen from elsewhere (distances between them kept).
+    im2, lb2 = ds.husky_perturbed_views(scene, jax.random.key(1), arrays, batch_size=64)
+    assert im2.shape == im.shape and not np.allclose(lb2, lb)
+    gaps = lambda w: np.linalg.norm(np.diff(w.reshape(len(w), 5, 2), axis=1), axis=-1)  # noqa: E731
+    np.testing.assert_allclose(gaps(lb2), gaps(lb), atol=1e-4)

@@ -225,7 +225,7 @@ class DataConfig:
 
 
 PRESETS = {
-    "quick": DataConfig(),
+    "quick": DataConfig(arm_scenes=6144),
     "paper": DataConfig(husky_demos=256, husky_batch=64, record_every=2, arm_scenes=20000,
                         arm_batch=1000),
     "tiny": DataConfig(husky_demos=2, husky_batch=2, record_every=10, arm_scenes=16,
@@ -325,3 +325,62 @@ def _arm_figure(scene: am.ArmScene, arrays: dict, path, n_each: int = 6):
     plots.arm_gallery(images, chains, traces, caps, path, n_cols=n_each,
                       title=f"Arm scenes (δ = {scene.cfg.delta_m} m): hop chain (white), "
                             "simulated end effector (cyan); top row reachable")
+
+
+# ----------------------------------------------------------------------------- augmentation
+def layout_of(arrays: dict, demo: int) -> hk.Layout:
+    """The layout of demo ``demo`` from a loaded Husky dataset."""
+    return hk.Layout(*(arrays[f"layout_{f.name}"][demo] for f in dataclasses.fields(hk.Layout)))
+
+
+def husky_perturbed_views(scene: hk.HuskyScene, key: jax.Array, arrays: dict, *,
+                          lateral_m: float = 0.4, yaw_rad: float = 0.25, batch_size: int = 1024
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Recovery views of demonstration samples (as PilotNet's shifted cameras).
+
+    Each sample's pose is moved sideways by U(-lateral_m, lateral_m) and turned by
+    U(-yaw_rad, yaw_rad); the egocentric image is rendered there and the label keeps its
+    meaning: the demonstrated robot's positions at +1..+5 s, now seen from the moved pose (so
+    they lead back onto the demonstrated path).
+
+    Args:
+      arrays: a dataset from `load_dataset` (``pose``, ``waypoints``, ``demo``, ``layout_*``).
+    Returns:
+      (images [N, H, W, 3] float32 in [0, 1], waypoints [N, 10] float32).
+    """
+    n = len(arrays["pose"])
+    layouts = jax.tree.map(jnp.asarray, hk.Layout(*(
+        arrays[f"layout_{f.name}"] for f in dataclasses.fields(hk.Layout))))
+
+    @jax.jit
+    def views(key, pose, local, demo):
+        k_d, k_y = jax.random.split(key)
+        b = pose.shape[0]
+        d = jax.random.uniform(k_d, (b,), minval=-lateral_m, maxval=lateral_m)
+        dyaw = jax.random.uniform(k_y, (b,), minval=-yaw_rad, maxval=yaw_rad)
+        c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
+        left = jnp.stack([-s, c], -1)
+        new = jnp.concatenate([pose[:, :2] + d[:, None] * left, (pose[:, 2] + dyaw)[:, None]], -1)
+        pts = local.reshape(b, -1, 2)
+        world = pose[:, None, :2] + pts[..., :1] * jnp.stack([c, s], -1)[:, None] + (
+            pts[..., 1:] * left[:, None])
+        rel = world - new[:, None, :2]
+        c2, s2 = jnp.cos(new[:, 2])[:, None], jnp.sin(new[:, 2])[:, None]
+        labels = jnp.stack([c2 * rel[..., 0] + s2 * rel[..., 1],
+                            -s2 * rel[..., 0] + c2 * rel[..., 1]], -1).reshape(b, -1)
+        lay = jax.tree.map(lambda a: a[demo], layouts)
+        images = jax.vmap(scene.render_pose)(lay, new)
+        return images, labels
+
+    out_i, out_l = [], []
+    for i in range(0, n, batch_size):
+        key, k = jax.random.split(key)
+        sl = slice(i, min(i + batch_size, n))
+        pose = np.asarray(arrays["pose"][sl], np.float32)
+        pad = batch_size - len(pose)  # one static shape: one compilation
+        padf = lambda a: np.concatenate([a, np.repeat(a[-1:], pad, 0)]) if pad else a  # noqa: E731
+        im, lb = views(k, padf(pose), padf(np.asarray(arrays["waypoints"][sl], np.float32)),
+                       padf(np.asarray(arrays["demo"][sl])))
+        out_i.append(np.asarray(im)[: len(pose)])
+        out_l.append(np.asarray(lb)[: len(pose)])
+    return np.concatenate(out_i), np.concatenate(out_l)
