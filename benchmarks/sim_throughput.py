@@ -50,8 +50,7 @@ def make_closed_loop(scene: hk.HuskyScene, cfg: dm.DemoConfig, steps: int):
             pose = scene.pose(state)
             alpha, dist, i_hat, _ = dm.pure_pursuit(pose, path, i_hat, cfg.lookahead_m,
                                                     cfg.path_ds_m)
-            v = cfg.speed * jnp.clip(jnp.cos(alpha), 0.15, 1.0) ** 2
-            action = jnp.stack([v, 2.0 * v * jnp.sin(alpha) / jnp.maximum(dist, 0.3)])
+            action = dm.pursuit_command(alpha, dist, cfg.speed)
             image = scene.render(state)  # the controller's camera, as the MPC will use it
             state = scene.step(state, action)
             return (state, i_hat), (action, image.sum())

@@ -164,6 +164,7 @@ def husky_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> d
     res = {"demonstrated_speed_mps": speed, "controllers": {}}
     params = {}
     scene = hk.HuskyScene()
+    predict = pr.make_predict_fn(cfg.mpc)
     for name, regime in CONTROLLERS.items():
         key, k, k_views = jax.random.split(key, 3)
         tr, va = splits[regime]
@@ -182,7 +183,6 @@ def husky_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> d
                                          progress=progress)
         params[name] = state.params
         checkpoint.save(out / "checkpoints" / f"mpc_{name}", state.params)
-        predict = pr.make_predict_fn(cfg.mpc)
         errors = {}
         for r in hk.REGIMES:
             va_r = splits[r][1]
@@ -195,15 +195,15 @@ def husky_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> d
         res["controllers"][name] = {"trained_on": regime, "n_train": int(tr.sum()),
                                     "n_train_with_recovery_views": int(len(x_tr)),
                                     "history": hist, "held_out_error": errors}
-    _waypoint_figure(cfg, data, splits, params, out / "waypoints.png")
-    res["closed_loop"], tours = closed_loop(cfg, key, params)
-    _tour_figure(tours, out / "closed_loop.png")
+    _waypoint_figure(cfg, scene.cfg, predict, data, splits, params, out / "waypoints.png")
+    res["closed_loop"], tours = closed_loop(cfg, scene, key, params)
+    _tour_figure(scene, tours, out / "closed_loop.png")
     return res
 
 
-def closed_loop(cfg: Config, key, params: dict) -> tuple[dict, dict]:
-    """Every controller on the same fresh layouts of every regime."""
-    scene = hk.HuskyScene()
+def closed_loop(cfg: Config, scene: hk.HuskyScene, key, params: dict) -> tuple[dict, dict]:
+    """Every controller on the same fresh layouts of every regime. Returns the summaries and,
+    per controller, its first cones+barriers tour (layout, poses, completed) for the figure."""
     apply = pr.apply_fn(cfg.mpc)
     predict = lambda p, img: apply(p, img[None])[0]  # noqa: E731
     results, tours = {}, {}
@@ -224,11 +224,10 @@ def closed_loop(cfg: Config, key, params: dict) -> tuple[dict, dict]:
             if regime == "cones+barriers":
                 tours[name] = (jax.tree.map(lambda a: np.asarray(a[0]), layouts),
                                np.asarray(out["pose"][0]), bool(out["completed"][0]))
-    tours["scene"] = scene
     return results, tours
 
 
-def _waypoint_figure(cfg: Config, data, splits, params, path):
+def _waypoint_figure(cfg: Config, scfg: hk.HuskyConfig, predict, data, splits, params, path):
     """Held-out cones+barriers images with demonstrated (yellow) and predicted (one colour per
     controller) next positions."""
     regime = "cones+barriers"
@@ -236,8 +235,6 @@ def _waypoint_figure(cfg: Config, data, splits, params, path):
     pick = va[np.linspace(0, len(va) - 1, cfg.n_figure).astype(int)]
     images = data[regime]["images"][pick]
     size = images.shape[1]
-    scfg = hk.HuskyConfig()
-    predict = pr.make_predict_fn(cfg.mpc)
     series = {"demonstrated": hk.robot_to_pixel(scfg, data[regime]["waypoints"][pick].reshape(
         -1, 5, 2), size)}
     for name in CONTROLLERS:
@@ -247,14 +244,12 @@ def _waypoint_figure(cfg: Config, data, splits, params, path):
                         title="held-out cones+barriers frames: next five positions")
 
 
-def _tour_figure(tours: dict, path):
-    scene = tours.pop("scene")
+def _tour_figure(scene: hk.HuskyScene, tours: dict, path):
     rows = []
-    hx, hy = scene.cfg.deck_half_m
     for name, (layout, pose, done) in tours.items():
         ov = np.asarray(scene.render_overview(layout, jnp.asarray(pose[-1]), 288))
         rows.append({"name": f"controller {name}: {'completed' if done else 'not completed'}",
-                     "overview": ov, "extent": (-hx - 0.5, hx + 0.5, -hy - 0.5, hy + 0.5),
+                     "overview": ov, "extent": scene.overview_extent(),
                      "trajectory": pose[:, :2]})
     plots.tours(rows, path, title="closed-loop MPC tours on one cones+barriers layout")
 

@@ -74,6 +74,16 @@ def alpha_tradeoff(sweep: list[dict], path, *, title: str = "") -> Path:
     return _save(fig, path)
 
 
+def _overview(ax, row: dict) -> None:
+    """A deck overview (``row["overview"]`` over ``row["extent"]``) with ``row["trajectory"]``
+    drawn in cyan from a white start dot."""
+    ax.imshow(np.clip(row["overview"], 0, 1), extent=row["extent"])
+    ax.plot(row["trajectory"][:, 0], row["trajectory"][:, 1], "-", color="cyan", lw=1.0)
+    ax.plot(*row["trajectory"][0], "o", color="white", ms=4)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
 def husky_gallery(rows: list[dict], path, *, title: str = "") -> Path:
     """One row per regime: the whole deck with the demonstrated path, then egocentric frames
     with the demonstrated next positions (+1..+5 s) as yellow dots.
@@ -86,13 +96,8 @@ def husky_gallery(rows: list[dict], path, *, title: str = "") -> Path:
     fig, axes = plt.subplots(len(rows), n_f + 1, figsize=(2.0 * n_f + 3.2, 2.3 * len(rows)),
                              squeeze=False, gridspec_kw={"width_ratios": [1.6] + [1] * n_f})
     for i, r in enumerate(rows):
-        ax = axes[i, 0]
-        ax.imshow(np.clip(r["overview"], 0, 1), extent=r["extent"])
-        ax.plot(r["trajectory"][:, 0], r["trajectory"][:, 1], "-", color="cyan", lw=1.0)
-        ax.plot(*r["trajectory"][0], "o", color="white", ms=4)
-        ax.set_xticks([])
-        ax.set_yticks([])
-        ax.set_ylabel(r["name"], fontsize=9)
+        _overview(axes[i, 0], r)
+        axes[i, 0].set_ylabel(r["name"], fontsize=9)
         for j in range(n_f):
             ax = axes[i, j + 1]
             if j < len(r["frames"]):
@@ -165,11 +170,7 @@ def tours(rows: list[dict], path, *, title: str = "") -> Path:
     """Deck overviews with a driven trajectory each (``name, overview, extent, trajectory``)."""
     fig, axes = plt.subplots(1, len(rows), figsize=(4.0 * len(rows), 3.4), squeeze=False)
     for ax, r in zip(axes[0], rows):
-        ax.imshow(np.clip(r["overview"], 0, 1), extent=r["extent"])
-        ax.plot(r["trajectory"][:, 0], r["trajectory"][:, 1], "-", color="cyan", lw=1.0)
-        ax.plot(*r["trajectory"][0], "o", color="white", ms=4)
-        ax.set_xticks([])
-        ax.set_yticks([])
+        _overview(ax, r)
         ax.set_title(r["name"], fontsize=9)
     if title:
         fig.suptitle(title, fontsize=10)

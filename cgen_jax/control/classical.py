@@ -41,16 +41,16 @@ def detect_objects(image: np.ndarray, *, min_area_px: float = 3.0, colour_tol: f
     refs, table = _colours()
     # Colour thresholding: how far each pixel is from the table, towards which reference.
     diff = img - table
-    away = np.linalg.norm(diff, axis=-1) > colour_tol
+    from_table = np.linalg.norm(diff, axis=-1)
+    away = from_table > colour_tol
     frac = np.einsum("hwc,kc->hwk", diff, refs - table) / np.sum((refs - table) ** 2, -1)
     resid = np.linalg.norm(diff[..., None, :] - frac[..., None] * (refs - table), axis=-1)
     cls = np.argmin(resid, -1)  # the reference colour best explaining the pixel
     weight = np.clip(np.take_along_axis(frac, cls[..., None], -1)[..., 0], 0.0, 1.0)
     # Edge detection: Sobel magnitude of the luminance and of the table distance.
     grey = img.mean(-1)
-    edges = np.hypot(ndimage.sobel(grey, 0), ndimage.sobel(grey, 1)) + np.hypot(
-        ndimage.sobel(np.linalg.norm(diff, axis=-1), 0),
-        ndimage.sobel(np.linalg.norm(diff, axis=-1), 1))
+    edges = (np.hypot(ndimage.sobel(grey, 0), ndimage.sobel(grey, 1))
+             + np.hypot(ndimage.sobel(from_table, 0), ndimage.sobel(from_table, 1)))
     out = {"start": None, "target": None, "cubes": []}
     for k in range(len(refs)):
         mask = away & (cls == k)

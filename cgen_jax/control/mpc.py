@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cgen_jax.sim import demos
 from cgen_jax.sim import husky as hk
 
 
@@ -29,14 +30,13 @@ class MPCConfig:
 def waypoint_action(waypoints: jax.Array, cfg: MPCConfig) -> jax.Array:
     """(v, omega) towards the predicted +1 s point. ``waypoints [10]`` robot frame, metres.
 
-    v = |p1| / 1 s * cos(a)^2 (slower when the point is off the heading), omega = 2 v sin(a) / L,
-    with a the bearing of p1 and L = max(|p1|, min_lookahead_m): pure pursuit onto p1."""
+    The operator's pure-pursuit law (`demos.pursuit_command`) onto p1, at the speed p1 implies:
+    v = min(|p1| / 1 s, speed_limit) * cos(a)^2, omega = 2 v sin(a) / max(|p1|, min_lookahead_m),
+    with a the bearing of p1."""
     p1 = waypoints[:2]
     dist = jnp.linalg.norm(p1)
-    alpha = jnp.arctan2(p1[1], p1[0])
-    v = jnp.clip(dist, 0.0, cfg.speed_limit) * jnp.clip(jnp.cos(alpha), 0.15, 1.0) ** 2
-    w = 2.0 * v * jnp.sin(alpha) / jnp.maximum(dist, cfg.min_lookahead_m)
-    return jnp.stack([v, w])
+    return demos.pursuit_command(jnp.arctan2(p1[1], p1[0]), dist,
+                                 jnp.clip(dist, 0.0, cfg.speed_limit), cfg.min_lookahead_m)
 
 
 def progress(scene_cfg: hk.HuskyConfig, xy: jax.Array, next_corner: jax.Array) -> jax.Array:

@@ -98,9 +98,7 @@ def husky_demos(scene: hk.HuskyScene, key: jax.Array, regime: str, n_demos: int,
             layouts.append(jax.tree.map(lambda a, i=i: np.asarray(a[i]), layout))
     arrays = {k: np.concatenate(v, 0) for k, v in out.items()}
     arrays.update({k: np.asarray(v) for k, v in per_demo.items()})
-    stacked = jax.tree.map(lambda *a: np.stack(a), *layouts)
-    arrays.update({f"layout_{f.name}": getattr(stacked, f.name)
-                   for f in dataclasses.fields(hk.Layout)})
+    arrays.update(layout_arrays(jax.tree.map(lambda *a: np.stack(a), *layouts)))
     completed = arrays["demo_completed"]
     meta = {
         "kind": "husky_demos", "regime": regime, "n_demos": n_demos,
@@ -160,9 +158,7 @@ def arm_scenes(scene: am.ArmScene, key: jax.Array, n: int, *, balanced: bool = T
         chunks.append({k: v[:m] for k, v in res.items()})
         layouts.append(jax.tree.map(lambda a, m=m: a[:m], layout))
     arrays = {k: np.concatenate([c[k] for c in chunks], 0) for k in chunks[0]}
-    stacked = jax.tree.map(lambda *a: np.concatenate(a, 0), *layouts)
-    arrays.update({f"layout_{f.name}": getattr(stacked, f.name)
-                   for f in dataclasses.fields(am.Layout)})
+    arrays.update(layout_arrays(jax.tree.map(lambda *a: np.concatenate(a, 0), *layouts)))
     meta = {"kind": "arm_scenes", "n": n, "balanced": balanced, "delta_m": cfg.delta_m,
             "image_size": cfg.image_size, "table_m": 2 * cfg.table_half_m,
             "reachable_fraction": float(arrays["reached_target"].mean()),
@@ -176,6 +172,17 @@ def arm_scenes(scene: am.ArmScene, key: jax.Array, n: int, *, balanced: bool = T
 
 
 # ----------------------------------------------------------------------------- files
+def layout_arrays(layouts) -> dict:
+    """A batch of layouts (a `husky.Layout` or `arm.Layout`) as ``layout_<field>`` arrays."""
+    return {f"layout_{f.name}": np.asarray(getattr(layouts, f.name))
+            for f in dataclasses.fields(layouts)}
+
+
+def stored_layouts(cls, arrays: dict, index=slice(None)):
+    """The layouts of class ``cls`` stored in a dataset's ``layout_*`` arrays, at ``index``."""
+    return cls(*(arrays[f"layout_{f.name}"][index] for f in dataclasses.fields(cls)))
+
+
 def save_dataset(path, arrays: dict, meta: dict) -> Path:
     """Write ``arrays`` and ``meta`` (JSON) to ``path`` (.npz) atomically: a crash leaves no
     half-written file."""
@@ -240,16 +247,15 @@ def regime_filename(regime: str) -> str:
 def _husky_row(scene: hk.HuskyScene, arrays: dict, regime: str, n_frames: int) -> dict:
     """The gallery row of a regime: its first kept demo."""
     d = int(arrays["demo"][0])
-    layout = hk.Layout(*(arrays[f"layout_{f.name}"][d] for f in dataclasses.fields(hk.Layout)))
+    layout = stored_layouts(hk.Layout, arrays, d)
     mine = arrays["demo"] == d
     pose, frames, labels = arrays["pose"][mine], arrays["images"][mine], arrays["waypoints"][mine]
     ov = np.asarray(scene.render_overview(layout, jnp.asarray(pose[len(pose) // 3]), 288))
-    hx, hy = scene.cfg.deck_half_m
     sel = np.linspace(0, len(pose) - 1, n_frames + 2).astype(int)[1:-1]
     dots = np.stack([hk.robot_to_pixel(scene.cfg, labels[i].reshape(-1, 2), frames.shape[1])
                      for i in sel])
     frames = frames[sel].astype(np.float32) / (255.0 if frames.dtype == np.uint8 else 1.0)
-    return {"name": regime, "overview": ov, "extent": (-hx - 0.5, hx + 0.5, -hy - 0.5, hy + 0.5),
+    return {"name": regime, "overview": ov, "extent": scene.overview_extent(),
             "trajectory": pose[:, :2], "frames": frames, "dots": dots}
 
 
@@ -308,8 +314,7 @@ def _arm_figure(scene: am.ArmScene, arrays: dict, path, n_each: int = 6):
     size = arrays["images"].shape[1]
     pick = np.array([i for want in (True, False)
                      for i in np.nonzero(arrays["reached_target"] == want)[0][:n_each]])
-    layouts = am.Layout(*(jnp.asarray(arrays[f"layout_{f.name}"][pick])
-                          for f in dataclasses.fields(am.Layout)))
+    layouts = jax.tree.map(jnp.asarray, stored_layouts(am.Layout, arrays, pick))
     ee = jax.jit(jax.vmap(scene.follow))(jax.random.split(jax.random.key(0), len(pick)), layouts,
                                         jnp.asarray(arrays["waypoints"][pick]))["ee"]
     chains, traces, caps = [], [], []
@@ -328,9 +333,6 @@ def _arm_figure(scene: am.ArmScene, arrays: dict, path, n_each: int = 6):
 
 
 # ----------------------------------------------------------------------------- augmentation
-def layout_of(arrays: dict, demo: int) -> hk.Layout:
-    """The layout of demo ``demo`` from a loaded Husky dataset."""
-    return hk.Layout(*(arrays[f"layout_{f.name}"][demo] for f in dataclasses.fields(hk.Layout)))
 
 
 def husky_perturbed_views(scene: hk.HuskyScene, key: jax.Array, arrays: dict, *,
@@ -349,8 +351,7 @@ def husky_perturbed_views(scene: hk.HuskyScene, key: jax.Array, arrays: dict, *,
       (images [N, H, W, 3] float32 in [0, 1], waypoints [N, 10] float32).
     """
     n = len(arrays["pose"])
-    layouts = jax.tree.map(jnp.asarray, hk.Layout(*(
-        arrays[f"layout_{f.name}"] for f in dataclasses.fields(hk.Layout))))
+    layouts = jax.tree.map(jnp.asarray, stored_layouts(hk.Layout, arrays))
 
     @jax.jit
     def views(key, pose, local, demo):

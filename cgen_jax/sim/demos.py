@@ -65,9 +65,8 @@ def clearance(scene_cfg: hk.HuskyConfig, layout: hk.Layout, p: jax.Array) -> jax
     """Distance from points ``p [..., 2]`` to the nearest present obstacle (inf if none)."""
     d_cone = jnp.linalg.norm(p[..., None, :] - layout.cone_xy, axis=-1) - scene_cfg.cone_radius_m
     d_cone = jnp.where(layout.cone_mask, d_cone, jnp.inf)
-    half = jnp.asarray(scene_cfg.barrier_half_m)
-    d_bar = jax.vmap(lambda xy, yaw: rd.signed_distance(p, xy, half, yaw, 0.0),
-                     out_axes=-1)(layout.barrier_xy, layout.barrier_yaw)
+    d_bar = rd.signed_distance(p[..., None, :], layout.barrier_xy,
+                               jnp.asarray(scene_cfg.barrier_half_m), layout.barrier_yaw, 0.0)
     d_bar = jnp.where(layout.barrier_mask, d_bar, jnp.inf)
     return jnp.minimum(d_cone.min(-1), d_bar.min(-1))
 
@@ -93,15 +92,16 @@ def plan_path(key: jax.Array, scene_cfg: hk.HuskyConfig, cfg: DemoConfig,
 
     prefs = jax.random.uniform(key, slots.shape, minval=-1, maxval=1) * cfg.offset_range_m
     d_gate = jax.vmap(gate)(slots, prefs)
-    corners_s = jnp.asarray(hk.side_starts(scene_cfg))
-    knot_s = jnp.concatenate([corners_s, slots - cfg.gate_half_m, slots + cfg.gate_half_m])
-    knot_d = jnp.concatenate([jnp.zeros_like(corners_s), d_gate, d_gate])
-    order = np.argsort(np.concatenate([hk.side_starts(scene_cfg),
-                                       hk.slot_arclengths(scene_cfg) - cfg.gate_half_m,
-                                       hk.slot_arclengths(scene_cfg) + cfg.gate_half_m]))
+    # Knots of the lateral offset: 0 at every corner, d_gate over each gate. Their arc lengths
+    # are static, so they are sorted once in numpy.
+    corners_s = hk.side_starts(scene_cfg)
+    slots_s = hk.slot_arclengths(scene_cfg)
+    knot_s = np.concatenate([corners_s, slots_s - cfg.gate_half_m, slots_s + cfg.gate_half_m])
+    knot_d = jnp.concatenate([jnp.zeros(corners_s.shape), d_gate, d_gate])
+    order = np.argsort(knot_s)
     total = hk.loop_length(scene_cfg)
     s = jnp.linspace(0.0, total, int(round(total / cfg.path_ds_m)) + 1)
-    d = jnp.interp(s, knot_s[order], knot_d[order])
+    d = jnp.interp(s, jnp.asarray(knot_s[order]), knot_d[order])
     xy, _ = hk.loop_point(scene_cfg, jnp.minimum(s, total - 1e-4), d)
     return xy
 
@@ -148,6 +148,16 @@ def pure_pursuit(pose, path, i_hat, lookahead_m: float, path_ds_m: float, window
     return alpha, dist, i_new, at_end
 
 
+def pursuit_command(alpha, dist, speed, min_lookahead_m: float = 0.3) -> jax.Array:
+    """The pure-pursuit law shared by the operator and the MPC: (v, omega) towards a point at
+    bearing ``alpha`` and distance ``dist``.
+
+    v = speed * clip(cos alpha, 0.15, 1)^2 (slower when the point is off the heading),
+    omega = 2 v sin(alpha) / max(dist, min_lookahead_m) (the arc through the point)."""
+    v = speed * jnp.clip(jnp.cos(alpha), 0.15, 1.0) ** 2
+    return jnp.stack([v, 2.0 * v * jnp.sin(alpha) / jnp.maximum(dist, min_lookahead_m)])
+
+
 def rollout(scene: hk.HuskyScene, cfg: DemoConfig, key: jax.Array, layout: hk.Layout
             ) -> Rollout:
     """One demonstration on ``layout`` (pure; jit and vmap it over worlds)."""
@@ -164,19 +174,19 @@ def rollout(scene: hk.HuskyScene, cfg: DemoConfig, key: jax.Array, layout: hk.La
         alpha, dist, i_hat, at_end = pure_pursuit(pose, path, i_hat, cfg.lookahead_m,
                                                   cfg.path_ds_m)
         done = (state.next_corner >= 4) | at_end
-        v = cruise * jnp.clip(jnp.cos(alpha), 0.15, 1.0) ** 2
-        w = 2.0 * v * jnp.sin(alpha) / jnp.maximum(dist, 0.3)
         noise = a * noise + np.sqrt(1 - a * a) * cfg.steer_noise * jax.random.normal(step_key)
-        action = jnp.where(done, 0.0, jnp.stack([v, w + noise]))
+        action = pursuit_command(alpha, dist, cruise) + jnp.array([0.0, 1.0]) * noise
+        action = jnp.where(done, 0.0, action)
         state = scene.step(state, action)
         out = (scene.pose(state), action, state.collided, state.next_corner)
         return (state, i_hat, noise), out
 
     steps = n_steps(scfg, cfg)
     keys = jax.random.split(k_noise, steps)
+    pose0 = scene.pose(state)
     (state, _, _), (poses, actions, collided, nc) = jax.lax.scan(
         body, (state, jnp.int32(0), jnp.float32(0.0)), keys)
-    poses = jnp.concatenate([scene.pose(scene.reset(k_reset, layout))[None], poses], 0)
+    poses = jnp.concatenate([pose0[None], poses], 0)
     completed = nc[-1] >= 4
     done_t = jnp.where(completed, jnp.argmax(nc >= 4), steps).astype(jnp.int32)
     return Rollout(pose=poses, action=actions, collided=collided, next_corner=nc, path=path,

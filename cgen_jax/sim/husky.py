@@ -406,15 +406,20 @@ class HuskyScene:
         """The egocentric camera image of ``state``. [H, W, 3] float32 in [0, 1]."""
         return self.render_pose(state.layout, self.pose(state))
 
-    def overview_camera(self) -> rd.Camera:
+    def overview_extent(self) -> tuple[float, float, float, float]:
+        """(x0, x1, y0, y1) metres seen by the overview camera: the deck and 0.5 m around."""
         hx, hy = self.cfg.deck_half_m
-        return rd.camera([0.0, 0.0], jnp.pi / 2, [2 * hx + 1.0, 2 * hy + 1.0])
+        return (-hx - 0.5, hx + 0.5, -hy - 0.5, hy + 0.5)
+
+    def overview_camera(self) -> rd.Camera:
+        x0, x1, y0, y1 = self.overview_extent()
+        return rd.camera([0.0, 0.0], jnp.pi / 2, [x1 - x0, y1 - y0])
 
     @functools.partial(jax.jit, static_argnums=(0, 3))
     def render_overview(self, layout: Layout, pose: jax.Array, width: int = 192) -> jax.Array:
         """The whole deck from above (world +y up). [H, width, 3] float32 in [0, 1]."""
-        hx, hy = self.cfg.deck_half_m
+        x0, x1, y0, y1 = self.overview_extent()
         cam = self.overview_camera()
-        height = int(round(width * (2 * hy + 1.0) / (2 * hx + 1.0)))
+        height = int(round(width * (y1 - y0) / (x1 - x0)))
         return rd.render(self.shapes(layout, pose), cam, height=height, width=width,
                          background=SEA)

@@ -110,35 +110,30 @@ def world_to_pixel(cam: Camera, xy, height: int, width: int) -> jax.Array:
 
 
 def signed_distance(p: jax.Array, xy, half, yaw, rounding) -> jax.Array:
-    """Signed distance from points ``p [..., 2]`` to one rounded box (negative inside).
+    """Signed distance from points ``p [..., 2]`` to rounded boxes (negative inside).
 
     sd(q) = |max(|q| - h + r, 0)| + min(max_i(|q_i| - h_i + r), 0) - r, with q the point in the
-    box frame, h the half sizes and r the rounding.
+    box frame, h the half sizes and r the rounding. ``xy``, ``half`` ([..., 2]), ``yaw`` and
+    ``rounding`` ([...]) broadcast against ``p``'s leading axes, so one call scores many boxes
+    against many points; the components are written out (no stacking), which XLA fuses well.
     """
     c, s = jnp.cos(yaw), jnp.sin(yaw)
-    d = p - xy
-    q = jnp.stack([d[..., 0] * c + d[..., 1] * s, -d[..., 0] * s + d[..., 1] * c], -1)
-    e = jnp.abs(q) - half + rounding
-    outside = jnp.sqrt(jnp.sum(jnp.maximum(e, 0.0) ** 2, -1) + 1e-12)
-    inside = jnp.minimum(jnp.max(e, -1), 0.0)
-    return outside + inside - rounding
+    dx, dy = p[..., 0] - xy[..., 0], p[..., 1] - xy[..., 1]
+    ex = jnp.abs(dx * c + dy * s) - half[..., 0] + rounding
+    ey = jnp.abs(dy * c - dx * s) - half[..., 1] + rounding
+    outside = jnp.sqrt(jnp.maximum(ex, 0.0) ** 2 + jnp.maximum(ey, 0.0) ** 2 + 1e-12)
+    return outside + jnp.minimum(jnp.maximum(ex, ey), 0.0) - rounding
 
 
 def coverage(shapes: Shapes, cam: Camera, height: int, width: int) -> jax.Array:
     """Per-shape pixel coverage in [0, 1]. Returns [N, H, W] float32 (0 for masked shapes)."""
     p = pixel_world_xy(cam, height, width)
     px = cam.extent_m[0] / width
-    # `signed_distance` written out with [N, 1, 1] x [H, W] broadcasting (no per-shape stacking:
-    # about 2x faster on the CPU than vmapping it).
-    col = lambda a: a[:, None, None]  # noqa: E731
-    dx, dy = p[..., 0] - col(shapes.xy[:, 0]), p[..., 1] - col(shapes.xy[:, 1])
-    c, s = col(jnp.cos(shapes.yaw)), col(jnp.sin(shapes.yaw))
-    r = col(shapes.rounding)
-    ex = jnp.abs(dx * c + dy * s) - col(shapes.half[:, 0]) + r
-    ey = jnp.abs(dy * c - dx * s) - col(shapes.half[:, 1]) + r
-    outside = jnp.sqrt(jnp.maximum(ex, 0.0) ** 2 + jnp.maximum(ey, 0.0) ** 2 + 1e-12)
-    sd = outside + jnp.minimum(jnp.maximum(ex, ey), 0.0) - r
-    return jnp.clip(0.5 - sd / px, 0.0, 1.0) * col(shapes.mask)
+    # Shapes on a leading axis broadcast against the [H, W] pixels (about 2x faster on the CPU
+    # than vmapping over shapes).
+    sd = signed_distance(p[None], shapes.xy[:, None, None], shapes.half[:, None, None],
+                         shapes.yaw[:, None, None], shapes.rounding[:, None, None])
+    return jnp.clip(0.5 - sd / px, 0.0, 1.0) * shapes.mask[:, None, None]
 
 
 def render(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
