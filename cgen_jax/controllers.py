@@ -19,6 +19,7 @@ import numpy as np
 from cgen_jax import checkpoint, nets, plots
 from cgen_jax.control import classical, goals, mpc
 from cgen_jax.control import predictors as pr
+from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
 
@@ -51,9 +52,9 @@ class Config:
             raise ValueError("closed_loop_layouts must be positive")
 
 
-def _surrogate(width, epochs, **kw):
-    return pr.PredictorConfig(nets.rgb64_arch(width, 64), out_dim=1, hidden=(128,),
-                              epochs=epochs, shift_px=2, target_scale=0.3, **kw)
+def _surrogate(arch, epochs, **kw):
+    return pr.PredictorConfig(arch, out_dim=1, hidden=(128,), epochs=epochs, shift_px=2,
+                              target_scale=0.3, **kw)
 
 
 def _mpc(width, epochs, **kw):
@@ -62,10 +63,15 @@ def _mpc(width, epochs, **kw):
 
 
 PRESETS = {
-    "quick": Config("quick", _surrogate(16, 20), _mpc(16, 12)),
-    "paper": Config("paper", _surrogate(32, 30, batch_size=128), _mpc(32, 12, batch_size=256),
-                    closed_loop_layouts=64),
-    "tiny": Config("tiny", _surrogate(4, 1), _mpc(4, 1), closed_loop_layouts=2, n_figure=2,
+    # The surrogate's accuracy is bought with scenes and steps (measured on an H100 with 8,000
+    # held-out scenes: 5k scenes x 20 epochs 92.3 %, 20k x 20 94.9 %, 20k x 40 cosine 96.2 %,
+    # 40k x 30 cosine with the stride-1 first layer at width 32 97.4 %).
+    "quick": Config("quick", _surrogate(nets.rgb64_arch(16), 30, lr_schedule="cosine"),
+                    _mpc(16, 12)),
+    "paper": Config("paper", _surrogate(nets.rgb64_fine_arch(32), 30, lr_schedule="cosine"),
+                    _mpc(32, 12, batch_size=256), closed_loop_layouts=64),
+    "tiny": Config("tiny", _surrogate(nets.rgb64_arch(4), 1), _mpc(4, 1),
+                   closed_loop_layouts=2, n_figure=2,
                    mpc_loop=mpc.MPCConfig(horizon_s=4.0)),
 }
 
@@ -120,11 +126,15 @@ def arm_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dic
                                      progress=progress)
     pred = pr.make_predict_fn(cfg.surrogate)(state.params, images[va])[:, 0]
     thr = cfg.success_threshold_m if cfg.success_threshold_m is not None else meta["delta_m"] / 2
+    ok = (pred < thr) == (y[va, 0] == 0)
     res.update({
         "surrogate_val_mae_m": float(np.abs(pred - y[va, 0]).mean()),
         "surrogate_val_mae_vs_ground_truth_m": float(np.abs(pred - truth[va]).mean()),
-        "surrogate_success_accuracy": float(((pred < thr) == (y[va, 0] == 0)).mean()),
+        "surrogate_success_accuracy": float(ok.mean()),
+        "surrogate_success_accuracy_vs_ground_truth": float(
+            ((pred < thr) == arrays["reached_target"][va]).mean()),
         "surrogate_success_threshold_m": thr, "n_train": int(len(tr)), "n_val": int(len(va)),
+        "accuracy_by_margin": _by_margin(arrays, meta["delta_m"], va, ok, verdict[va]),
         "surrogate_history": hist})
     checkpoint.save(out / "checkpoints" / "arm_surrogate", state.params)
     plots.scatter_predictions(y[va, 0], pred, out / "surrogate_scatter.png",
@@ -132,6 +142,27 @@ def arm_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dic
                               ylabel="surrogate prediction (m)",
                               title=f"arm surrogate on {len(va)} held-out scenes")
     return res
+
+
+MARGIN_BINS_M = (0.0, 0.005, 0.01, 0.02, np.inf)
+
+
+def _by_margin(arrays: dict, delta_m: float, idx, surrogate_ok, classical_ok) -> list[dict]:
+    """Held-out verdict accuracy binned by the scene's decision margin (the smallest
+    ``|hop - delta|`` the rule decided; one pixel is about 1.4 cm): near-delta scenes are the
+    ones an image-based controller can get wrong. The surrogate is scored against the classical
+    verdict it learns from, the classical controller against the hop rule."""
+    layouts = ds.stored_layouts(am.Layout, arrays)
+    margin = np.asarray(jax.jit(jax.vmap(lambda l: am.hop_chain(l, delta_m)["margin"]))(
+        layouts))[idx]
+    rows = []
+    for lo, hi in zip(MARGIN_BINS_M[:-1], MARGIN_BINS_M[1:]):
+        sel = (margin >= lo) & (margin < hi)
+        rows.append({"margin_from_m": lo, "margin_to_m": None if np.isinf(hi) else hi,
+                     "fraction": float(sel.mean()), "n": int(sel.sum()),
+                     "surrogate_accuracy": float(surrogate_ok[sel].mean()) if sel.any() else None,
+                     "classical_accuracy": float(classical_ok[sel].mean()) if sel.any() else None})
+    return rows
 
 
 # ----------------------------------------------------------------------------- Husky

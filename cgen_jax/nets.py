@@ -72,6 +72,16 @@ def rgb64_arch(width: int = 16, latent_dim: int = 64) -> ConvArch:
     )
 
 
+def rgb64_fine_arch(width: int = 16, latent_dim: int = 64) -> ConvArch:
+    """`rgb64_arch` behind one stride-1 convolution at full resolution: features
+    (w, w, 2w, 4w, 8w), strides (1, 2, 2, 2, 2). Twice the compute; for predictors whose output
+    hangs on exact positions (the arm surrogate measures hops against delta to a pixel)."""
+    return ConvArch(
+        (64, 64, 3), (width, width, 2 * width, 4 * width, 8 * width), (1, 2, 2, 2, 2),
+        latent_dim
+    )
+
+
 def act(x: jax.Array) -> jax.Array:
     """The hidden activation of every network: leaky ReLU (slope 0.2), which keeps gradients
     alive where plain ReLU units die during MSE-through-sigmoid training."""

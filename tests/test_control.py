@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -82,6 +83,20 @@ def test_predictor_shapes_step_lowers_loss_and_no_recompile(key):
         pr.train_predictor(cfg, key, np.asarray(x), np.full((8, 10), np.nan), progress=False)
 
 
+def test_learning_rate_schedule_and_fine_arch(key):
+    cfg = pr.PredictorConfig(nets.rgb64_fine_arch(4, 8), out_dim=1, hidden=(8,), epochs=3,
+                             batch_size=10, lr_schedule="cosine")
+    lr = pr.learning_rate(cfg, 25)  # 2 full batches an epoch, 6 steps
+    assert float(lr(0)) == pytest.approx(1e-3) and float(lr(6)) == pytest.approx(5e-5)
+    assert pr.learning_rate(dataclasses.replace(cfg, lr_schedule="constant"), 25) == 1e-3
+    with pytest.raises(ValueError, match="lr_schedule"):
+        dataclasses.replace(cfg, lr_schedule="linear")
+    x = np.asarray(jax.random.uniform(key, (25, 64, 64, 3)))
+    state, hist = pr.train_predictor(cfg, key, x, np.ones((25, 1)), progress=False)
+    assert int(state.step) == 6 and len(hist) == 3
+    assert pr.apply_fn(cfg)(state.params, x[:2]).shape == (2, 1)
+
+
 def test_goals():
     g = goals.ray_goal(0.0, 1.0)
     np.testing.assert_allclose(g, np.stack([np.arange(1, 6), np.zeros(5)], -1), atol=1e-6)
@@ -141,6 +156,9 @@ def test_controllers_experiment_tiny(tiny_data, tmp_path):
     for k in ("classical_vs_ground_truth_agreement", "surrogate_val_mae_m",
               "surrogate_success_accuracy"):
         assert 0 <= res["arm"][k] <= 1 or k == "surrogate_val_mae_m"
+    bins = res["arm"]["accuracy_by_margin"]
+    assert sum(b["n"] for b in bins) == res["arm"]["n_val"]
+    assert sum(b["fraction"] for b in bins) == pytest.approx(1.0)
     assert set(res["husky"]["controllers"]) == {"a", "b", "c"}
     for name in "abc":
         errs = res["husky"]["controllers"][name]["held_out_error"]

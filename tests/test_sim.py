@@ -159,14 +159,15 @@ def _hop_reference(layout: am.Layout, delta: float):
                                                             np.asarray(layout.cube_mask)) if m]
     objs.append((float(layout.target_xy[0]), float(layout.target_xy[1]), True))
     objs.sort(key=lambda o: o[0])
-    pos = np.asarray(layout.start_xy, float)
+    pos, margin = np.asarray(layout.start_xy, float), np.inf
     for x, y, is_target in objs:
         d = float(np.hypot(x - pos[0], y - pos[1]))
+        margin = min(margin, abs(d - delta))
         if d >= delta:
-            return d, False
+            return d, False, margin
         pos = np.array([x, y])
         if is_target:
-            return 0.0, True
+            return 0.0, True, margin
     raise AssertionError("the target is always the last object")
 
 
@@ -177,9 +178,10 @@ def test_hop_chain_matches_python_reference(arm_scene):
     chains = jax.jit(jax.vmap(lambda l: am.hop_chain(l, cfg.delta_m)))(layouts)
     for i in range(40):
         lay = jax.tree.map(lambda a, i=i: a[i], layouts)
-        out, reached = _hop_reference(lay, cfg.delta_m)
+        out, reached, margin = _hop_reference(lay, cfg.delta_m)
         assert bool(chains["reached_target"][i]) == reached
         assert float(chains["outcome"][i]) == pytest.approx(out, abs=1e-5)
+        assert float(chains["margin"][i]) == pytest.approx(margin, abs=1e-5)
 
 
 def test_arm_sampler_reachability_and_simulated_outcome(arm_scene):

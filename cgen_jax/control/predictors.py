@@ -12,6 +12,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 from flax.training.train_state import TrainState
 from tqdm.auto import tqdm
 
@@ -28,6 +29,8 @@ class PredictorConfig:
     epochs: int = 10
     batch_size: int = 64
     lr: float = 1e-3
+    # "constant", or "cosine": decay from lr to 5 % of it over all the training steps.
+    lr_schedule: str = "constant"
     noise_std: float = 0.02  # augmentation: Gaussian pixel noise
     brightness: float = 0.1  # augmentation: x * (1 + U(-b, b))
     shift_px: int = 0  # augmentation: random translation by up to this many pixels (wrapped)
@@ -36,6 +39,18 @@ class PredictorConfig:
     def __post_init__(self):
         if self.epochs < 0 or self.batch_size < 1 or self.lr <= 0:
             raise ValueError("epochs >= 0, batch_size >= 1 and lr > 0 are required")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got "
+                             f"{self.lr_schedule!r}")
+
+
+def learning_rate(cfg: PredictorConfig, n_train: int) -> float | optax.Schedule:
+    """The Adam step size: ``cfg.lr``, or its cosine decay over ``cfg.epochs`` epochs of
+    ``n_train`` samples (the last partial batch of an epoch is dropped)."""
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    steps = max(1, cfg.epochs * (n_train // min(cfg.batch_size, n_train)))
+    return optax.cosine_decay_schedule(cfg.lr, steps, alpha=0.05)
 
 
 def module(cfg: PredictorConfig) -> nets.Predictor:
@@ -99,7 +114,8 @@ def train_predictor(cfg: PredictorConfig, key: jax.Array, x: np.ndarray, y: np.n
     if not np.all(np.isfinite(y)):
         raise ValueError("targets contain NaN or inf; drop those samples first")
     init_key, key = jax.random.split(key)
-    state = train.create_state(module(cfg), init_key, jnp.asarray(x[:1]), cfg.lr)
+    state = train.create_state(module(cfg), init_key, jnp.asarray(x[:1]),
+                               learning_rate(cfg, len(x)))
     step = make_step(cfg)
     predict = make_predict_fn(cfg)
     history = []

@@ -104,25 +104,30 @@ def hop_chain(layout: Layout, delta_m) -> dict:
         object to the next one, metres.
       reached_target: [] bool; n_hops: [] int32 objects reached.
       waypoints: [K+2, 2] float32, the start then each reached object, padded with the last.
+      margin: [] float32, the smallest ``|hop - delta|`` over the hops the rule decided (those
+        taken and the refused one), metres: how far the verdict is from flipping.
     """
     xy, present, is_target = objects(layout)
 
     def visit(carry, obj):
-        pos, alive, out, done = carry
+        pos, alive, out, done, margin = carry
         p, here, tgt = obj
         dist = jnp.linalg.norm(p - pos)
         consider = alive & here
         hop = consider & (dist < delta_m)
         stop = consider & ~hop
         new_pos = jnp.where(hop, p, pos)
+        margin = jnp.where(consider, jnp.minimum(margin, jnp.abs(dist - delta_m)), margin)
         return ((new_pos, alive & ~stop & ~(hop & tgt), jnp.where(stop, dist, out),
-                 done | (hop & tgt)), (new_pos, hop))
+                 done | (hop & tgt), margin), (new_pos, hop))
 
-    init = (layout.start_xy, jnp.bool_(True), jnp.float32(0.0), jnp.bool_(False))
-    (_, _, outcome, done), (path, hops) = jax.lax.scan(visit, init, (xy, present, is_target))
+    init = (layout.start_xy, jnp.bool_(True), jnp.float32(0.0), jnp.bool_(False),
+            jnp.float32(jnp.inf))
+    (_, _, outcome, done, margin), (path, hops) = jax.lax.scan(
+        visit, init, (xy, present, is_target))
     waypoints = jnp.concatenate([layout.start_xy[None], path], 0)
     return {"outcome": jnp.where(done, 0.0, outcome), "reached_target": done,
-            "n_hops": hops.sum().astype(jnp.int32), "waypoints": waypoints}
+            "n_hops": hops.sum().astype(jnp.int32), "waypoints": waypoints, "margin": margin}
 
 
 def _candidate(key, cfg: ArmConfig) -> Layout:

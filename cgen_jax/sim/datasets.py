@@ -232,8 +232,8 @@ class DataConfig:
 
 
 PRESETS = {
-    "quick": DataConfig(husky_demos=96, husky_batch=32, arm_scenes=6144),
-    "paper": DataConfig(husky_demos=256, husky_batch=64, record_every=2, arm_scenes=20000,
+    "quick": DataConfig(husky_demos=96, husky_batch=32, arm_scenes=24576, arm_batch=512),
+    "paper": DataConfig(husky_demos=256, husky_batch=64, record_every=2, arm_scenes=40000,
                         arm_batch=1000),
     "tiny": DataConfig(husky_demos=2, husky_batch=2, record_every=10, arm_scenes=16,
                        arm_batch=16, gallery_frames=2),
