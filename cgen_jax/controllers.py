@@ -63,9 +63,8 @@ def _mpc(width, epochs, **kw):
 
 
 PRESETS = {
-    # The surrogate's accuracy is bought with scenes and steps (measured on an H100 with 8,000
-    # held-out scenes: 5k scenes x 20 epochs 92.3 %, 20k x 20 94.9 %, 20k x 40 cosine 96.2 %,
-    # 40k x 30 cosine with the stride-1 first layer at width 32 97.4 %).
+    # The surrogate's accuracy is bought with scenes and optimisation steps, not width
+    # (benchmarks/surrogate_sweep.py; table in benchmarks/RESULTS.md).
     "quick": Config("quick", _surrogate(nets.rgb64_arch(16), 30, lr_schedule="cosine"),
                     _mpc(16, 12)),
     "paper": Config("paper", _surrogate(nets.rgb64_fine_arch(32), 30, lr_schedule="cosine"),

@@ -1,0 +1,135 @@
+"""Arm surrogate sweep: which net, scene count and schedule clear 95 % success accuracy.
+
+    python benchmarks/surrogate_sweep.py [N_TRAIN_MAX N_VAL [NAME,NAME,...]]
+
+Draws N_TRAIN_MAX + N_VAL balanced arm scenes (no MJX follow: the labels are the hop rule's),
+trains each named config on the first n_train of them and scores the last N_VAL: success
+accuracy (output below delta / 2 <=> target reached), MAE, and accuracy by decision margin.
+Data stay on the device as uint8 and batches are gathered there. One JSON line per config is
+appended to $OUT/surrogate_sweep.jsonl (default benchmarks/results/). The README's sweep table
+is benchmarks/results/surrogate_sweep_gpu.jsonl, run on an NVIDIA H100 with 40000 8000.
+"""
+import json
+import os
+import sys
+import time
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from cgen_jax import nets
+from cgen_jax.control import predictors as pr
+from cgen_jax.sim import arm as am
+from cgen_jax.sim import datasets as ds
+
+OUT = os.environ.get("OUT", "benchmarks/results")
+N_TRAIN_MAX = int(sys.argv[1]) if len(sys.argv) > 1 else 40000
+N_VAL = int(sys.argv[2]) if len(sys.argv) > 2 else 8000
+scene = am.ArmScene()
+t = time.time()
+arr, _ = ds.arm_scenes(scene, jax.random.key(1), N_TRAIN_MAX + N_VAL, simulate=False,
+                       progress=False, batch_size=2048)
+print("scenes drawn in", round(time.time() - t, 1), "s on", jax.devices()[0].device_kind,
+      flush=True)
+lay = ds.stored_layouts(am.Layout, arr)
+delta = scene.cfg.delta_m
+marg = np.asarray(jax.jit(jax.vmap(lambda l: am.hop_chain(l, delta)["margin"]))(lay))[N_TRAIN_MAX:]
+X = jnp.asarray(arr["images"], jnp.uint8)
+Y = jnp.asarray(arr["outcome"], jnp.float32)[:, None] / 0.3
+xv, yv = X[N_TRAIN_MAX:], np.asarray(arr["outcome"])[N_TRAIN_MAX:]
+
+
+class Net(nn.Module):
+    """`nets.Predictor` with free conv stacks and optional x / y coordinate input channels."""
+
+    features: tuple
+    strides: tuple
+    coords: bool
+    hidden: tuple
+
+    @nn.compact
+    def __call__(self, x):
+        if self.coords:
+            h, w = x.shape[-3:-1]
+            gy, gx = jnp.meshgrid(jnp.linspace(-1, 1, h), jnp.linspace(-1, 1, w), indexing="ij")
+            g = jnp.broadcast_to(jnp.stack([gy, gx], -1), x.shape[:-1] + (2,))
+            x = jnp.concatenate([x, g], -1)
+        for f, s in zip(self.features, self.strides):
+            x = nets.act(nn.Conv(f, (3, 3), strides=(s, s), padding="SAME")(x))
+        x = x.reshape(x.shape[:-3] + (-1,))
+        for n in self.hidden:
+            x = nets.act(nn.Dense(n)(x))
+        return nn.Dense(1)(x)
+
+
+def run(name, n_train, epochs, features, strides, coords=False, hidden=(128,), bs=64, lr=1e-3,
+        loss="mse", sched="const", shift=2):
+    if n_train > N_TRAIN_MAX:  # a gather past the end would silently read the held-out scenes
+        raise ValueError(f"{name}: n_train {n_train} > N_TRAIN_MAX {N_TRAIN_MAX}; draw more")
+    net = Net(features, strides, coords, hidden)
+    key = jax.random.key(0)
+    params = net.init(key, jnp.zeros((1, 64, 64, 3)))["params"]
+    steps = epochs * (n_train // bs)
+    lr_s = optax.cosine_decay_schedule(lr, steps, 0.05) if sched == "cos" else lr
+    opt = optax.adam(lr_s)
+    st = opt.init(params)
+    aug_cfg = pr.PredictorConfig(nets.rgb64_arch(), out_dim=1, shift_px=shift)
+
+    @jax.jit
+    def step(params, st, idx, k):
+        x, y = pr.augment(k, X[idx].astype(jnp.float32) / 255.0, aug_cfg), Y[idx]
+
+        def lf(p):
+            e = net.apply({"params": p}, x) - y
+            return jnp.mean(e**2) if loss == "mse" else jnp.mean(optax.huber_loss(e, delta=0.1))
+
+        l, g = jax.value_and_grad(lf)(params)
+        u, st = opt.update(g, st, params)
+        return optax.apply_updates(params, u), st, l
+    pred_f = jax.jit(
+        lambda p, x: net.apply({"params": p}, x.astype(jnp.float32) / 255.0)[:, 0] * 0.3)
+    t = time.time()
+    nb = n_train // bs
+    for e in range(epochs):
+        key, kp = jax.random.split(key)
+        perm = jax.random.permutation(kp, n_train)[: nb * bs].reshape(nb, bs)
+        for i in range(nb):
+            key, k = jax.random.split(key)
+            params, st, l = step(params, st, perm[i], k)
+    pred = np.concatenate([np.asarray(pred_f(params, xv[i:i + 4096]))
+                           for i in range(0, len(xv), 4096)])
+    ok = (pred < 0.15) == (yv == 0)
+    r = {"name": name, "device": jax.devices()[0].device_kind, "n_train": n_train,
+         "n_val": N_VAL, "epochs": epochs, "time_s": round(time.time() - t, 1),
+         "acc": float(ok.mean()), "mae": float(np.abs(pred - yv).mean()),
+         "acc_margin<5mm": float(ok[marg < .005].mean()),
+         "acc_margin5-10mm": float(ok[(marg >= .005) & (marg < .01)].mean()),
+         "acc_margin>=10mm": float(ok[marg >= .01].mean()), "frac<5mm": float((marg < .005).mean())}
+    print(json.dumps(r), flush=True)
+    os.makedirs(OUT, exist_ok=True)
+    with open(f"{OUT}/surrogate_sweep.jsonl", "a") as f:
+        f.write(json.dumps(r) + "\n")
+
+
+B, S = (16, 32, 64, 128), (2, 2, 2, 2)
+configs = {
+  "base_5k_e20": dict(n_train=5000, epochs=20, features=B, strides=S),
+  "coords_5k_e20": dict(n_train=5000, epochs=20, features=B, strides=S, coords=True),
+  "s1_5k_e20": dict(n_train=5000, epochs=20, features=(16,) + B, strides=(1,) + S),
+  "huber_5k_e20": dict(n_train=5000, epochs=20, features=B, strides=S, loss="huber"),
+  "base_20k_e20": dict(n_train=20000, epochs=20, features=B, strides=S),
+  "coords_20k_e20": dict(n_train=20000, epochs=20, features=B, strides=S, coords=True),
+  "s1_20k_e20": dict(n_train=20000, epochs=20, features=(16,) + B, strides=(1,) + S),
+  "w32_20k_e20": dict(n_train=20000, epochs=20, features=tuple(2 * f for f in B), strides=S),
+  "huber_20k_e20": dict(n_train=20000, epochs=20, features=B, strides=S, loss="huber"),
+  "base_40k_e20": dict(n_train=40000, epochs=20, features=B, strides=S),
+  "base_20k_e40cos": dict(n_train=20000, epochs=40, features=B, strides=S, sched="cos"),
+  "coords_s1_w32_40k_e30cos": dict(n_train=40000, epochs=30, features=(32, 32, 64, 128, 256),
+                                   strides=(1,) + S, coords=True, sched="cos"),
+}
+only = sys.argv[3].split(",") if len(sys.argv) > 3 else list(configs)
+for name in only:
+    run(name, **configs[name])
