@@ -138,8 +138,9 @@ def arm_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dic
     checkpoint.save(out / "checkpoints" / "arm_surrogate", state.params)
     plots.scatter_predictions(y[va, 0], pred, out / "surrogate_scatter.png",
                               xlabel="classical controller output (m)",
-                              ylabel="surrogate prediction (m)",
-                              title=f"arm surrogate on {len(va)} held-out scenes")
+                              ylabel="surrogate prediction (m)", threshold=thr,
+                              title=f"arm surrogate on {len(va)} held-out scenes: "
+                                    f"{100 * ok.mean():.1f} % verdicts right")
     return res
 
 

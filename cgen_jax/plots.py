@@ -132,12 +132,16 @@ def arm_gallery(images: np.ndarray, chains: list[np.ndarray], traces: list[np.nd
 
 
 def scatter_predictions(truth: np.ndarray, pred: np.ndarray, path, *, xlabel: str, ylabel: str,
-                        title: str = "") -> Path:
-    """Predicted against reference values with the identity line."""
+                        title: str = "", threshold: float | None = None) -> Path:
+    """Predicted against reference values with the identity line (and, when given, a decision
+    threshold on the prediction as a horizontal line)."""
     fig, ax = plt.subplots(figsize=(4.2, 4.0))
     ax.plot(truth, pred, ".", ms=3, alpha=0.6)
     lo, hi = float(min(truth.min(), pred.min())), float(max(truth.max(), pred.max()))
     ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+    if threshold is not None:
+        ax.axhline(threshold, color="tab:red", ls=":", lw=1.2, label=f"threshold {threshold:g}")
+        ax.legend(loc="upper left", fontsize=8)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
