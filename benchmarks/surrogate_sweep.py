@@ -72,11 +72,12 @@ def run(name, n_train, epochs, features, strides, coords=False, hidden=(128,), b
     net = Net(features, strides, coords, hidden)
     key = jax.random.key(0)
     params = net.init(key, jnp.zeros((1, 64, 64, 3)))["params"]
-    steps = epochs * (n_train // bs)
-    lr_s = optax.cosine_decay_schedule(lr, steps, 0.05) if sched == "cos" else lr
-    opt = optax.adam(lr_s)
+    # Augmentation and step size as the library's predictors have them (the net is this one).
+    aug_cfg = pr.PredictorConfig(nets.rgb64_arch(), out_dim=1, epochs=epochs, batch_size=bs,
+                                 lr=lr, lr_schedule="cosine" if sched == "cos" else "constant",
+                                 shift_px=shift)
+    opt = optax.adam(pr.learning_rate(aug_cfg, n_train))
     st = opt.init(params)
-    aug_cfg = pr.PredictorConfig(nets.rgb64_arch(), out_dim=1, shift_px=shift)
 
     @jax.jit
     def step(params, st, idx, k):

@@ -125,15 +125,17 @@ def arm_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dic
                                      progress=progress)
     pred = pr.make_predict_fn(cfg.surrogate)(state.params, images[va])[:, 0]
     thr = cfg.success_threshold_m if cfg.success_threshold_m is not None else meta["delta_m"] / 2
-    ok = (pred < thr) == (y[va, 0] == 0)
+    says_reached = pred < thr
+    ok = says_reached == (y[va, 0] == 0)
     res.update({
         "surrogate_val_mae_m": float(np.abs(pred - y[va, 0]).mean()),
         "surrogate_val_mae_vs_ground_truth_m": float(np.abs(pred - truth[va]).mean()),
         "surrogate_success_accuracy": float(ok.mean()),
         "surrogate_success_accuracy_vs_ground_truth": float(
-            ((pred < thr) == arrays["reached_target"][va]).mean()),
+            (says_reached == arrays["reached_target"][va]).mean()),
         "surrogate_success_threshold_m": thr, "n_train": int(len(tr)), "n_val": int(len(va)),
-        "accuracy_by_margin": _by_margin(arrays, meta["delta_m"], va, ok, verdict[va]),
+        "accuracy_by_margin": _by_margin(ds.stored_layouts(am.Layout, arrays, va),
+                                         meta["delta_m"], ok, verdict[va]),
         "surrogate_history": hist})
     checkpoint.save(out / "checkpoints" / "arm_surrogate", state.params)
     plots.scatter_predictions(y[va, 0], pred, out / "surrogate_scatter.png",
@@ -147,14 +149,13 @@ def arm_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dic
 MARGIN_BINS_M = (0.0, 0.005, 0.01, 0.02, np.inf)
 
 
-def _by_margin(arrays: dict, delta_m: float, idx, surrogate_ok, classical_ok) -> list[dict]:
+def _by_margin(layouts: am.Layout, delta_m: float, surrogate_ok, classical_ok) -> list[dict]:
     """Held-out verdict accuracy binned by the scene's decision margin (the smallest
     ``|hop - delta|`` the rule decided; one pixel is about 1.4 cm): near-delta scenes are the
     ones an image-based controller can get wrong. The surrogate is scored against the classical
     verdict it learns from, the classical controller against the hop rule."""
-    layouts = ds.stored_layouts(am.Layout, arrays)
     margin = np.asarray(jax.jit(jax.vmap(lambda l: am.hop_chain(l, delta_m)["margin"]))(
-        layouts))[idx]
+        layouts))
     rows = []
     for lo, hi in zip(MARGIN_BINS_M[:-1], MARGIN_BINS_M[1:]):
         sel = (margin >= lo) & (margin < hi)

@@ -76,10 +76,8 @@ def rgb64_fine_arch(width: int = 16, latent_dim: int = 64) -> ConvArch:
     """`rgb64_arch` behind one stride-1 convolution at full resolution: features
     (w, w, 2w, 4w, 8w), strides (1, 2, 2, 2, 2). Twice the compute; for predictors whose output
     hangs on exact positions (the arm surrogate measures hops against delta to a pixel)."""
-    return ConvArch(
-        (64, 64, 3), (width, width, 2 * width, 4 * width, 8 * width), (1, 2, 2, 2, 2),
-        latent_dim
-    )
+    base = rgb64_arch(width, latent_dim)
+    return ConvArch(base.image_shape, (width, *base.features), (1, *base.strides), latent_dim)
 
 
 def act(x: jax.Array) -> jax.Array:

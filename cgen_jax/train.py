@@ -21,14 +21,15 @@ from cgen_jax import losses
 
 
 def new_state(apply_fn: Callable, params, lr: float | optax.Schedule) -> TrainState:
-    """``TrainState`` with Adam(lr) (``lr`` a float or an optax schedule of the step). The step counter starts as an int32 array, not a Python
-    int, so the first and later calls of a jitted step share one compilation."""
+    """``TrainState`` with Adam(lr), ``lr`` a float or an optax schedule of the step. The step
+    counter starts as an int32 array, not a Python int, so the first and later calls of a
+    jitted step share one compilation."""
     state = TrainState.create(apply_fn=apply_fn, params=params, tx=optax.adam(lr))
     return state.replace(step=jnp.zeros((), jnp.int32))
 
 
-def create_state(module: nn.Module, key: jax.Array, sample: jax.Array, lr: float | optax.Schedule,
-                 *init_args) -> TrainState:
+def create_state(module: nn.Module, key: jax.Array, sample: jax.Array,
+                 lr: float | optax.Schedule, *init_args) -> TrainState:
     """Initialise ``module`` on one example and wrap it with Adam(lr) in a ``TrainState``."""
     return new_state(module.apply, module.init(key, sample, *init_args)["params"], lr)
 
