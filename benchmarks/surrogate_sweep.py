@@ -5,7 +5,9 @@
 Draws N_TRAIN_MAX + N_VAL balanced arm scenes (no MJX follow: the labels are the hop rule's),
 trains each named config on the first n_train of them and scores the last N_VAL: success
 accuracy (output below delta / 2 <=> target reached), MAE, and accuracy by decision margin.
-Data stay on the device as uint8 and batches are gathered there. One JSON line per config is
+Data stay on the device as uint8 and batches are gathered there; each config is trained by the
+library's `predictors.train_predictor` (the one `train.fit` loop) with this file's net. One
+JSON line per config is
 appended to $OUT/surrogate_sweep.jsonl (default benchmarks/results/). The README's sweep table
 is benchmarks/results/surrogate_sweep_gpu.jsonl, run on an NVIDIA H100 with 40000 8000.
 """
@@ -18,7 +20,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from cgen_jax import nets
 from cgen_jax.control import predictors as pr
@@ -36,10 +37,10 @@ print("scenes drawn in", round(time.time() - t, 1), "s on", jax.devices()[0].dev
       flush=True)
 lay = ds.stored_layouts(am.Layout, arr)
 delta = scene.cfg.delta_m
-marg = np.asarray(jax.jit(jax.vmap(lambda l: am.hop_chain(l, delta)["margin"]))(lay))[N_TRAIN_MAX:]
+marg = np.asarray(am.batch_hop_chain(lay, delta)["margin"])[N_TRAIN_MAX:]
 X = jnp.asarray(arr["images"], jnp.uint8)
-Y = jnp.asarray(arr["outcome"], jnp.float32)[:, None] / 0.3
-xv, yv = X[N_TRAIN_MAX:], np.asarray(arr["outcome"])[N_TRAIN_MAX:]
+Y = np.asarray(arr["outcome"], np.float32)[:, None]
+xv, yv = arr["images"][N_TRAIN_MAX:], np.asarray(arr["outcome"])[N_TRAIN_MAX:]
 
 
 class Net(nn.Module):
@@ -70,38 +71,14 @@ def run(name, n_train, epochs, features, strides, coords=False, hidden=(128,), b
     if n_train > N_TRAIN_MAX:  # a gather past the end would silently read the held-out scenes
         raise ValueError(f"{name}: n_train {n_train} > N_TRAIN_MAX {N_TRAIN_MAX}; draw more")
     net = Net(features, strides, coords, hidden)
-    key = jax.random.key(0)
-    params = net.init(key, jnp.zeros((1, 64, 64, 3)))["params"]
-    # Augmentation and step size as the library's predictors have them (the net is this one).
-    aug_cfg = pr.PredictorConfig(nets.rgb64_arch(), out_dim=1, epochs=epochs, batch_size=bs,
-                                 lr=lr, lr_schedule="cosine" if sched == "cos" else "constant",
-                                 shift_px=shift)
-    opt = optax.adam(pr.learning_rate(aug_cfg, n_train))
-    st = opt.init(params)
-
-    @jax.jit
-    def step(params, st, idx, k):
-        x, y = pr.augment(k, X[idx].astype(jnp.float32) / 255.0, aug_cfg), Y[idx]
-
-        def lf(p):
-            e = net.apply({"params": p}, x) - y
-            return jnp.mean(e**2) if loss == "mse" else jnp.mean(optax.huber_loss(e, delta=0.1))
-
-        l, g = jax.value_and_grad(lf)(params)
-        u, st = opt.update(g, st, params)
-        return optax.apply_updates(params, u), st, l
-    pred_f = jax.jit(
-        lambda p, x: net.apply({"params": p}, x.astype(jnp.float32) / 255.0)[:, 0] * 0.3)
+    # Augmentation, step size and loss as the library's predictors have them (the net is this one).
+    cfg = pr.PredictorConfig(nets.rgb64_arch(), out_dim=1, hidden=hidden, epochs=epochs,
+                             batch_size=bs, lr=lr, shift_px=shift, target_scale=0.3, loss=loss,
+                             lr_schedule="cosine" if sched == "cos" else "constant")
     t = time.time()
-    nb = n_train // bs
-    for e in range(epochs):
-        key, kp = jax.random.split(key)
-        perm = jax.random.permutation(kp, n_train)[: nb * bs].reshape(nb, bs)
-        for i in range(nb):
-            key, k = jax.random.split(key)
-            params, st, l = step(params, st, perm[i], k)
-    pred = np.concatenate([np.asarray(pred_f(params, xv[i:i + 4096]))
-                           for i in range(0, len(xv), 4096)])
+    state, _ = pr.train_predictor(cfg, jax.random.key(0), X[:n_train], Y[:n_train], net=net,
+                                  progress=False)
+    pred = pr.make_predict_fn(cfg, net)(state.params, xv)[:, 0]
     ok = (pred < 0.15) == (yv == 0)
     r = {"name": name, "device": jax.devices()[0].device_kind, "n_train": n_train,
          "n_val": N_VAL, "epochs": epochs, "time_s": round(time.time() - t, 1),

@@ -2,13 +2,16 @@
 
 import importlib
 
-from cgen_jax import checkpoint, classification, data, losses, metrics, nets, train
-from cgen_jax.classification import ClassTask, Config, get_config, run
-from cgen_jax.losses import LossParts, d_c, d_g, d_p
+from cgen_jax import cgen, checkpoint, data, io, losses, metrics, nets, train
+from cgen_jax.cgen import CGenSteps, make_cgen_steps, train_cgen
+from cgen_jax.losses import LossParts, Weights, classification_weights, d_c, d_g, d_p, \
+    regression_weights
+from cgen_jax.train import fit
 
-# The MuJoCo-backed parts load on first use (``cgen_jax.sim``, ``cgen_jax.control``,
-# ``cgen_jax.controllers``), so that importing the package does not start MuJoCo / MJX.
-_LAZY = ("control", "controllers", "sim")
+# Loaded on first use: the MuJoCo-backed parts (``cgen_jax.sim``, ``cgen_jax.control``), so
+# that importing the package does not start MuJoCo / MJX, and the experiment pipelines and
+# figures (``cgen_jax.pipelines``, ``cgen_jax.plots``), which import matplotlib.
+_LAZY = ("control", "pipelines", "plots", "sim")
 
 
 def __getattr__(name):
@@ -17,7 +20,8 @@ def __getattr__(name):
     raise AttributeError(f"module 'cgen_jax' has no attribute {name!r}")
 
 
-__all__ = ["ClassTask", "Config", "LossParts", "checkpoint", "classification", "control",
-           "controllers", "d_c", "d_g", "d_p", "data", "get_config", "losses", "metrics", "nets",
-           "run", "sim", "train"]
-__version__ = "0.2.0"
+__all__ = ["CGenSteps", "LossParts", "Weights", "cgen", "checkpoint", "classification_weights",
+           "control", "d_c", "d_g", "d_p", "data", "fit", "io", "losses", "make_cgen_steps",
+           "metrics", "nets", "pipelines", "plots", "regression_weights", "sim", "train",
+           "train_cgen"]
+__version__ = "0.3.0"

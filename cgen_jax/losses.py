@@ -91,19 +91,54 @@ class LossParts(NamedTuple):
     l_cgen: jax.Array  # the weighted sum that is optimised
 
 
+class Weights(NamedTuple):
+    """Weights of the cGen sum ``L_cgen = w_g·L_g + w_c·L_c + w_p·L_p``, each in [0, 1]."""
+
+    w_g: jax.Array
+    w_c: jax.Array
+    w_p: jax.Array
+
+
+def classification_weights(alpha=0.8) -> Weights:
+    """Classification cGen: L = (1 - α)·L_g + α·L_c, α in [0, 1] (default 0.8)."""
+    check_weight("alpha", alpha)
+    return check_weights(Weights(1.0 - alpha, alpha, 0.0))
+
+
+def regression_weights(alpha=0.8, beta=0.1, gamma=0.1) -> Weights:
+    """Regression cGen: L = α·L_g + β·L_c + γ·L_p, each weight in [0, 1] (defaults 0.8, 0.1,
+    0.1 as in the paper)."""
+    for name, w in (("alpha", alpha), ("beta", beta), ("gamma", gamma)):
+        check_weight(name, w)
+    return check_weights(Weights(alpha, beta, gamma))
+
+
+def check_weights(weights: Weights) -> Weights:
+    """Validate concrete weights (each in [0, 1]) and return them as float32 scalars, so that
+    jitted steps see one dtype whatever the caller passed (no recompilation)."""
+    weights = Weights(*weights)
+    for name, w in zip(Weights._fields, weights):
+        check_weight(name, w)
+    return Weights(*(jnp.asarray(w, jnp.float32) for w in weights))
+
+
+def weighted(parts: LossParts, weights: Weights) -> LossParts:
+    """``parts`` with ``l_cgen = w_g·l_g + w_c·l_c + w_p·l_p``."""
+    w_g, w_c, w_p = weights
+    return parts._replace(l_cgen=w_g * parts.l_g + w_c * parts.l_c + w_p * parts.l_p)
+
+
 def classification_objective(l_g, l_c, alpha=0.8) -> LossParts:
     """Classification cGen objective: L = (1 - α)·L_g + α·L_c, α in [0, 1] (default 0.8)."""
-    check_weight("alpha", alpha)
-    total = (1.0 - alpha) * l_g + alpha * l_c
-    return LossParts(l_g, l_c, jnp.zeros_like(total), total)
+    zero = jnp.zeros_like(jnp.asarray(l_g, jnp.float32))
+    return weighted(LossParts(l_g, l_c, zero, zero), classification_weights(alpha))
 
 
 def regression_objective(l_g, l_c, l_p, alpha=0.8, beta=0.1, gamma=0.1) -> LossParts:
     """Regression cGen objective: L = α·L_g + β·L_c + γ·L_p, each weight in [0, 1]
     (defaults 0.8, 0.1, 0.1 as in the paper)."""
-    for name, w in (("alpha", alpha), ("beta", beta), ("gamma", gamma)):
-        check_weight(name, w)
-    return LossParts(l_g, l_c, l_p, alpha * l_g + beta * l_c + gamma * l_p)
+    return weighted(LossParts(l_g, l_c, l_p, jnp.zeros_like(jnp.asarray(l_g, jnp.float32))),
+                    regression_weights(alpha, beta, gamma))
 
 
 def single_classification_loss(

@@ -19,6 +19,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from cgen_jax.data.common import as_float
+
 
 @dataclasses.dataclass(frozen=True)
 class ConvArch:
@@ -220,3 +222,27 @@ class Predictor(nn.Module):
         for n in self.hidden:
             h = act(nn.Dense(n)(h))
         return nn.Dense(self.out_dim)(h)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModuleApply:
+    """A Flax module as the pure function the engine takes: ``(params, x, *args) ->
+    scale · module.apply({"params": params}, as_float(x), *args, method=method)``.
+
+    Hashable, and equal for equal modules, so a jitted function that takes it as a static
+    argument (the closed loop, the counterfactual search) compiles once for all equal wrappers.
+    Any other JAX callable ``(params, x) -> y`` serves the engine as well.
+    """
+
+    module: nn.Module
+    method: str | None = None
+    scale: float = 1.0
+
+    def __call__(self, params, x: jax.Array, *args) -> jax.Array:
+        out = self.module.apply({"params": params}, as_float(x), *args, method=self.method)
+        return out if self.scale == 1.0 else out * self.scale
+
+
+def apply_fn(module: nn.Module, method: str | None = None, scale: float = 1.0) -> ModuleApply:
+    """``ModuleApply(module, method, scale)``: e.g. ``apply_fn(vae, "decode")``."""
+    return ModuleApply(module, method, scale)

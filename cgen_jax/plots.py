@@ -1,29 +1,29 @@
-"""Figures saved as PNG next to the JSON results (matplotlib, headless Agg backend)."""
+"""Figures saved as PNG next to the JSON results.
+
+Drawn on ``matplotlib.figure.Figure`` objects, never through ``pyplot``: importing this module
+does not choose or change matplotlib's backend, and no figure is left open. Only pipelines and
+notebooks import it; no library module draws.
+"""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from cgen_jax.io import write_figure
 
 
-def _save(fig, path: str | os.PathLike) -> Path:
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+def _figure(n_rows: int, n_cols: int, figsize, **kw):
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(n_rows, n_cols, squeeze=False, **kw)
 
 
 def _show(ax, img: np.ndarray) -> None:
-    img = np.clip(np.asarray(img), 0.0, 1.0)
+    img = np.asarray(img)
+    img = np.clip(img.astype(np.float32) / (255.0 if img.dtype == np.uint8 else 1.0), 0.0, 1.0)
     if img.shape[-1] == 1:
         ax.imshow(img[..., 0], cmap="gray", vmin=0.0, vmax=1.0)
     else:
@@ -43,7 +43,7 @@ def counterfactual_grid(originals: np.ndarray, counterfactuals: np.ndarray, path
       captions: optional text under each counterfactual (e.g. the oracle's label).
     """
     n = len(originals)
-    fig, axes = plt.subplots(2, n, figsize=(1.2 * n, 2.7), squeeze=False)
+    fig, axes = _figure(2, n, (1.2 * n, 2.7))
     for j in range(n):
         _show(axes[0, j], originals[j])
         _show(axes[1, j], counterfactuals[j])
@@ -53,12 +53,13 @@ def counterfactual_grid(originals: np.ndarray, counterfactuals: np.ndarray, path
         axes[i, 0].set_ylabel(lab, fontsize=9)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return write_figure(fig, path)
 
 
 def alpha_tradeoff(sweep: list[dict], path, *, title: str = "") -> Path:
     """Validity (oracle) against proximity (mean L2) for each α of a sweep, annotated with α."""
-    fig, ax = plt.subplots(figsize=(4.6, 3.6))
+    fig, axes = _figure(1, 1, (4.6, 3.6))
+    ax = axes[0, 0]
     l2 = [r["proximity_l2"] for r in sweep]
     val = [r["validity"] for r in sweep]
     ax.plot(l2, val, "o-", color="tab:blue")
@@ -71,7 +72,7 @@ def alpha_tradeoff(sweep: list[dict], path, *, title: str = "") -> Path:
     ax.grid(alpha=0.3)
     if title:
         ax.set_title(title, fontsize=10)
-    return _save(fig, path)
+    return write_figure(fig, path)
 
 
 def _overview(ax, row: dict) -> None:
@@ -93,8 +94,8 @@ def husky_gallery(rows: list[dict], path, *, title: str = "") -> Path:
     (row, col) of the frames.
     """
     n_f = max(len(r["frames"]) for r in rows)
-    fig, axes = plt.subplots(len(rows), n_f + 1, figsize=(2.0 * n_f + 3.2, 2.3 * len(rows)),
-                             squeeze=False, gridspec_kw={"width_ratios": [1.6] + [1] * n_f})
+    fig, axes = _figure(len(rows), n_f + 1, (2.0 * n_f + 3.2, 2.3 * len(rows)),
+                        gridspec_kw={"width_ratios": [1.6] + [1] * n_f})
     for i, r in enumerate(rows):
         _overview(axes[i, 0], r)
         axes[i, 0].set_ylabel(r["name"], fontsize=9)
@@ -107,7 +108,7 @@ def husky_gallery(rows: list[dict], path, *, title: str = "") -> Path:
                 ax.axis("off")
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return write_figure(fig, path)
 
 
 def arm_gallery(images: np.ndarray, chains: list[np.ndarray], traces: list[np.ndarray] | None,
@@ -116,7 +117,7 @@ def arm_gallery(images: np.ndarray, chains: list[np.ndarray], traces: list[np.nd
     end-effector trace (cyan) drawn over each image."""
     n = len(images)
     n_rows = -(-n // n_cols)
-    fig, axes = plt.subplots(n_rows, n_cols, figsize=(1.9 * n_cols, 2.1 * n_rows), squeeze=False)
+    fig, axes = _figure(n_rows, n_cols, (1.9 * n_cols, 2.1 * n_rows))
     for k, ax in enumerate(axes.flat):
         if k >= n:
             ax.axis("off")
@@ -128,14 +129,15 @@ def arm_gallery(images: np.ndarray, chains: list[np.ndarray], traces: list[np.nd
         ax.set_xlabel(captions[k], fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return write_figure(fig, path)
 
 
 def scatter_predictions(truth: np.ndarray, pred: np.ndarray, path, *, xlabel: str, ylabel: str,
                         title: str = "", threshold: float | None = None) -> Path:
     """Predicted against reference values with the identity line (and, when given, a decision
     threshold on the prediction as a horizontal line)."""
-    fig, ax = plt.subplots(figsize=(4.2, 4.0))
+    fig, axes = _figure(1, 1, (4.2, 4.0))
+    ax = axes[0, 0]
     ax.plot(truth, pred, ".", ms=3, alpha=0.6)
     lo, hi = float(min(truth.min(), pred.min())), float(max(truth.max(), pred.max()))
     ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
@@ -147,7 +149,7 @@ def scatter_predictions(truth: np.ndarray, pred: np.ndarray, path, *, xlabel: st
     ax.grid(alpha=0.3)
     if title:
         ax.set_title(title, fontsize=10)
-    return _save(fig, path)
+    return write_figure(fig, path)
 
 
 _SERIES_COLOURS = ("yellow", "red", "cyan", "magenta", "white")
@@ -157,7 +159,7 @@ def waypoint_grid(images: np.ndarray, series: dict, path, *, title: str = "") ->
     """Images with point series drawn over them (``series[name]``: [N, 5, 2] pixel (row, col)).
     The first series is drawn as large yellow dots (the demonstration, as in the paper)."""
     n = len(images)
-    fig, axes = plt.subplots(1, n, figsize=(2.1 * n, 2.5), squeeze=False)
+    fig, axes = _figure(1, n, (2.1 * n, 2.5))
     for j, ax in enumerate(axes[0]):
         _show(ax, images[j])
         for k, (name, pts) in enumerate(series.items()):
@@ -167,15 +169,15 @@ def waypoint_grid(images: np.ndarray, series: dict, path, *, title: str = "") ->
     fig.legend(loc="lower center", ncol=len(series), fontsize=8, frameon=False)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return write_figure(fig, path)
 
 
 def tours(rows: list[dict], path, *, title: str = "") -> Path:
     """Deck overviews with a driven trajectory each (``name, overview, extent, trajectory``)."""
-    fig, axes = plt.subplots(1, len(rows), figsize=(4.0 * len(rows), 3.4), squeeze=False)
+    fig, axes = _figure(1, len(rows), (4.0 * len(rows), 3.4))
     for ax, r in zip(axes[0], rows):
         _overview(ax, r)
         ax.set_title(r["name"], fontsize=9)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return write_figure(fig, path)

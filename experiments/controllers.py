@@ -4,7 +4,7 @@ Reads the datasets of experiments/make_data.py from --data (generated there firs
 and writes DIR/results.json (classical-vs-ground-truth agreement, surrogate MAE and
 success/failure accuracy, per-controller held-out error per regime, closed-loop completion and
 collisions per controller per regime), DIR/waypoints.png, DIR/closed_loop.png,
-DIR/surrogate_scatter.png and DIR/checkpoints/.
+DIR/surrogate_scatter.png and DIR/checkpoints/ (DIR: --out, default runs/controllers_<preset>).
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 import sys
 
-from cgen_jax import controllers
-from cgen_jax.cli import base_parser, main_guard
+from cgen_jax.pipelines import controllers
+from cgen_jax.pipelines.common import base_parser, main_guard
 
 
 def main(argv=None) -> int:
@@ -25,8 +25,8 @@ def main(argv=None) -> int:
     def run():
         cfg = controllers.get_config(args.preset)
         out = args.out or f"runs/controllers_{args.preset}"
-        res = controllers.run(cfg, args.data or f"runs/data_{cfg.data_preset}", out,
-                              seed=args.seed, progress=not args.no_progress)
+        res = controllers.run(cfg, out, seed=args.seed, data_dir=args.data,
+                              progress=not args.no_progress)
         summary = {"arm": {k: v for k, v in res["arm"].items() if k != "surrogate_history"},
                    "closed_loop": res["husky"]["closed_loop"]}
         print(json.dumps(summary, indent=2))

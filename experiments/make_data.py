@@ -2,7 +2,7 @@
 
 Writes DIR/husky_<regime>.npz (demonstrations for none, cones, cones+barriers), DIR/arm.npz,
 DIR/summary.json (demo completion and collisions per regime, arm statistics) and the galleries
-DIR/gallery_husky.png and DIR/gallery_arm.png.
+DIR/gallery_husky.png and DIR/gallery_arm.png (DIR: --out, default runs/data_<preset>).
 """
 
 from __future__ import annotations
@@ -10,18 +10,18 @@ from __future__ import annotations
 import json
 import sys
 
-from cgen_jax.cli import base_parser, main_guard
-from cgen_jax.sim import datasets
+from cgen_jax.pipelines import make_data
+from cgen_jax.pipelines.common import base_parser, main_guard
 
 
 def main(argv=None) -> int:
-    p = base_parser(__doc__.splitlines()[0], datasets.PRESETS, data_dir=False)
+    p = base_parser(__doc__.splitlines()[0], make_data.PRESETS, data_dir=False)
     args = p.parse_args(argv)
 
     def run():
         out = args.out or f"runs/data_{args.preset}"
-        summary = datasets.make_data(datasets.PRESETS[args.preset], out, seed=args.seed,
-                                     preset=args.preset, progress=not args.no_progress)
+        summary = make_data.run(make_data.get_config(args.preset), out, seed=args.seed,
+                                preset=args.preset, progress=not args.no_progress)
         print(json.dumps(summary, indent=2))
         print(f"wrote {out}/summary.json, husky_*.npz, arm.npz, gallery_husky.png, gallery_arm.png")
 

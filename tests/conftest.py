@@ -53,8 +53,8 @@ def _isolated_cache(tmp_path_factory, monkeypatch):
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory):
     """The ``tiny`` simulated datasets, generated once per test session: (folder, summary)."""
-    from cgen_jax.sim import datasets
+    from cgen_jax.pipelines import make_data
 
     out = tmp_path_factory.mktemp("data_tiny")
-    return out, datasets.make_data(datasets.PRESETS["tiny"], out, seed=1, preset="tiny",
-                                   progress=False)
+    return out, make_data.run(make_data.get_config("tiny"), out, seed=1, preset="tiny",
+                              progress=False)

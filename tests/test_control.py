@@ -10,9 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cgen_jax import controllers, nets
+from cgen_jax import checkpoint, nets, train
 from cgen_jax.control import classical, goals, mpc
 from cgen_jax.control import predictors as pr
+from cgen_jax.io import DataError
+from cgen_jax.pipelines import controllers
+from cgen_jax.sim import demos as dm
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import husky as hk
 
@@ -65,18 +68,20 @@ def test_predictor_shapes_step_lowers_loss_and_no_recompile(key):
                              batch_size=8, noise_std=0.0, brightness=0.0)
     x = jax.random.uniform(key, (8, 64, 64, 3))
     y = jax.random.normal(jax.random.fold_in(key, 1), (8, 10))
-    from cgen_jax import train
-
     state = train.create_state(pr.module(cfg), key, x[:1], 1e-3)
     assert pr.apply_fn(cfg)(state.params, x).shape == (8, 10)
     assert pr.apply_fn(cfg)(state.params, x[0]).shape == (10,)
+    assert pr.apply_fn(cfg) == pr.apply_fn(cfg) and hash(pr.apply_fn(cfg)) == hash(
+        pr.apply_fn(cfg))  # equal configs: equal static arguments, one compilation
     step = pr.make_step(cfg)
     losses = []
     for i in range(30):
-        state, loss = step(state, x, y, jax.random.fold_in(key, i))
-        losses.append(float(loss))
+        state, m = step(state, {"x": x, "y": y}, jax.random.fold_in(key, i))
+        losses.append(float(m["train_loss"]))
     assert losses[-1] < 0.5 * losses[0]
-    assert step._cache_size() == 1
+    n = pr._step._cache_size()
+    pr.make_step(dataclasses.replace(cfg))(state, {"x": x, "y": y}, key)  # an equal config
+    assert pr._step._cache_size() == n
     with pytest.raises(ValueError, match="columns"):
         pr.train_predictor(cfg, key, np.asarray(x), np.zeros((8, 3)), progress=False)
     with pytest.raises(ValueError, match="NaN"):
@@ -125,37 +130,91 @@ def test_waypoint_action_and_progress():
     assert float(mpc.progress(scfg, jnp.asarray(c[0]), 4)) == 1.0
 
 
-def test_closed_loop_vmapped_matches_loop_and_is_finite(key):
+def test_closed_loop_vmapped_matches_loop_and_compiles_once(key):
     scene = hk.HuskyScene()
     cfg = pr.PredictorConfig(nets.rgb64_arch(4, 8), out_dim=10, hidden=(16,))
-    from cgen_jax import train
-
     params = train.create_state(pr.module(cfg), key, jnp.zeros((1, 64, 64, 3)), 1e-3).params
-    apply = pr.apply_fn(cfg)
-    predict = lambda p, img: apply(p, img[None])[0]  # noqa: E731
     loop_cfg = mpc.MPCConfig(horizon_s=1.0)
     keys = jax.random.split(key, 2)
-    layouts = jax.vmap(lambda k: scene.sample_layout(k, "cones"))(keys)
-    out = mpc.batch_rollout(scene, predict, loop_cfg, params, keys, layouts)
+    layouts = hk.sample_layouts(scene, keys, "cones")
+    out = mpc.batch_rollout(scene, pr.apply_fn(cfg), loop_cfg, params, keys, layouts)
     assert out["pose"].shape == (2, 6, 3) and out["waypoints"].shape == (2, 5, 10)
     assert np.all(np.isfinite(np.asarray(out["pose"])))
-    one = jax.jit(lambda k, l: mpc.rollout(scene, predict, loop_cfg, params, k, l))(
+    one = jax.jit(lambda k, lay: mpc.rollout(scene, pr.apply_fn(cfg), loop_cfg, params, k, lay))(
         keys[1], jax.tree.map(lambda a: a[1], layouts))
     np.testing.assert_allclose(one["pose"], out["pose"][1], atol=1e-4)
+    # A second call with a new predict wrapper of the same config, new params and new layouts
+    # reuses the compiled loop.
+    n = mpc.batch_rollout._cache_size()
+    params2 = jax.tree.map(lambda p: p * 0.5, params)
+    mpc.batch_rollout(scene, pr.apply_fn(dataclasses.replace(cfg)), loop_cfg, params2,
+                      jax.random.split(jax.random.fold_in(key, 1), 2),
+                      hk.sample_layouts(scene, jax.random.split(key, 2), "cones+barriers"))
+    assert mpc.batch_rollout._cache_size() == n
+    with jax.debug_key_reuse(True):  # the loop never reuses a PRNG key
+        mpc.batch_rollout(scene, pr.apply_fn(cfg), loop_cfg, params, keys, layouts)
     summary = mpc.summarize(out)
     assert set(summary) == {"completion_rate", "mean_collision_steps", "tours_with_collision",
                             "mean_progress"}
 
 
+def _demo_path_predictor(path_and_speed, pose):
+    """An oracle predictor that reads the demonstrator's planned path: the path points at
+    +1..+5 s of the demonstrated speed ahead of the nearest one, in the robot frame, [10]."""
+    path, ds_m, speed = path_and_speed
+    i = jnp.argmin(jnp.sum((path - pose[:2]) ** 2, -1))
+    ahead = path[(i + jnp.round(speed * jnp.arange(1, 6) / ds_m).astype(int)) % len(path)]
+    rel = ahead - pose[:2]
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    return jnp.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]],
+                     -1).reshape(-1)
+
+
+def _observe_pose(scene, state):
+    return scene.pose(state)
+
+
+@pytest.mark.slow
+def test_mpc_loop_completes_a_tour_with_the_demonstrators_path():
+    """The closed loop itself works: fed the demonstrator's path instead of a learned
+    prediction, it drives the whole tour without a collision."""
+    scene = hk.HuskyScene()
+    dcfg = dm.DemoConfig()
+    keys = jax.random.split(jax.random.key(3), 1)
+    layouts = hk.sample_layouts(scene, keys, "cones+barriers")
+    path = jax.vmap(lambda k, lay: dm.plan_path(k, scene.cfg, dcfg, lay))(keys, layouts)
+    params = (path[0], jnp.float32(dcfg.path_ds_m), jnp.float32(dcfg.speed))
+    out = mpc.batch_rollout(scene, _demo_path_predictor, mpc.MPCConfig(), params, keys, layouts,
+                            observe=_observe_pose)
+    assert bool(out["completed"][0]) and int(out["collisions"][0]) == 0
+    assert float(out["progress"][0]) == 1.0
+
+
+def test_checkpoint_round_trip_and_errors(key, tmp_path):
+    cfg = pr.PredictorConfig(nets.rgb64_arch(4, 8), out_dim=3, hidden=(8,))
+    params = train.create_state(pr.module(cfg), key, jnp.zeros((1, 64, 64, 3)), 1e-3).params
+    path = checkpoint.save(tmp_path / "p", params)
+    back = checkpoint.restore(path, like=params)
+    assert jax.tree.structure(back) == jax.tree.structure(params)
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(back)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(FileNotFoundError, match="no checkpoint at"):
+        checkpoint.restore(tmp_path / "absent", like=params)
+    other = train.create_state(pr.module(dataclasses.replace(cfg, out_dim=4)), key,
+                               jnp.zeros((1, 64, 64, 3)), 1e-3).params
+    with pytest.raises(DataError, match="does not match"):
+        checkpoint.restore(path, like=other)
+
+
 @pytest.mark.slow
 def test_controllers_experiment_tiny(tiny_data, tmp_path):
     data_dir, _ = tiny_data
-    res = controllers.run(controllers.get_config("tiny"), data_dir, tmp_path, progress=False)
+    res = controllers.run(controllers.get_config("tiny"), tmp_path, data_dir=data_dir,
+                          progress=False)
     on_disk = json.loads((tmp_path / "results.json").read_text())
     assert on_disk["arm"]["n_scenes"] == 16
-    for k in ("classical_vs_ground_truth_agreement", "surrogate_val_mae_m",
-              "surrogate_success_accuracy"):
-        assert 0 <= res["arm"][k] <= 1 or k == "surrogate_val_mae_m"
+    assert on_disk == json.loads(json.dumps(res))  # what is returned is what is written
+    assert res["arm"]["n_train"] + res["arm"]["n_val"] <= 16
     bins = res["arm"]["accuracy_by_margin"]
     assert sum(b["n"] for b in bins) == res["arm"]["n_val"]
     assert sum(b["fraction"] for b in bins) == pytest.approx(1.0)
@@ -168,5 +227,7 @@ def test_controllers_experiment_tiny(tiny_data, tmp_path):
     for f in ("waypoints.png", "closed_loop.png", "surrogate_scatter.png"):
         assert (tmp_path / f).stat().st_size > 5_000
     assert (tmp_path / "checkpoints" / "mpc_a").exists()
-    with pytest.raises(ValueError, match="unknown preset"):
+    with pytest.raises(ValueError, match="unknown preset 'huge'; choose one of quick, paper"):
         controllers.get_config("huge")
+    with pytest.raises(ValueError, match="unknown config field"):
+        controllers.get_config("tiny", epochs=3)

@@ -70,7 +70,8 @@ def test_dataset_files_round_trip_and_errors(tmp_path):
     path = ds.save_dataset(tmp_path / "d.npz", arrays, {"kind": "test", "delta_m": 0.3})
     got, meta = ds.load_dataset(path)
     assert meta == {"kind": "test", "delta_m": 0.3}
-    assert got["images"].dtype == np.float32 and float(got["images"].max()) == 1.0
+    np.testing.assert_array_equal(got["images"], arrays["images"])  # uint8, as stored
+    assert got["images"].dtype == np.uint8
     np.testing.assert_array_equal(got["outcome"], arrays["outcome"])
     assert [p.name for p in tmp_path.iterdir()] == ["d.npz"]  # no temporary left behind
     with pytest.raises(DataError, match="no such dataset"):
@@ -115,10 +116,14 @@ def test_perturbed_views_keep_label_meaning(tiny_data):
     # No perturbation: the recorded images and labels come back.
     im, lb = ds.husky_perturbed_views(scene, jax.random.key(0), arrays, lateral_m=0.0,
                                       yaw_rad=0.0, batch_size=64)
-    np.testing.assert_allclose(im, arrays["images"], atol=2.5 / 255)
+    assert im.dtype == np.uint8
+    np.testing.assert_allclose(im.astype(int), arrays["images"].astype(int), atol=2)
     np.testing.assert_allclose(lb, arrays["waypoints"], atol=1e-4)
     # Moved poses: the same world points, seen from elsewhere (distances between them kept).
+    n_compiled = ds._views._cache_size()
     im2, lb2 = ds.husky_perturbed_views(scene, jax.random.key(1), arrays, batch_size=64)
     assert im2.shape == im.shape and not np.allclose(lb2, lb)
+    ds.husky_perturbed_views(scene, jax.random.key(2), arrays, batch_size=64)
+    assert ds._views._cache_size() == n_compiled + 1  # new ranges once, then reused
     gaps = lambda w: np.linalg.norm(np.diff(w.reshape(len(w), 5, 2), axis=1), axis=-1)  # noqa: E731
     np.testing.assert_allclose(gaps(lb2), gaps(lb), atol=1e-4)

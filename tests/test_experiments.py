@@ -1,7 +1,11 @@
 """End-to-end smoke tests of the experiment scripts on their tiny presets, and CLI errors."""
 
+import ast
 import importlib.util
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -21,13 +25,18 @@ def _check_outputs(out, h, w, c):
     for k in ("validity", "proximity_l1", "proximity_l2", "sparsity", "im1", "im2",
               "ms_per_counterfactual", "n", "alpha"):
         assert k in res and np.isfinite(res[k]), k
-        assert k in res["identity_baseline"] or k in ("n", "alpha")
-    assert 0.0 <= res["validity"] <= 1.0
-    assert res["identity_baseline"]["proximity_l2"] == 0.0
+        assert k in res["identity_baseline"] or k in ("n", "alpha", "ms_per_counterfactual")
+    assert {"l_g", "l_c", "l_p", "l_cgen", "c_acc", "c_real", "c_fake"} <= set(
+        res["cgen_history"][0])
+    assert set(res["timings_s"]) >= {"pretrain_generator_s", "cgen_train_s", "alpha_sweep_s"}
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []  # no temp
     arr = np.load(out / "counterfactuals.npz")
     assert arr["originals"].shape == arr["counterfactuals"].shape == (res["n"], h, w, c)
     assert arr["counterfactuals"].dtype == np.float32
     assert 0.0 <= arr["counterfactuals"].min() and arr["counterfactuals"].max() <= 1.0
+    # The saved counterfactuals are the evaluated ones: their L2 to the originals is the result.
+    l2 = np.linalg.norm((arr["counterfactuals"] - arr["originals"]).reshape(res["n"], -1), axis=1)
+    assert float(l2.mean()) == pytest.approx(res["proximity_l2"], rel=1e-4)
     for png in ("counterfactuals.png", "alpha_tradeoff.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "checkpoints" / "generator").is_dir()
@@ -43,6 +52,7 @@ def test_mnist_tiny_end_to_end(mnist_dir, tmp_path):
     res = _check_outputs(out, 28, 28, 1)
     assert res["original_class"] == "0" and res["target_class"] == "8"
     assert [r["alpha"] for r in res["alpha_sweep"]] == [0.2, 0.8]
+    assert res["config"]["dataset"] == "mnist" and res["seed"] == 0
 
 
 @pytest.mark.slow
@@ -91,3 +101,44 @@ def test_notebook_executes(mnist_dir, tmp_path, monkeypatch):
                                      resources={"metadata": {"path": str(tmp_path)}})
     client.execute()
     assert (tmp_path / "runs" / "notebook_mnist_tiny" / "results.json").is_file()
+
+
+def _readme_block(heading: str) -> str:
+    text = (REPO / "README.md").read_text()
+    section = text.split(heading, 1)[1]
+    return section.split("```python", 1)[1].split("```", 1)[0]
+
+
+@pytest.mark.slow
+def test_readme_api_snippet_runs_as_written(mnist_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("CGEN_DATA_DIR", str(mnist_dir.parent))
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(compile(_readme_block("## API in a few lines"), "README.md", "exec"), scope)
+    assert scope["x_cf"].shape == scope["x"].shape
+    assert (tmp_path / "runs" / "mnist_tiny" / "results.json").is_file()
+
+
+def test_import_leaves_matplotlib_backend_alone():
+    code = ("import matplotlib; b = matplotlib.rcParams['backend']; import cgen_jax, "
+            "cgen_jax.plots, cgen_jax.pipelines.classification; "
+            "assert matplotlib.rcParams['backend'] == b, matplotlib.rcParams['backend']; "
+            "import sys; assert 'matplotlib.pyplot' not in sys.modules")
+    env = {**os.environ, "MPLBACKEND": "svg"}
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=REPO)
+
+
+def test_library_modules_import_no_pipeline_and_draw_nothing():
+    """Data flows one way: library modules never import a pipeline, the plots or matplotlib."""
+    lib = [p for p in (REPO / "cgen_jax").rglob("*.py")
+           if "pipelines" not in p.parts and p.name != "plots.py"]
+    assert len(lib) > 15
+    for path in lib:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if isinstance(node, ast.ImportFrom) and node.module == "cgen_jax":
+                names += [f"cgen_jax.{a.name}" for a in node.names]
+            for n in names:
+                assert not n.startswith(("cgen_jax.pipelines", "cgen_jax.plots", "matplotlib")), (
+                    f"{path.relative_to(REPO)} imports {n}")

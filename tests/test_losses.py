@@ -1,3 +1,4 @@
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -59,3 +60,34 @@ def test_traced_alpha_accepted_under_jit():
 def test_elbo_kl_zero_at_prior():
     assert float(losses.gaussian_kl(jnp.zeros(4), jnp.zeros(4))) == 0.0
     assert float(losses.gaussian_kl(jnp.ones(4), jnp.zeros(4))) == pytest.approx(2.0)
+
+
+class LossVariantsTest(chex.TestCase):
+    """Each one-instance distance gives the same value jitted or not, and batched with vmap
+    equals the per-instance loop."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_distances_jit_and_vmap(self):
+        k1, k2 = jax.random.split(jax.random.key(7))
+        x = jax.random.uniform(k1, (4, 3, 3, 1))
+        y = jax.random.uniform(k2, (4, 3, 3, 1))
+        for kind in ("mse", "bce"):
+            d = self.variant(lambda a, b, k=kind: losses.d_g(a, b, k))
+            batched = jax.vmap(d)(x, y)
+            chex.assert_shape(batched, (4,))
+            chex.assert_trees_all_close(batched, jnp.stack([losses.d_g(x[i], y[i], kind)
+                                                            for i in range(4)]), rtol=1e-6)
+        w = losses.regression_weights(0.8, 0.1, 0.1)
+        total = self.variant(lambda a, b, c: losses.weighted(
+            losses.LossParts(a, b, c, jnp.float32(0)), w).l_cgen)
+        chex.assert_trees_all_close(total(1.0, 2.0, 3.0), 0.8 + 0.2 + 0.3, rtol=1e-6)
+
+
+def test_weights_helpers():
+    w = losses.classification_weights(0.8)
+    np.testing.assert_allclose(w, (0.2, 0.8, 0.0), rtol=1e-6)
+    assert all(a.dtype == jnp.float32 for a in w)
+    with pytest.raises(ValueError, match="gamma must be a number in"):
+        losses.regression_weights(0.8, 0.1, -0.1)
+    with pytest.raises(ValueError, match="w_p must be a number in"):
+        losses.check_weights((0.1, 0.2, float("nan")))

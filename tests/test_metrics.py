@@ -24,6 +24,12 @@ def test_im1_im2_formulas():
     assert metrics.im2(x_cf, rec_t, rec_a) == pytest.approx(0.25)
 
 
-def test_ms_per_item_positive():
-    ms = metrics.ms_per_item(lambda a: a * 2, np.ones((10, 3)), repeats=2)
-    assert ms >= 0.0
+def test_ms_per_item_measures_the_call():
+    import time
+
+    def slow(a):
+        time.sleep(0.02)
+        return a * 2
+
+    ms = metrics.ms_per_item(slow, np.ones((10, 3)), repeats=2)
+    assert 2.0 * 0.9 <= ms < 2.0 * 5  # 20 ms for 10 items: about 2 ms each

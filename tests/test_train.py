@@ -1,6 +1,9 @@
+"""The training loop `fit` and the trainers built on it."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from cgen_jax import nets, train
@@ -19,6 +22,82 @@ def toy_images(key):
     return np.clip(a, 0, 1), b
 
 
+def _linear_problem(key, n=96):
+    """y = x @ w_true: a least-squares problem whose optimum is known."""
+    k1, k2 = jax.random.split(key)
+    x = np.asarray(jax.random.normal(k1, (n, 3)))
+    w_true = np.array([1.0, -2.0, 0.5], np.float32)
+    return x, x @ w_true, w_true
+
+
+@jax.jit
+def _lsq_step(state, batch):
+    def loss_fn(p):
+        return jnp.mean((batch["x"] @ p["w"] - batch["y"]) ** 2)
+
+    loss, g = jax.value_and_grad(loss_fn)(state.params)
+    return state.apply_gradients(grads=g), {"loss": loss, "n": jnp.float32(len(batch["x"]))}
+
+
+def test_fit_converges_and_reports_device_means(key):
+    x, y, w_true = _linear_problem(key)
+    state = train.new_state(None, {"w": jnp.zeros(3)}, tx=optax.sgd(0.2))
+    seen = []
+    state, hist = train.fit(_lsq_step, state, {"x": x, "y": y}, key, epochs=20, batch_size=32,
+                            on_epoch=lambda e, s: seen.append(e) or {"w0": float(s.params["w"][0])},
+                            progress=False)
+    assert [r["epoch"] for r in hist] == list(range(1, 21)) and seen == list(range(1, 21))
+    assert hist[-1]["loss"] < 1e-3 < hist[0]["loss"]
+    assert hist[-1]["n"] == 32.0 and isinstance(hist[0]["loss"], float)
+    np.testing.assert_allclose(np.asarray(state.params["w"]), w_true, atol=0.02)
+    assert int(state.step) == 20 * 3  # 96 // 32 batches an epoch, last partial dropped
+    assert _lsq_step._cache_size() == 1
+
+
+def test_fit_same_key_same_result_and_step_keys_differ(key):
+    x, y, _ = _linear_problem(key)
+    keys_seen = []
+
+    def step(state, batch, k):
+        keys_seen.append(np.asarray(jax.random.key_data(k)).tobytes())
+        return _lsq_step(state, batch)
+
+    runs = []
+    for _ in range(2):
+        keys_seen.clear()
+        st, hist = train.fit(step, train.new_state(None, {"w": jnp.zeros(3)}, 0.1),
+                             {"x": x, "y": y}, key, epochs=2, batch_size=16, step_key=True,
+                             progress=False)
+        runs.append((np.asarray(st.params["w"]), hist, list(keys_seen)))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+    assert len(set(runs[0][2])) == len(runs[0][2]) == 12  # a fresh key every step
+
+
+def test_fit_rejects_misaligned_data(key):
+    with pytest.raises(ValueError, match="differ in length"):
+        train.fit(_lsq_step, None, {"x": np.zeros((4, 3)), "y": np.zeros(5)}, key, epochs=1,
+                  batch_size=2, progress=False)
+    with pytest.raises(ValueError, match="empty dataset"):
+        train.fit(_lsq_step, None, {"x": np.zeros((0, 3))}, key, epochs=1, batch_size=2,
+                  progress=False)
+
+
+def test_fit_accepts_device_arrays_and_uint8(key, toy_images):
+    x, _ = toy_images
+    x8 = (x * 255 + 0.5).astype(np.uint8)
+    s0 = train.create_autoencoder_state(nets.Autoencoder(ARCH), key, x, 3e-3)
+    s_host, h_host = train.fit(train.ae_step, s0, {"x": x8}, key, epochs=2, batch_size=16,
+                               progress=False)
+    _, h_dev = train.fit(train.ae_step, s0, {"x": jnp.asarray(x8)}, key, epochs=2,
+                             batch_size=16, progress=False)
+    np.testing.assert_allclose(h_host[-1]["loss"], h_dev[-1]["loss"], rtol=1e-5)
+    # uint8 and float inputs of the same images train alike (to the 1/255 quantisation).
+    _, h_f = train.fit(train.ae_step, s0, {"x": np.round(x * 255) / 255}, key, epochs=2,
+                         batch_size=16, progress=False)
+    np.testing.assert_allclose(h_host[-1]["loss"], h_f[-1]["loss"], rtol=1e-3)
+
+
 def test_autoencoder_training_lowers_loss(key, toy_images):
     x, _ = toy_images
     state = train.create_autoencoder_state(nets.Autoencoder(ARCH), key, x, 3e-3)
@@ -27,13 +106,15 @@ def test_autoencoder_training_lowers_loss(key, toy_images):
     assert hist[-1] < 0.5 * hist[0]
 
 
-def test_vae_training_lowers_loss(key, toy_images):
+def test_vae_training_lowers_loss_and_reports_parts(key, toy_images):
     x, _ = toy_images
     k1, k2 = jax.random.split(key)
     state = train.create_state(nets.VAE(ARCH), k1, x[:1], 3e-3, k2)
     state, hist = train.train_autoencoder(state, x, key, epochs=6, batch_size=16,
                                           progress=False, vae=True)
     assert hist[-1] < hist[0]
+    _, m = train.vae_step(state, {"x": x[:16]}, k2, beta_kl=0.5)
+    np.testing.assert_allclose(float(m["loss"]), float(m["recon"] + 0.5 * m["kl"]), rtol=1e-5)
 
 
 def test_classifier_learns_and_balances(key, toy_images):
@@ -44,93 +125,30 @@ def test_classifier_learns_and_balances(key, toy_images):
     np.testing.assert_allclose([w[y == 0].sum(), w[y == 1].sum()], [40.0, 40.0])
     state = train.create_state(nets.Classifier(ARCH), key, x[:1], 3e-3)
     state, hist = train.train_classifier(state, x, y, key, epochs=5, batch_size=16,
-                                         num_classes=2, progress=False)
+                                         num_classes=2, noise_std=0.1, progress=False)
     assert hist[-1]["loss"] < hist[0]["loss"]
     logits = nets.Classifier(ARCH).apply({"params": state.params}, x)
     assert np.mean(np.asarray(train.predict_labels(logits)) == y) > 0.95
 
 
-def _cgen_setup(key, toy_images):
-    a, b = toy_images
-    G, C = nets.Autoencoder(ARCH), nets.Classifier(ARCH)
-    kg, kc = jax.random.split(key)
-    g_state = train.create_state(G, kg, a[:1], 1e-3)
-    c_state = train.create_state(C, kc, a[:1], 1e-3)
-    return G, C, g_state, c_state, a, b
+def test_classifier_loss_weights_match_optax():
+    logits = jnp.array([[2.0], [-1.0], [0.5]])
+    y = jnp.array([1, 0, 0])
+    per = optax.sigmoid_binary_cross_entropy(logits[:, 0], y.astype(jnp.float32))
+    w = jnp.array([1.0, 2.0, 0.0])
+    np.testing.assert_allclose(train.classifier_loss(logits, y, w), (per[0] + 2 * per[1]) / 3,
+                               rtol=1e-6)
+    np.testing.assert_allclose(train.classifier_loss(logits, y), per.mean(), rtol=1e-6)
 
 
-def test_generator_step_freezes_classifier_structurally(key, toy_images):
-    G, C, g_state, c_state, a, _ = _cgen_setup(key, toy_images)
-    steps = train.make_cgen_steps(G, C)
-    c_before = jax.tree.map(np.array, c_state.params)
-    # The generator's optimiser state holds moments of G's params only, none of C's.
-    adam = g_state.opt_state[0]
-    assert jax.tree.structure(adam.mu) == jax.tree.structure(g_state.params)
-    new_g, parts = steps.generator(g_state, c_state.params, a[:16], jnp.float32(0.8))
-    for before, after in zip(jax.tree.leaves(c_before), jax.tree.leaves(c_state.params)):
-        np.testing.assert_array_equal(before, after)
-    changed = [not np.array_equal(u, v)
-               for u, v in zip(jax.tree.leaves(g_state.params), jax.tree.leaves(new_g.params))]
-    assert all(changed)
-    assert set(parts) == {"l_g", "l_c", "l_p", "l_cgen"}
-
-
-def test_discriminator_step_freezes_generator(key, toy_images):
-    G, C, g_state, c_state, a, b = _cgen_setup(key, toy_images)
-    steps = train.make_cgen_steps(G, C)
-    g_before = jax.tree.map(np.array, g_state.params)
-    new_c, m = steps.discriminator(c_state, g_state.params, b[:16], a[:16])
-    for before, after in zip(jax.tree.leaves(g_before), jax.tree.leaves(g_state.params)):
-        np.testing.assert_array_equal(before, after)
-    assert not np.array_equal(jax.tree.leaves(new_c.params)[0],
-                              jax.tree.leaves(c_state.params)[0])
-    assert 0.0 <= float(m["c_acc"]) <= 1.0
-
-
-def test_jitted_steps_do_not_recompile(key, toy_images):
-    G, C, g_state, c_state, a, b = _cgen_setup(key, toy_images)
-    steps = train.make_cgen_steps(G, C)
-    g_state, _ = steps.generator(g_state, c_state.params, a[:16], jnp.float32(0.8))
-    c_state, _ = steps.discriminator(c_state, g_state.params, b[:16], a[:16])
-    n_g, n_c = steps.generator._cache_size(), steps.discriminator._cache_size()
-    g_state, _ = steps.generator(g_state, c_state.params, a[16:32], jnp.float32(0.3))
-    c_state, _ = steps.discriminator(c_state, g_state.params, b[16:32], a[16:32])
-    assert steps.generator._cache_size() == n_g == 1
-    assert steps.discriminator._cache_size() == n_c == 1
-
-
-def test_cgen_alternation_raises_classifier_score(key, toy_images):
-    """With α=0.8 the generator moves its outputs towards what C calls the target class.
-
-    BCE for d_c here: C starts certain (sigmoid ≈ 0) and MSE's gradient vanishes there."""
-    G, C, g_state, c_state, a, b = _cgen_setup(key, toy_images)
-    y = np.concatenate([np.zeros(64, np.int32), np.ones(64, np.int32)])
-    c_state, _ = train.train_classifier(c_state, np.concatenate([a, b]), y, key, epochs=3,
-                                        batch_size=16, num_classes=2, progress=False)
-    g_state = train.create_autoencoder_state(G, key, a, 3e-3)
-    g_state, _ = train.train_autoencoder(g_state, a, key, epochs=8, batch_size=16,
-                                         progress=False)
-    steps = train.make_cgen_steps(G, C, kind_c="bce")
-    g_new, c_new, hist = train.train_cgen(steps, g_state, c_state, a, b, key, rounds=3,
-                                          alpha=0.8, batch_size=16, progress=False)
-    assert len(hist) == 3 and {"l_g", "l_c", "l_cgen", "c_loss", "c_acc"} <= set(hist[0])
-    score = lambda g: float(jnp.mean(jax.nn.sigmoid(  # noqa: E731
-        C.apply({"params": c_state.params}, G.apply({"params": g}, a)))))
-    assert score(g_state.params) < 0.5  # G starts as an autoencoder of the original class
-    assert score(g_new.params) > score(g_state.params) + 0.2
-
-
-def test_train_cgen_rejects_bad_alpha(key, toy_images):
-    G, C, g_state, c_state, a, b = _cgen_setup(key, toy_images)
-    with pytest.raises(ValueError, match="alpha must be a number in"):
-        train.train_cgen(train.make_cgen_steps(G, C), g_state, c_state, a, b, key, rounds=1,
-                         alpha=1.2, batch_size=16, progress=False)
-
-
-def test_make_predict_matches_apply_and_pads(key, toy_images):
+def test_make_predict_matches_apply_pads_and_compiles_once(key, toy_images):
     a, _ = toy_images
     G = nets.Autoencoder(ARCH)
     params = G.init(key, a[:1])["params"]
     pred = train.make_predict(G, batch_size=24)
     out = pred(params, a[:50])  # 24 + 24 + 2 (padded)
     np.testing.assert_allclose(out, G.apply({"params": params}, a[:50]), atol=1e-5)
+    n = train.jit_apply._cache_size()
+    params2 = jax.tree.map(lambda p: p + 0.01, params)
+    train.make_predict(nets.Autoencoder(ARCH), batch_size=24)(params2, a[:30])  # equal module
+    assert train.jit_apply._cache_size() == n  # new params, new wrapper: no new compilation

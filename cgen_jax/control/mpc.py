@@ -51,9 +51,15 @@ def progress(scene_cfg: hk.HuskyConfig, xy: jax.Array, next_corner: jax.Array) -
     return jnp.where(next_corner >= 4, 1.0, s / starts[-1])
 
 
+def render_observation(scene: hk.HuskyScene, state: hk.State) -> jax.Array:
+    """The controller's observation: the egocentric image ``[H, W, 3]`` (the default)."""
+    return scene.render(state)
+
+
 def rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params, key: jax.Array,
-            layout: hk.Layout) -> dict:
-    """One closed-loop tour. ``predict(params, image [H, W, 3]) -> [10]``.
+            layout: hk.Layout, observe: Callable = render_observation) -> dict:
+    """One closed-loop tour. ``predict(params, observe(scene, state)) -> [10]``; by default the
+    observation is the rendered egocentric image ``[H, W, 3]``.
 
     Returns {"pose" [T+1, 3], "waypoints" [T, 10], "collided" [T], "next_corner" [T],
     "completed", "collisions", "progress"}.
@@ -63,7 +69,7 @@ def rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params, key
 
     def body(carry, _):
         state, best = carry
-        wp = predict(params, scene.render(state))
+        wp = predict(params, observe(scene, state))
         done = state.next_corner >= 4
         state = scene.step(state, jnp.where(done, 0.0, waypoint_action(wp, cfg)))
         best = jnp.maximum(best, progress(scene.cfg, state.data.qpos[:2], state.next_corner))
@@ -77,11 +83,17 @@ def rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params, key
             "collisions": state.collisions, "progress": best}
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+@functools.partial(jax.jit, static_argnames=("scene", "predict", "cfg", "observe"))
 def batch_rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params,
-                  keys: jax.Array, layouts: hk.Layout) -> dict:
-    """`rollout` vmapped over worlds (``keys [B]``, ``layouts`` [B, ...]); params shared."""
-    return jax.vmap(functools.partial(rollout, scene, predict, cfg, params))(keys, layouts)
+                  keys: jax.Array, layouts: hk.Layout,
+                  observe: Callable = render_observation) -> dict:
+    """`rollout` vmapped over worlds (``keys [B]``, ``layouts`` [B, ...]); params shared.
+
+    ``scene``, ``predict``, ``cfg`` and ``observe`` are static: pass the same objects (or equal
+    ones, such as ``predictors.apply_fn(cfg)``), not a new lambda per call, and a second call
+    with the same shapes reuses the compiled loop."""
+    return jax.vmap(functools.partial(rollout, scene, predict, cfg, params, observe=observe))(
+        keys, layouts)
 
 
 def summarize(out: dict) -> dict:

@@ -1,13 +1,14 @@
-"""Shared helpers of the dataset loaders: the data-folder search order and the error type."""
+"""Shared helpers of the dataset loaders: the data-folder search order, the error type, and the
+uint8 <-> float32 image conversions."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
+import jax.numpy as jnp
 
-class DataError(ValueError):
-    """A dataset problem, with a one-line message naming the problem and the fix."""
+from cgen_jax.io import DataError  # noqa: F401  (re-exported: the loaders raise it)
 
 
 def cache_root() -> Path:
@@ -27,3 +28,20 @@ def candidate_dirs(data_dir: str | os.PathLike | None, names: tuple[str, ...]) -
         dirs += [Path(env).expanduser() / n for n in names]
     dirs += [cache_root() / n for n in names]
     return dirs
+
+
+def to_uint8(images):
+    """float images in [0, 1] -> uint8 0..255 (rounded), as the datasets store them; jnp or np."""
+    return (jnp.clip(images, 0.0, 1.0) * 255.0 + 0.5).astype(jnp.uint8)
+
+
+def as_float(images):
+    """Images as float32 in [0, 1]: uint8 ones are divided by 255, float ones are cast.
+
+    Datasets stay uint8 on the host (4x less memory and transfer); call this on the device,
+    inside the jitted step or predict function. The dtype is static under ``jit``.
+    """
+    images = jnp.asarray(images)
+    if images.dtype == jnp.uint8:
+        return images.astype(jnp.float32) / 255.0
+    return images.astype(jnp.float32)

@@ -14,6 +14,7 @@ distance from the last reached object to the next one.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -365,3 +366,16 @@ def simulated_outcome(layout: Layout, final_xy: jax.Array, tol_m) -> dict:
     nxt = xy[jnp.argmax(ahead)]
     dist = jnp.where(jnp.any(ahead), jnp.linalg.norm(nxt - final_xy), 0.0)
     return {"outcome": jnp.where(at_target, 0.0, dist), "reached_target": at_target}
+
+
+@jax.jit
+def batch_hop_chain(layouts: Layout, delta_m) -> dict:
+    """`hop_chain` vmapped over a batch of layouts ``[B, ...]`` (``delta_m`` shared, traced)."""
+    return jax.vmap(hop_chain, in_axes=(0, None))(layouts, delta_m)
+
+
+@functools.partial(jax.jit, static_argnames="scene")
+def batch_follow(scene: ArmScene, keys: jax.Array, layouts: Layout, waypoints: jax.Array) -> dict:
+    """`ArmScene.follow` vmapped over ``keys [B]``, layouts ``[B, ...]`` and waypoints
+    ``[B, K+2, 2]``; compiled once per scene."""
+    return jax.vmap(scene.follow)(keys, layouts, waypoints)

@@ -1,8 +1,10 @@
 """Datasets generated in MJX: Husky demonstrations per regime and arm scenes, saved as .npz.
 
-Images are stored as uint8 (0..255) to keep files small; `load_dataset` returns them as
-float32 in [0, 1], NHWC, as everywhere else in the package. Each file carries its metadata
-(regime, seed, image size, the hop threshold, ...) as a JSON string under the key ``meta``.
+Images are stored, loaded and kept on the host as uint8 (0..255, NHWC): four times less memory
+and transfer than float32. Steps and predict functions convert them on the device
+(``cgen_jax.data.common.as_float``); everything else in the package sees float32 in [0, 1].
+Each file carries its metadata (regime, seed, image size, the hop threshold, ...) as a JSON
+string under the key ``meta``.
 """
 
 from __future__ import annotations
@@ -10,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
 import zipfile
 from pathlib import Path
 
@@ -19,15 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from cgen_jax.data.common import DataError
+from cgen_jax.data.common import to_uint8
+from cgen_jax.io import DataError, atomic_write
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import demos as dm
 from cgen_jax.sim import husky as hk
-from cgen_jax.sim import render as rd
-
-
-def to_uint8(images: jax.Array) -> jax.Array:
-    return (jnp.clip(images, 0.0, 1.0) * 255.0 + 0.5).astype(jnp.uint8)
 
 
 # ----------------------------------------------------------------------------- Husky demos
@@ -68,7 +65,6 @@ def husky_demos(scene: hk.HuskyScene, key: jax.Array, regime: str, n_demos: int,
     if regime not in hk.REGIMES:
         raise ValueError(f"unknown regime {regime!r}; choose one of {', '.join(hk.REGIMES)}")
     fn, ts = _demo_batch(scene, demo_cfg, record_every)
-    sample = jax.jit(jax.vmap(lambda k: scene.sample_layout(k, regime)))
     out = {k: [] for k in ("images", "waypoints", "pose", "demo", "t")}
     per_demo = {k: [] for k in ("demo_completed", "demo_collisions", "demo_done_s",
                                 "demo_path_error_m")}
@@ -76,7 +72,7 @@ def husky_demos(scene: hk.HuskyScene, key: jax.Array, regime: str, n_demos: int,
     n_batches = -(-n_demos // batch_size)
     for b in tqdm(range(n_batches), desc=f"husky demos [{regime}]", disable=not progress):
         key, k_layout, k_demo = jax.random.split(key, 3)
-        layout = sample(jax.random.split(k_layout, batch_size))
+        layout = hk.sample_layouts(scene, jax.random.split(k_layout, batch_size), regime)
         r, images, labels, poses = fn(jax.random.split(k_demo, batch_size), layout)
         r, images, labels, poses = jax.device_get((r, images, labels, poses))
         # Distance of the driven positions to the planned path: how closely the operator drove.
@@ -118,20 +114,9 @@ def husky_demos(scene: hk.HuskyScene, key: jax.Array, regime: str, n_demos: int,
 
 
 # ----------------------------------------------------------------------------- arm scenes
-def arm_scenes(scene: am.ArmScene, key: jax.Array, n: int, *, balanced: bool = True,
-               batch_size: int = 256, simulate: bool = True, progress: bool = True
-               ) -> tuple[dict, dict]:
-    """``n`` arm scenes with their hop-rule outcome; with ``simulate`` the chain is also driven
-    in MJX and the outcome measured on the simulated end effector.
-
-    Returns:
-      (arrays, meta). arrays: ``images`` [N, H, W, 3] uint8; ``outcome`` [N] float32 metres (0:
-      target reached); ``reached_target`` [N] bool; ``n_hops`` [N]; ``waypoints`` [N, K+2, 2];
-      with ``simulate``: ``sim_outcome``, ``sim_reached_target``, ``sim_final_xy``; and the
-      layouts as ``layout_*``.
-    """
-    if n < 1 or batch_size < 1:
-        raise ValueError("n and batch_size must be positive")
+@functools.lru_cache(maxsize=8)
+def _arm_batch(scene: am.ArmScene, balanced: bool, simulate: bool):
+    """A jitted function (keys [B], want [B]) -> (per-scene arrays, layouts); one per scene."""
     cfg = scene.cfg
 
     def one(key, want):
@@ -148,7 +133,25 @@ def arm_scenes(scene: am.ArmScene, key: jax.Array, n: int, *, balanced: bool = T
                        sim_final_xy=final)
         return res, layout
 
-    fn = jax.jit(jax.vmap(one))
+    return jax.jit(jax.vmap(one))
+
+
+def arm_scenes(scene: am.ArmScene, key: jax.Array, n: int, *, balanced: bool = True,
+               batch_size: int = 256, simulate: bool = True, progress: bool = True
+               ) -> tuple[dict, dict]:
+    """``n`` arm scenes with their hop-rule outcome; with ``simulate`` the chain is also driven
+    in MJX and the outcome measured on the simulated end effector.
+
+    Returns:
+      (arrays, meta). arrays: ``images`` [N, H, W, 3] uint8; ``outcome`` [N] float32 metres (0:
+      target reached); ``reached_target`` [N] bool; ``n_hops`` [N]; ``waypoints`` [N, K+2, 2];
+      with ``simulate``: ``sim_outcome``, ``sim_reached_target``, ``sim_final_xy``; and the
+      layouts as ``layout_*``.
+    """
+    if n < 1 or batch_size < 1:
+        raise ValueError("n and batch_size must be positive")
+    cfg = scene.cfg
+    fn = _arm_batch(scene, balanced, simulate)
     chunks, layouts = [], []
     for b in tqdm(range(-(-n // batch_size)), desc="arm scenes", disable=not progress):
         key, k_b, k_want = jax.random.split(key, 3)
@@ -187,16 +190,14 @@ def save_dataset(path, arrays: dict, meta: dict) -> Path:
     """Write ``arrays`` and ``meta`` (JSON) to ``path`` (.npz) atomically: a crash leaves no
     half-written file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
+    with atomic_write(path) as f:
         np.savez_compressed(f, meta=np.asarray(json.dumps(meta)), **arrays)
-    os.replace(tmp, path)
     return path
 
 
 def load_dataset(path) -> tuple[dict, dict]:
-    """Read a dataset written by `save_dataset`. Images come back float32 in [0, 1].
+    """Read a dataset written by `save_dataset`. Images come back as stored: uint8 [N, H, W, 3]
+    (convert on the device with ``data.common.as_float``).
 
     Raises:
       DataError: the file is missing, not an .npz of this package, or corrupt (one line).
@@ -212,127 +213,38 @@ def load_dataset(path) -> tuple[dict, dict]:
     if "meta" not in arrays:
         raise DataError(f"{path}: not a cgen_jax dataset (no 'meta' entry)")
     meta = json.loads(str(arrays.pop("meta")))
-    if "images" in arrays and arrays["images"].dtype == np.uint8:
-        arrays["images"] = arrays["images"].astype(np.float32) / 255.0
     return arrays, meta
 
 
-# ----------------------------------------------------------------------------- make_data
-@dataclasses.dataclass(frozen=True)
-class DataConfig:
-    """What `make_data` generates."""
-
-    husky_demos: int = 24  # per regime
-    husky_batch: int = 24
-    record_every: int = 2  # control steps between recorded samples (0.4 s at 5 Hz)
-    arm_scenes: int = 2048
-    arm_batch: int = 256
-    demo: dm.DemoConfig = dm.DemoConfig()
-    gallery_frames: int = 4
-
-
-PRESETS = {
-    "quick": DataConfig(husky_demos=96, husky_batch=32, arm_scenes=24576, arm_batch=512),
-    "paper": DataConfig(husky_demos=256, husky_batch=64, record_every=2, arm_scenes=40000,
-                        arm_batch=1000),
-    "tiny": DataConfig(husky_demos=2, husky_batch=2, record_every=10, arm_scenes=16,
-                       arm_batch=16, gallery_frames=2),
-}
-
-
 def regime_filename(regime: str) -> str:
+    """The file name of a regime's demonstrations: ``husky_<regime>.npz`` (``+`` -> ``_``)."""
     return "husky_" + regime.replace("+", "_") + ".npz"
 
 
-def _husky_row(scene: hk.HuskyScene, arrays: dict, regime: str, n_frames: int) -> dict:
-    """The gallery row of a regime: its first kept demo."""
-    d = int(arrays["demo"][0])
-    layout = stored_layouts(hk.Layout, arrays, d)
-    mine = arrays["demo"] == d
-    pose, frames, labels = arrays["pose"][mine], arrays["images"][mine], arrays["waypoints"][mine]
-    ov = np.asarray(scene.render_overview(layout, jnp.asarray(pose[len(pose) // 3]), 288))
-    sel = np.linspace(0, len(pose) - 1, n_frames + 2).astype(int)[1:-1]
-    dots = np.stack([hk.robot_to_pixel(scene.cfg, labels[i].reshape(-1, 2), frames.shape[1])
-                     for i in sel])
-    frames = frames[sel].astype(np.float32) / (255.0 if frames.dtype == np.uint8 else 1.0)
-    return {"name": regime, "overview": ov, "extent": scene.overview_extent(),
-            "trajectory": pose[:, :2], "frames": frames, "dots": dots}
-
-
-def make_data(cfg: DataConfig, out_dir, *, seed: int = 0, preset: str | None = None,
-              progress: bool = True) -> dict:
-    """Generate every dataset into ``out_dir``: ``husky_<regime>.npz`` for the three regimes,
-    ``arm.npz``, ``summary.json`` and the galleries ``gallery_husky.png``, ``gallery_arm.png``.
-
-    Returns the summary (also written as JSON).
-    """
-    import time
-
-    from cgen_jax import plots
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    husky_scene, arm_scene = hk.HuskyScene(), am.ArmScene()
-    k_husky, k_arm = jax.random.split(jax.random.key(seed))
-    summary = {"preset": preset, "seed": seed, "device": jax.devices()[0].device_kind,
-               "husky": {}, "config": dataclasses.asdict(cfg)}
-    rows = []
-    for regime, k in zip(hk.REGIMES, jax.random.split(k_husky, len(hk.REGIMES))):
-        t0 = time.perf_counter()
-        arrays, meta = husky_demos(husky_scene, k, regime, cfg.husky_demos, demo_cfg=cfg.demo,
-                                   batch_size=cfg.husky_batch, record_every=cfg.record_every,
-                                   progress=progress)
-        meta.update(time_s=time.perf_counter() - t0, seed=seed)
-        save_dataset(out / regime_filename(regime), arrays, meta)
-        summary["husky"][regime] = {k: meta[k] for k in (
-            "demo_completion_rate", "demo_collisions", "demos_with_collision", "n_demos",
-            "n_samples", "mean_tour_s", "max_path_error_m", "time_s")}
-        if arrays["demo"].size:
-            rows.append(_husky_row(husky_scene, arrays, regime, cfg.gallery_frames))
-    t0 = time.perf_counter()
-    arrays, meta = arm_scenes(arm_scene, k_arm, cfg.arm_scenes, batch_size=cfg.arm_batch,
-                              progress=progress)
-    meta.update(time_s=time.perf_counter() - t0, seed=seed)
-    save_dataset(out / "arm.npz", arrays, meta)
-    summary["arm"] = {k: meta[k] for k in ("n", "delta_m", "reachable_fraction", "sim_agreement",
-                                           "sim_outcome_max_abs_error_m", "time_s")}
-    if rows:
-        plots.husky_gallery(rows, out / "gallery_husky.png",
-                            title="Husky demonstrations: deck with the driven tour; egocentric "
-                                  "frames with the next five positions (+1..+5 s)")
-    _arm_figure(arm_scene, arrays, out / "gallery_arm.png")
-    with open(out / "summary.json", "w") as f:
-        json.dump(summary, f, indent=2)
-    return summary
-
-
-def _arm_figure(scene: am.ArmScene, arrays: dict, path, n_each: int = 6):
-    """Reachable and unreachable scenes with their hop chains and simulated end-effector paths."""
-    from cgen_jax import plots
-
-    cam = scene.camera()
-    size = arrays["images"].shape[1]
-    pick = np.array([i for want in (True, False)
-                     for i in np.nonzero(arrays["reached_target"] == want)[0][:n_each]])
-    layouts = jax.tree.map(jnp.asarray, stored_layouts(am.Layout, arrays, pick))
-    ee = jax.jit(jax.vmap(scene.follow))(jax.random.split(jax.random.key(0), len(pick)), layouts,
-                                        jnp.asarray(arrays["waypoints"][pick]))["ee"]
-    chains, traces, caps = [], [], []
-    for j, i in enumerate(pick):
-        k = int(arrays["n_hops"][i]) + 1
-        chains.append(np.asarray(rd.world_to_pixel(cam, arrays["waypoints"][i][:k], size, size)))
-        traces.append(np.asarray(rd.world_to_pixel(cam, ee[j, :, :2], size, size)))
-        caps.append("target reached" if arrays["reached_target"][i]
-                    else f"outcome {arrays['outcome'][i]:.2f} m")
-    images = arrays["images"][pick]
-    if images.dtype == np.uint8:
-        images = images.astype(np.float32) / 255.0
-    plots.arm_gallery(images, chains, traces, caps, path, n_cols=n_each,
-                      title=f"Arm scenes (δ = {scene.cfg.delta_m} m): hop chain (white), "
-                            "simulated end effector (cyan); top row reachable")
-
-
 # ----------------------------------------------------------------------------- augmentation
+
+
+@functools.partial(jax.jit, static_argnames=("scene", "lateral_m", "yaw_rad"))
+def _views(scene: hk.HuskyScene, lateral_m: float, yaw_rad: float, key, pose, local, demo,
+           layouts: hk.Layout):
+    """Recovery views of a batch: poses moved and turned, labels re-expressed, images (uint8)
+    rendered there. ``pose [B, 3]``, ``local [B, 10]``, ``demo [B]`` indexes ``layouts``."""
+    k_d, k_y = jax.random.split(key)
+    b = pose.shape[0]
+    d = jax.random.uniform(k_d, (b,), minval=-lateral_m, maxval=lateral_m)
+    dyaw = jax.random.uniform(k_y, (b,), minval=-yaw_rad, maxval=yaw_rad)
+    c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
+    left = jnp.stack([-s, c], -1)
+    new = jnp.concatenate([pose[:, :2] + d[:, None] * left, (pose[:, 2] + dyaw)[:, None]], -1)
+    pts = local.reshape(b, -1, 2)
+    world = pose[:, None, :2] + pts[..., :1] * jnp.stack([c, s], -1)[:, None] + (
+        pts[..., 1:] * left[:, None])
+    rel = world - new[:, None, :2]
+    c2, s2 = jnp.cos(new[:, 2])[:, None], jnp.sin(new[:, 2])[:, None]
+    labels = jnp.stack([c2 * rel[..., 0] + s2 * rel[..., 1],
+                        -s2 * rel[..., 0] + c2 * rel[..., 1]], -1).reshape(b, -1)
+    lay = jax.tree.map(lambda a: a[demo], layouts)
+    return to_uint8(jax.vmap(scene.render_pose)(lay, new)), labels
 
 
 def husky_perturbed_views(scene: hk.HuskyScene, key: jax.Array, arrays: dict, *,
@@ -343,36 +255,15 @@ def husky_perturbed_views(scene: hk.HuskyScene, key: jax.Array, arrays: dict, *,
     Each sample's pose is moved sideways by U(-lateral_m, lateral_m) and turned by
     U(-yaw_rad, yaw_rad); the egocentric image is rendered there and the label keeps its
     meaning: the demonstrated robot's positions at +1..+5 s, now seen from the moved pose (so
-    they lead back onto the demonstrated path).
+    they lead back onto the demonstrated path). One compilation per scene and ranges.
 
     Args:
       arrays: a dataset from `load_dataset` (``pose``, ``waypoints``, ``demo``, ``layout_*``).
     Returns:
-      (images [N, H, W, 3] float32 in [0, 1], waypoints [N, 10] float32).
+      (images [N, H, W, 3] uint8, waypoints [N, 10] float32).
     """
     n = len(arrays["pose"])
     layouts = jax.tree.map(jnp.asarray, stored_layouts(hk.Layout, arrays))
-
-    @jax.jit
-    def views(key, pose, local, demo):
-        k_d, k_y = jax.random.split(key)
-        b = pose.shape[0]
-        d = jax.random.uniform(k_d, (b,), minval=-lateral_m, maxval=lateral_m)
-        dyaw = jax.random.uniform(k_y, (b,), minval=-yaw_rad, maxval=yaw_rad)
-        c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
-        left = jnp.stack([-s, c], -1)
-        new = jnp.concatenate([pose[:, :2] + d[:, None] * left, (pose[:, 2] + dyaw)[:, None]], -1)
-        pts = local.reshape(b, -1, 2)
-        world = pose[:, None, :2] + pts[..., :1] * jnp.stack([c, s], -1)[:, None] + (
-            pts[..., 1:] * left[:, None])
-        rel = world - new[:, None, :2]
-        c2, s2 = jnp.cos(new[:, 2])[:, None], jnp.sin(new[:, 2])[:, None]
-        labels = jnp.stack([c2 * rel[..., 0] + s2 * rel[..., 1],
-                            -s2 * rel[..., 0] + c2 * rel[..., 1]], -1).reshape(b, -1)
-        lay = jax.tree.map(lambda a: a[demo], layouts)
-        images = jax.vmap(scene.render_pose)(lay, new)
-        return images, labels
-
     out_i, out_l = [], []
     for i in range(0, n, batch_size):
         key, k = jax.random.split(key)
@@ -380,8 +271,9 @@ def husky_perturbed_views(scene: hk.HuskyScene, key: jax.Array, arrays: dict, *,
         pose = np.asarray(arrays["pose"][sl], np.float32)
         pad = batch_size - len(pose)  # one static shape: one compilation
         padf = lambda a: np.concatenate([a, np.repeat(a[-1:], pad, 0)]) if pad else a  # noqa: E731
-        im, lb = views(k, padf(pose), padf(np.asarray(arrays["waypoints"][sl], np.float32)),
-                       padf(np.asarray(arrays["demo"][sl])))
+        im, lb = _views(scene, float(lateral_m), float(yaw_rad), k, padf(pose),
+                        padf(np.asarray(arrays["waypoints"][sl], np.float32)),
+                        padf(np.asarray(arrays["demo"][sl])), layouts)
         out_i.append(np.asarray(im)[: len(pose)])
         out_l.append(np.asarray(lb)[: len(pose)])
     return np.concatenate(out_i), np.concatenate(out_l)

@@ -423,3 +423,10 @@ class HuskyScene:
         height = int(round(width * (y1 - y0) / (x1 - x0)))
         return rd.render(self.shapes(layout, pose), cam, height=height, width=width,
                          background=SEA)
+
+
+@functools.partial(jax.jit, static_argnames=("scene", "regime"))
+def sample_layouts(scene: HuskyScene, keys: jax.Array, regime: str) -> Layout:
+    """``scene.sample_layout`` vmapped over ``keys [B]``: a batch of layouts ``[B, ...]``;
+    compiled once per scene and regime."""
+    return jax.vmap(lambda k: scene.sample_layout(k, regime))(keys)

@@ -1,14 +1,13 @@
 """The controllers experiment: the arm's classical controller and its CNN surrogate, the Husky
 MPC predictors a / b / c learned from demonstrations, and their closed-loop tours in MJX.
 
-``run(cfg, data_dir, out_dir)`` reads the datasets of ``experiments/make_data.py`` (generating
-them first when absent) and writes ``results.json``, figures and orbax checkpoints.
+``run(cfg, out_dir, *, seed, data_dir)`` reads the datasets of ``pipelines.make_data``
+(generating them first when absent) and writes ``results.json``, figures and orbax checkpoints.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -19,6 +18,9 @@ import numpy as np
 from cgen_jax import checkpoint, nets, plots
 from cgen_jax.control import classical, goals, mpc
 from cgen_jax.control import predictors as pr
+from cgen_jax.io import write_json
+from cgen_jax.pipelines import make_data
+from cgen_jax.pipelines.common import Stages, device_kind, pick
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
@@ -75,10 +77,8 @@ PRESETS = {
 }
 
 
-def get_config(preset: str) -> Config:
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    return PRESETS[preset]
+def get_config(preset: str, **overrides) -> Config:
+    return pick(PRESETS, preset, **overrides)
 
 
 def _split(key, n: int, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
@@ -89,12 +89,11 @@ def _split(key, n: int, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
 
 def ensure_data(cfg: Config, data_dir: Path, seed: int, progress: bool) -> None:
     """Generate the datasets into ``data_dir`` when any file is missing."""
-    need = ["arm.npz"] + [ds.regime_filename(r) for r in hk.REGIMES]
-    if all((data_dir / f).is_file() for f in need):
+    if all((data_dir / f).is_file() for f in make_data.files()):
         return
     print(f"[controllers] generating the {cfg.data_preset} datasets into {data_dir}")
-    ds.make_data(ds.PRESETS[cfg.data_preset], data_dir, seed=seed, preset=cfg.data_preset,
-                 progress=progress)
+    make_data.run(make_data.get_config(cfg.data_preset), data_dir, seed=seed,
+                  preset=cfg.data_preset, progress=progress)
 
 
 # ----------------------------------------------------------------------------- arm
@@ -154,8 +153,7 @@ def _by_margin(layouts: am.Layout, delta_m: float, surrogate_ok, classical_ok) -
     ``|hop - delta|`` the rule decided; one pixel is about 1.4 cm): near-delta scenes are the
     ones an image-based controller can get wrong. The surrogate is scored against the classical
     verdict it learns from, the classical controller against the hop rule."""
-    margin = np.asarray(jax.jit(jax.vmap(lambda l: am.hop_chain(l, delta_m)["margin"]))(
-        layouts))
+    margin = np.asarray(am.batch_hop_chain(layouts, delta_m)["margin"])
     rows = []
     for lo, hi in zip(MARGIN_BINS_M[:-1], MARGIN_BINS_M[1:]):
         sel = (margin >= lo) & (margin < hi)
@@ -236,13 +234,12 @@ def husky_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> d
 def closed_loop(cfg: Config, scene: hk.HuskyScene, key, params: dict) -> tuple[dict, dict]:
     """Every controller on the same fresh layouts of every regime. Returns the summaries and,
     per controller, its first cones+barriers tour (layout, poses, completed) for the figure."""
-    apply = pr.apply_fn(cfg.mpc)
-    predict = lambda p, img: apply(p, img[None])[0]  # noqa: E731
+    predict = pr.apply_fn(cfg.mpc)  # hashable: every call below shares one compiled loop
     results, tours = {}, {}
     for regime, k in zip(hk.REGIMES, jax.random.split(key, len(hk.REGIMES))):
         k_lay, k_run = jax.random.split(k)
-        layouts = jax.jit(jax.vmap(lambda kk, r=regime: scene.sample_layout(kk, r)))(
-            jax.random.split(k_lay, cfg.closed_loop_layouts))
+        layouts = hk.sample_layouts(scene, jax.random.split(k_lay, cfg.closed_loop_layouts),
+                                    regime)
         keys = jax.random.split(k_run, cfg.closed_loop_layouts)
         results[regime] = {}
         for name in CONTROLLERS:
@@ -287,21 +284,25 @@ def _tour_figure(scene: hk.HuskyScene, tours: dict, path):
 
 
 # ----------------------------------------------------------------------------- the run
-def run(cfg: Config, data_dir, out_dir, *, seed: int = 0, progress: bool = True) -> dict:
-    """The whole experiment; writes ``out_dir/results.json`` and returns it."""
-    out, data_dir = Path(out_dir), Path(data_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def run(cfg: Config, out_dir, *, seed: int = 0, data_dir=None, progress: bool = True,
+        log=print) -> dict:
+    """The whole experiment; writes ``out_dir/results.json`` (last) and returns it.
+
+    Args:
+      data_dir: the folder of ``make_data``'s datasets (default ``runs/data_<data_preset>``),
+        generated there first when a file is missing.
+    """
+    out = Path(out_dir)
+    data_dir = Path(data_dir or f"runs/data_{cfg.data_preset}")
     ensure_data(cfg, data_dir, seed, progress)
     k_arm, k_husky = jax.random.split(jax.random.key(seed))
-    t0 = time.perf_counter()
-    results = {"seed": seed, "data_dir": str(data_dir), "device": jax.devices()[0].device_kind,
-               "arm": arm_part(cfg, k_arm, data_dir, out, progress)}
-    results["timings_s"] = {"arm_s": time.perf_counter() - t0}
-    t1 = time.perf_counter()
-    results["husky"] = husky_part(cfg, k_husky, data_dir, out, progress)
-    results["timings_s"]["husky_s"] = time.perf_counter() - t1
-    results["config"] = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
-    tmp = out / ".results.json.tmp"
-    tmp.write_text(json.dumps(results, indent=2))
-    tmp.replace(out / "results.json")
+    stages = Stages("controllers", log)
+    results = {"seed": seed, "data_dir": str(data_dir), "device": device_kind()}
+    with stages("arm", "arm: classical controller and CNN surrogate"):
+        results["arm"] = arm_part(cfg, k_arm, data_dir, out, progress)
+    with stages("husky", "Husky: MPC predictors a / b / c and their closed loop"):
+        results["husky"] = husky_part(cfg, k_husky, data_dir, out, progress)
+    results["timings_s"] = stages.timings_s
+    results["config"] = dataclasses.asdict(cfg)
+    write_json(out / "results.json", results)
     return results

@@ -1,0 +1,164 @@
+"""The cGen engine: generator and discriminator steps from pure apply functions, and the
+alternation that trains them.
+
+One factory serves both objectives of the paper, written as one weighted sum
+``L_cgen = w_g·L_g + w_c·L_c + w_p·L_p`` (``losses.Weights``):
+
+- classification: ``(1-α)·d_g(x, G(x)) + α·d_c(C(G(x)), 1)`` (no predictor; ``w_p = 0``);
+- regression: ``α·d_g(x, G(x)) + β·d_c(C(G(x)), 1) + γ·d_p(P(G(x)), t_r)`` with a frozen P.
+
+The networks enter as plain functions ``g_apply(params, x)``, ``c_apply(params, x)``,
+``p_apply(params, x)`` (Flax ``module.apply`` wrapped by ``nets.apply_fn``, an Equinox model, or
+any JAX function), so any JAX model plugs in. The loss parts are always returned separately.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax.training.train_state import TrainState
+from tqdm.auto import tqdm
+
+from cgen_jax import losses, train
+from cgen_jax.data.common import as_float
+
+Apply = Callable[[object, jax.Array], jax.Array]
+
+
+class CGenSteps(NamedTuple):
+    """The two jitted steps of the alternation (built by ``make_cgen_steps``).
+
+    ``generator(g_state, batch, *, c_params, p_params, weights)``: one step of G on
+    ``L_cgen`` over ``batch = {"x": [B, H, W, C]}`` (plus ``"t_r": [B, ...]`` with a
+    predictor), C and P frozen (their params are arguments). Returns ``(g_state, parts)``,
+    parts ``{"l_g", "l_c", "l_p", "l_cgen"}`` batch means.
+
+    ``discriminator(c_state, batch, key, *, g_params, x_real)``: one step teaching C to output
+    1 on real images and 0 on ``G(batch["x"])``, G frozen. The real images of the step are
+    ``len(batch["x"])`` rows of ``x_real`` drawn with ``key``. Returns
+    ``(c_state, {"c_loss", "c_acc", "c_real", "c_fake"})``, the last two C's mean probability
+    of "real" on real and generated images.
+    """
+
+    generator: Callable
+    discriminator: Callable
+
+
+def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None, *,
+                    kind_g: losses.Kind = "mse", kind_c: losses.Kind = "mse",
+                    t_c: float = 1.0) -> CGenSteps:
+    """Build the jitted generator / discriminator steps of cGen.
+
+    Args:
+      g_apply: the generator ``(g_params, x [B, H, W, C]) -> x' [B, H, W, C]`` in [0, 1].
+      c_apply: the classifier / discriminator ``(c_params, x) -> logits [B, 1]``.
+      p_apply: the frozen predictor ``(p_params, x) -> [B, ...]`` (regression), or ``None``.
+      kind_g, kind_c: the distances ``d_g`` / ``d_c``, ``"mse"`` (the paper) or ``"bce"``.
+      t_c: the label C should give the counterfactuals (1 = target class / real).
+
+    Returns:
+      ``CGenSteps``. Weights are traced arguments: changing them does not recompile.
+    """
+    for name, k in (("kind_g", kind_g), ("kind_c", kind_c)):
+        if k not in ("mse", "bce"):
+            raise ValueError(f"{name} must be 'mse' or 'bce', got {k!r}")
+
+    def parts_of(g_params, c_params, p_params, batch) -> losses.LossParts:
+        x = as_float(batch["x"])
+        x_cf = g_apply(g_params, x)
+        chex.assert_equal_shape((x, x_cf))
+        l_g = jnp.mean(jax.vmap(losses.d_g, in_axes=(0, 0, None))(x, x_cf, kind_g))
+        logits = c_apply(c_params, x_cf)
+        l_c = jnp.mean(jax.vmap(losses.d_c, in_axes=(0, None, None))(logits, t_c, kind_c))
+        if p_apply is None:
+            l_p = jnp.zeros_like(l_g)
+        else:
+            l_p = jnp.mean(jax.vmap(losses.d_p)(p_apply(p_params, x_cf), batch["t_r"]))
+        return losses.LossParts(l_g, l_c, l_p, jnp.zeros_like(l_g))
+
+    @jax.jit
+    def generator_step(g_state: TrainState, batch, *, c_params, p_params=None,
+                       weights: losses.Weights):
+        def loss_fn(g_params):
+            parts = parts_of(g_params, c_params, p_params, batch)
+            parts = losses.weighted(parts, weights)
+            return parts.l_cgen, parts
+
+        (_, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(g_state.params)
+        return g_state.apply_gradients(grads=grads), parts._asdict()
+
+    @jax.jit
+    def discriminator_step(c_state: TrainState, batch, key, *, g_params, x_real):
+        x_orig = as_float(batch["x"])
+        pos = jax.random.randint(key, (x_orig.shape[0],), 0, x_real.shape[0])
+        x_pos = as_float(x_real[pos])
+        x_fake = jax.lax.stop_gradient(g_apply(g_params, x_orig))
+        x = jnp.concatenate([x_pos, x_fake])
+        y = jnp.concatenate([jnp.ones(len(x_pos), jnp.int32), jnp.zeros(len(x_fake), jnp.int32)])
+
+        def loss_fn(c_params):
+            logits = c_apply(c_params, x)
+            return train.classifier_loss(logits, y), logits
+
+        (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(c_state.params)
+        p_real = jax.nn.sigmoid(logits[:, 0])
+        return c_state.apply_gradients(grads=grads), {
+            "c_loss": loss, "c_acc": jnp.mean(train.predict_labels(logits) == y),
+            "c_real": jnp.mean(p_real[: len(x_pos)]), "c_fake": jnp.mean(p_real[len(x_pos):])}
+
+    return CGenSteps(generator_step, discriminator_step)
+
+
+def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_orig, x_real,
+               key: jax.Array, *, rounds: int, weights: losses.Weights, batch_size: int,
+               g_epochs: int = 1, c_epochs: int = 1, p_params=None, t_r=None,
+               progress: bool = True, desc: str = "cGen") -> tuple[TrainState, TrainState, list]:
+    """Alternate generator epochs (C and P frozen) and discriminator epochs (G frozen); every
+    epoch is one ``train.fit``.
+
+    Args:
+      steps: from ``make_cgen_steps``.
+      x_orig: the generator's inputs [N, H, W, C] (float in [0, 1] or uint8).
+      x_real: real images [M, H, W, C]: the classifier's positives (target-class images, or
+        real scenes for a realism critic); each discriminator step draws a batch of them.
+      rounds: number of (generator epochs, discriminator epochs) rounds.
+      weights: ``losses.classification_weights(α)`` or ``losses.regression_weights(α, β, γ)``.
+      p_params, t_r: the frozen predictor's params and the goals [N, ...] (regression only).
+
+    Returns:
+      ``(g_state, c_state, history)``, history one dict per round with the generator's mean
+      ``l_g, l_c, l_p, l_cgen`` and the discriminator's mean ``c_loss, c_acc, c_real, c_fake``.
+    """
+    weights = losses.check_weights(weights)
+    if (p_params is None) != (t_r is None):
+        raise ValueError("train_cgen: pass both p_params and t_r (regression) or neither")
+    g_data = {"x": x_orig} if t_r is None else {"x": x_orig, "t_r": np.asarray(t_r, np.float32)}
+    x_real = jnp.asarray(x_real)  # on the device once; each step gathers its batch there
+    history = []
+    bar = tqdm(range(rounds), desc=desc, disable=not progress, leave=False)
+    for _ in bar:
+        key, g_key, c_key = jax.random.split(key, 3)
+        g_step = functools.partial(steps.generator, c_params=c_state.params,
+                                   p_params=p_params, weights=weights)
+        g_state, g_hist = train.fit(g_step, g_state, g_data, g_key, epochs=g_epochs,
+                                    batch_size=batch_size, progress=False)
+        c_step = functools.partial(steps.discriminator, g_params=g_state.params, x_real=x_real)
+        c_state, c_hist = train.fit(c_step, c_state, {"x": x_orig}, c_key, epochs=c_epochs,
+                                    batch_size=batch_size, step_key=True, progress=False)
+        rec = _mean_rows(g_hist) | _mean_rows(c_hist)
+        history.append(rec)
+        bar.set_postfix(l_c=f"{rec['l_c']:.3f}", l_g=f"{rec['l_g']:.4f}",
+                        c_acc=f"{rec.get('c_acc', float('nan')):.2f}")
+    return g_state, c_state, history
+
+
+def _mean_rows(rows: list[dict]) -> dict:
+    """Means of per-epoch history rows (``epoch`` dropped); empty when no epoch ran."""
+    if not rows:
+        return {}
+    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "epoch"}

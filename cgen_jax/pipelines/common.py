@@ -1,0 +1,92 @@
+"""What every pipeline shares: the preset mechanism, the command-line plumbing, stage timing."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from typing import Callable, Mapping, Sequence, TypeVar
+
+import jax
+
+from cgen_jax.io import DataError
+
+C = TypeVar("C")
+
+
+def pick(presets: Mapping[str, C], name: str, **overrides) -> C:
+    """The preset ``name`` with fields overridden (``None`` values are ignored).
+
+    Raises:
+      ValueError: one line, for an unknown preset or field.
+    """
+    if name not in presets:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(presets)}")
+    cfg = presets[name]
+    fields = {f.name for f in dataclasses.fields(cfg)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown config field(s) {', '.join(unknown)}; "
+                         f"fields are {', '.join(sorted(fields))}")
+    return dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def device_kind() -> str:
+    """The first device's kind (``cpu``, ``NVIDIA H100 80GB HBM3``, ...), for results files."""
+    return str(jax.devices()[0].device_kind)
+
+
+class Stages:
+    """Named stages of a run: prints each as it starts and records its wall time.
+
+    Example:
+      >>> stages = Stages("mnist")
+      >>> with stages("pretrain_generator", "pre-training G"):
+      ...     ...
+      >>> stages.timings_s  # {"pretrain_generator_s": 12.3}
+    """
+
+    def __init__(self, name: str, log: Callable[[str], object] = print):
+        self.name, self.log, self.timings_s = name, log, {}
+
+    def __call__(self, key: str, message: str | None = None):
+        return _Stage(self, key, message or key.replace("_", " "))
+
+
+class _Stage:
+    def __init__(self, stages: Stages, key: str, message: str):
+        self.stages, self.key, self.message = stages, key, message
+
+    def __enter__(self):
+        self.stages.log(f"[{self.stages.name}] {self.message}")
+        self.t0 = time.perf_counter()
+
+    def __exit__(self, *exc):
+        self.stages.timings_s[f"{self.key}_s"] = round(time.perf_counter() - self.t0, 3)
+
+
+def base_parser(description: str, presets: Sequence[str], *, data_dir: bool = True
+                ) -> argparse.ArgumentParser:
+    """A parser with the flags every experiment takes: --preset, --seed, --out, --no-progress,
+    and --data-dir for those that read a dataset."""
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--preset", choices=list(presets), default="quick",
+                   help="configuration preset (default: quick)")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
+    p.add_argument("--out", default=None, help="output folder (default: runs/<experiment>)")
+    if data_dir:
+        p.add_argument("--data-dir", default=None,
+                       help="dataset folder (default: $CGEN_DATA_DIR/<dataset>, then the cache)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    return p
+
+
+def main_guard(fn: Callable[[], object]) -> int:
+    """Run ``fn``; a data or configuration error prints one line on stderr and exits 2."""
+    try:
+        fn()
+    except (DataError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0

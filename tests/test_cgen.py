@@ -1,0 +1,187 @@
+"""The cGen engine: steps from plain apply functions, both objectives, the alternation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from cgen_jax import cgen, losses, nets, train
+
+ARCH = nets.mnist_arch(4, 8)
+
+
+# Plain JAX "networks" (no Flax): the engine takes any (params, x) -> y function.
+def g_plain(p, x):
+    return jax.nn.sigmoid(p["a"] * (x - 0.5) * 4.0 + p["b"])
+
+
+def c_plain(p, x):
+    return (jnp.mean(x, axis=(1, 2, 3)) * p["w"] + p["c"])[:, None]
+
+
+def p_plain(p, x):  # a frozen "predictor": the image's mean brightness, twice
+    return jnp.stack([jnp.mean(x, axis=(1, 2, 3))] * 2, -1) * p["s"]
+
+
+@pytest.fixture
+def batch(key):
+    x = np.asarray(jax.random.uniform(key, (8, 6, 6, 1)), np.float32)
+    return {"x": x, "t_r": np.full((8, 2), 0.9, np.float32)}
+
+
+G_P = {"a": jnp.float32(1.0), "b": jnp.float32(0.0)}
+C_P = {"w": jnp.float32(3.0), "c": jnp.float32(-1.0)}
+P_P = {"s": jnp.float32(1.0)}
+
+
+def _reference_parts(g_p, batch, with_p):
+    x = batch["x"]
+    x_cf = g_plain(g_p, x)
+    l_g = jnp.mean((x - x_cf) ** 2)
+    l_c = jnp.mean((jax.nn.sigmoid(c_plain(C_P, x_cf)) - 1.0) ** 2)
+    l_p = jnp.mean((p_plain(P_P, x_cf) - batch["t_r"]) ** 2) if with_p else 0.0
+    return l_g, l_c, l_p
+
+
+def _sgd_state(params, lr=0.5):
+    return train.new_state(None, params, tx=optax.sgd(lr))
+
+
+@pytest.mark.parametrize("regression", [False, True])
+def test_generator_step_matches_a_reference_update(batch, regression):
+    """The step's parts and its SGD update equal those computed by hand from the formulas; only
+    G moves (C and P are plain arguments, outside the optimiser)."""
+    if regression:
+        steps = cgen.make_cgen_steps(g_plain, c_plain, p_plain)
+        weights = losses.regression_weights(0.8, 0.1, 0.1)
+        kw = {"p_params": P_P}
+    else:
+        steps = cgen.make_cgen_steps(g_plain, c_plain)
+        weights = losses.classification_weights(0.8)
+        kw = {}
+    state = _sgd_state(G_P)
+    new, parts = steps.generator(state, batch, c_params=C_P, weights=weights, **kw)
+
+    def ref_total(g_p):
+        l_g, l_c, l_p = _reference_parts(g_p, batch, regression)
+        return weights.w_g * l_g + weights.w_c * l_c + weights.w_p * l_p
+
+    l_g, l_c, l_p = _reference_parts(G_P, batch, regression)
+    np.testing.assert_allclose([parts["l_g"], parts["l_c"], parts["l_p"], parts["l_cgen"]],
+                               [l_g, l_c, l_p, ref_total(G_P)], rtol=1e-5)
+    grads = jax.grad(ref_total)(G_P)
+    for k in G_P:
+        np.testing.assert_allclose(new.params[k], G_P[k] - 0.5 * grads[k], rtol=1e-5)
+    assert (parts["l_p"] > 0) == regression
+
+
+def test_weights_change_without_recompiling(batch):
+    steps = cgen.make_cgen_steps(g_plain, c_plain)
+    state = _sgd_state(G_P)
+    for alpha in (0.8, 0.3, 1.0, 0):
+        state, _ = steps.generator(state, batch, c_params=C_P,
+                                   weights=losses.classification_weights(alpha))
+    assert steps.generator._cache_size() == 1
+
+
+def test_discriminator_step_scores_and_update(batch, key):
+    steps = cgen.make_cgen_steps(g_plain, c_plain)
+    x_real = np.ones((5, 6, 6, 1), np.float32)  # any 8 draws of it are all-ones images
+    state = _sgd_state(C_P, lr=0.1)
+    new, m = steps.discriminator(state, {"x": batch["x"]}, key, g_params=G_P, x_real=x_real)
+    x_fake = g_plain(G_P, batch["x"])
+    logit_real = c_plain(C_P, x_real[:1])[0, 0]
+    logit_fake = c_plain(C_P, x_fake)[:, 0]
+    np.testing.assert_allclose(m["c_real"], jax.nn.sigmoid(logit_real), rtol=1e-5)
+    np.testing.assert_allclose(m["c_fake"], jnp.mean(jax.nn.sigmoid(logit_fake)), rtol=1e-5)
+    acc = (1 + jnp.sum(logit_fake <= 0) / 8) / 2 if logit_real > 0 else jnp.sum(
+        logit_fake <= 0) / 16
+    np.testing.assert_allclose(m["c_acc"], acc, rtol=1e-6)
+
+    def ref_loss(c_p):
+        lr_, lf = c_plain(c_p, x_real[:1])[0, 0], c_plain(c_p, x_fake)[:, 0]
+        return (8 * optax.sigmoid_binary_cross_entropy(lr_, 1.0)
+                + jnp.sum(optax.sigmoid_binary_cross_entropy(lf, 0.0))) / 16
+
+    np.testing.assert_allclose(m["c_loss"], ref_loss(C_P), rtol=1e-5)
+    g = jax.grad(ref_loss)(C_P)
+    np.testing.assert_allclose(new.params["w"], C_P["w"] - 0.1 * g["w"], rtol=1e-5)
+
+
+def test_flax_modules_plug_in_and_freeze_structurally(key):
+    G, C = nets.Autoencoder(ARCH), nets.Classifier(ARCH)
+    x = np.asarray(jax.random.uniform(key, (16,) + ARCH.image_shape))
+    g_state = train.create_state(G, key, x[:1], 1e-3)
+    c_state = train.create_state(C, key, x[:1], 1e-3)
+    steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C))
+    # The generator's optimiser holds moments of G's params only, none of C's.
+    assert jax.tree.structure(g_state.opt_state[0].mu) == jax.tree.structure(g_state.params)
+    _, parts = steps.generator(g_state, {"x": x}, c_params=c_state.params,
+                               weights=losses.classification_weights(0.8))
+    assert set(parts) == {"l_g", "l_c", "l_p", "l_cgen"} and float(parts["l_p"]) == 0.0
+    with pytest.raises(ValueError, match="kind_g"):
+        cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), kind_g="l1")
+
+
+@pytest.fixture
+def toy_classes(key):
+    k1, k2 = jax.random.split(key)
+    a = np.zeros((64,) + ARCH.image_shape, np.float32)
+    a[:, 8:20, 8:20] = 1.0
+    a = np.clip(a + 0.05 * np.asarray(jax.random.uniform(k1, a.shape)), 0, 1)
+    b = np.asarray(jax.random.uniform(k2, a.shape), np.float32)
+    return a, b
+
+
+def test_alternation_raises_classifier_score(key, toy_classes):
+    """With α=0.8 the generator moves its outputs towards what C calls the target class.
+
+    BCE for d_c here: C starts certain (sigmoid ≈ 0) and MSE's gradient vanishes there."""
+    a, b = toy_classes
+    G, C = nets.Autoencoder(ARCH), nets.Classifier(ARCH)
+    y = np.concatenate([np.zeros(64, np.int32), np.ones(64, np.int32)])
+    c_state = train.create_state(C, key, a[:1], 1e-3)
+    c_state, _ = train.train_classifier(c_state, np.concatenate([a, b]), y, key, epochs=3,
+                                        batch_size=16, num_classes=2, progress=False)
+    g_state = train.create_autoencoder_state(G, key, a, 3e-3)
+    g_state, _ = train.train_autoencoder(g_state, a, key, epochs=8, batch_size=16,
+                                         progress=False)
+    steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), kind_c="bce")
+    g_new, _, hist = cgen.train_cgen(steps, g_state, c_state, a, b, key, rounds=3,
+                                     weights=losses.classification_weights(0.8), batch_size=16,
+                                     progress=False)
+    assert len(hist) == 3
+    assert {"l_g", "l_c", "l_p", "l_cgen", "c_loss", "c_acc", "c_real", "c_fake"} <= set(hist[0])
+    score = lambda g: float(jnp.mean(jax.nn.sigmoid(  # noqa: E731
+        C.apply({"params": c_state.params}, G.apply({"params": g}, a)))))
+    assert score(g_state.params) < 0.5  # G starts as an autoencoder of the original class
+    assert score(g_new.params) > score(g_state.params) + 0.2
+
+
+def test_regression_alternation_moves_the_prediction_to_the_goal(key, batch):
+    steps = cgen.make_cgen_steps(g_plain, c_plain, p_plain, kind_c="bce")
+    x = np.asarray(jax.random.uniform(key, (64, 6, 6, 1)) * 0.4, np.float32)  # dark images
+    t_r = np.full((64, 2), 0.9, np.float32)  # the goal: bright
+    g_state = train.new_state(None, G_P, 0.05)
+    c_state = train.new_state(None, C_P, 1e-3)
+    g_new, _, hist = cgen.train_cgen(steps, g_state, c_state, x, np.ones((4, 6, 6, 1)), key,
+                                     rounds=4, weights=losses.regression_weights(0.1, 0.1, 0.8),
+                                     batch_size=16, p_params=P_P, t_r=t_r, progress=False)
+    assert hist[-1]["l_p"] < 0.5 * hist[0]["l_p"]
+    err = lambda g: float(jnp.mean((p_plain(P_P, g_plain(g, x)) - t_r) ** 2))  # noqa: E731
+    assert err(g_new.params) < 0.5 * err(G_P)
+
+
+def test_train_cgen_rejects_bad_arguments(key, batch):
+    steps = cgen.make_cgen_steps(g_plain, c_plain, p_plain)
+    g, c = _sgd_state(G_P), _sgd_state(C_P)
+    with pytest.raises(ValueError, match="alpha must be a number in"):
+        cgen.train_cgen(steps, g, c, batch["x"], batch["x"], key, rounds=1,
+                        weights=losses.classification_weights(1.2), batch_size=4)
+    with pytest.raises(ValueError, match="w_c must be a number in"):
+        cgen.train_cgen(steps, g, c, batch["x"], batch["x"], key, rounds=1,
+                        weights=losses.Weights(0.5, -0.1, 0.0), batch_size=4)
+    with pytest.raises(ValueError, match="both p_params and t_r"):
+        cgen.train_cgen(steps, g, c, batch["x"], batch["x"], key, rounds=1,
+                        weights=losses.regression_weights(), batch_size=4, p_params=P_P)
