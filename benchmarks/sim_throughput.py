@@ -13,7 +13,6 @@ one machine; the JSON and the table name the device.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from cgen_jax.io import write_json
 from cgen_jax.sim import demos as dm
 from cgen_jax.sim import husky as hk
 
@@ -104,11 +104,10 @@ def main(argv=None) -> int:
         f"cpu ({platform.processor() or platform.machine()}, {jax.local_device_count()} "
         f"device, {__import__('os').cpu_count()} cores)")
     closed, physics = make_closed_loop(scene, cfg, args.steps), make_physics_only(scene)
-    sample = jax.jit(jax.vmap(lambda k: scene.sample_layout(k, "cones+barriers")))
     rows = []
     for b in args.batch:
         keys = jax.random.split(jax.random.key(b), b)
-        layouts = sample(keys)
+        layouts = hk.sample_layouts(scene, keys, "cones+barriers")
         t_closed = _time(closed, keys, layouts)
         actions, _ = closed(keys, layouts)
         t_phys = _time(physics, keys, layouts, actions)
@@ -134,10 +133,8 @@ def main(argv=None) -> int:
     print(f"MuJoCo C loop (no render): {c_rate:.0f} steps/s over {acts.shape[0]} worlds")
     print(f"best MJX closed loop / C: {result['ratio_closed_loop_vs_c']:.2f}x at "
           f"B={best['batch']} on {name}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     tag = "gpu" if device.platform == "gpu" else "cpu"
-    (out / f"sim_throughput_{tag}.json").write_text(json.dumps(result, indent=2))
+    write_json(Path(args.out) / f"sim_throughput_{tag}.json", result)
     return 0
 
 

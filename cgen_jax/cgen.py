@@ -49,30 +49,68 @@ class CGenSteps(NamedTuple):
     discriminator: Callable
 
 
+def critic_loss(logits_real: jax.Array, logits_fake: jax.Array, kind: str = "bce") -> jax.Array:
+    """The discriminator's loss on real and generated logits ``[B, 1]`` each.
+
+    ``bce``: mean BCE(real, 1) and BCE(fake, 0) over the 2B images (the paper's classifier
+    loss). ``hinge``: mean relu(1 - D(real)) + mean relu(1 + D(fake)) (keeps the critic's
+    gradient alive when it is sure, so the generator keeps a signal)."""
+    if kind == "bce":
+        logits = jnp.concatenate([logits_real, logits_fake])
+        y = jnp.concatenate([jnp.ones(len(logits_real), jnp.int32),
+                             jnp.zeros(len(logits_fake), jnp.int32)])
+        return train.classifier_loss(logits, y)
+    if kind == "hinge":
+        return (jnp.mean(jax.nn.relu(1.0 - logits_real))
+                + jnp.mean(jax.nn.relu(1.0 + logits_fake)))
+    raise ValueError(f"critic_loss: unknown kind {kind!r}; use 'bce' or 'hinge'")
+
+
+def r1_penalty(c_apply: Apply, c_params, x_real: jax.Array) -> jax.Array:
+    """R1 (Mescheder et al. 2018): mean_b ||∇_x D(x_b)||² on real images, which keeps the
+    critic smooth around the data so its verdict stays informative."""
+    grad = jax.grad(lambda x: jnp.sum(c_apply(c_params, x)))(x_real)
+    return jnp.mean(jnp.sum(grad.reshape(len(grad), -1) ** 2, axis=1))
+
+
 def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None, *,
                     kind_g: losses.Kind = "mse", kind_c: losses.Kind = "mse",
-                    t_c: float = 1.0) -> CGenSteps:
+                    t_c: float = 1.0, critic: str = "bce", r1_gamma: float = 0.0) -> CGenSteps:
     """Build the jitted generator / discriminator steps of cGen.
 
     Args:
       g_apply: the generator ``(g_params, x [B, H, W, C]) -> x' [B, H, W, C]`` in [0, 1].
       c_apply: the classifier / discriminator ``(c_params, x) -> logits [B, 1]``.
-      p_apply: the frozen predictor ``(p_params, x) -> [B, ...]`` (regression), or ``None``.
-      kind_g, kind_c: the distances ``d_g`` / ``d_c``, ``"mse"`` (the paper) or ``"bce"``.
+      p_apply: the frozen predictor ``(p_params, x) -> [B, ...]`` (regression, or a frozen
+        class classifier with its wanted output as ``t_r``), or ``None``.
+      kind_g: ``d_g``: ``"mse"`` (the paper), ``"bce"`` or ``"l1+l2"``. With ``batch["x_ref"]``
+        (e.g. the pre-trained autoencoder's reconstruction G₀(x)) ``L_g`` is the mean of
+        ``d_g`` to ``x`` and to ``x_ref``.
+      kind_c: ``d_c`` of the generator's C term: ``"mse"`` (the paper), ``"bce"``
+        (non-saturating) or ``"hinge"``.
       t_c: the label C should give the counterfactuals (1 = target class / real).
+      critic: the discriminator's loss, ``"bce"`` (the paper) or ``"hinge"`` (``critic_loss``).
+      r1_gamma: weight γ of the R1 penalty γ/2 · E||∇D(x_real)||² (0: none).
 
     Returns:
       ``CGenSteps``. Weights are traced arguments: changing them does not recompile.
     """
-    for name, k in (("kind_g", kind_g), ("kind_c", kind_c)):
-        if k not in ("mse", "bce"):
-            raise ValueError(f"{name} must be 'mse' or 'bce', got {k!r}")
+    for name, k, ok in (("kind_g", kind_g, ("mse", "bce", "l1+l2")),
+                        ("kind_c", kind_c, ("mse", "bce", "hinge")),
+                        ("critic", critic, ("bce", "hinge"))):
+        if k not in ok:
+            raise ValueError(f"{name} must be one of {', '.join(ok)}; got {k!r}")
+    if not r1_gamma >= 0:
+        raise ValueError(f"r1_gamma must be >= 0, got {r1_gamma}")
 
     def parts_of(g_params, c_params, p_params, batch) -> losses.LossParts:
         x = as_float(batch["x"])
         x_cf = g_apply(g_params, x)
         chex.assert_equal_shape((x, x_cf))
-        l_g = jnp.mean(jax.vmap(losses.d_g, in_axes=(0, 0, None))(x, x_cf, kind_g))
+        d_g = jax.vmap(losses.d_g, in_axes=(0, 0, None))
+        l_g = jnp.mean(d_g(x, x_cf, kind_g))
+        if "x_ref" in batch:
+            l_g = 0.5 * (l_g + jnp.mean(d_g(as_float(batch["x_ref"]), x_cf, kind_g)))
         logits = c_apply(c_params, x_cf)
         l_c = jnp.mean(jax.vmap(losses.d_c, in_axes=(0, None, None))(logits, t_c, kind_c))
         if p_apply is None:
@@ -98,18 +136,21 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
         pos = jax.random.randint(key, (x_orig.shape[0],), 0, x_real.shape[0])
         x_pos = as_float(x_real[pos])
         x_fake = jax.lax.stop_gradient(g_apply(g_params, x_orig))
-        x = jnp.concatenate([x_pos, x_fake])
-        y = jnp.concatenate([jnp.ones(len(x_pos), jnp.int32), jnp.zeros(len(x_fake), jnp.int32)])
 
         def loss_fn(c_params):
-            logits = c_apply(c_params, x)
-            return train.classifier_loss(logits, y), logits
+            logits = c_apply(c_params, jnp.concatenate([x_pos, x_fake]))
+            l_real, l_fake = logits[: len(x_pos)], logits[len(x_pos):]
+            loss = critic_loss(l_real, l_fake, critic)
+            if r1_gamma:
+                loss = loss + 0.5 * r1_gamma * r1_penalty(c_apply, c_params, x_pos)
+            return loss, (l_real, l_fake)
 
-        (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(c_state.params)
-        p_real = jax.nn.sigmoid(logits[:, 0])
+        (loss, (l_real, l_fake)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            c_state.params)
+        acc = 0.5 * (jnp.mean(l_real[:, 0] > 0) + jnp.mean(l_fake[:, 0] <= 0))
         return c_state.apply_gradients(grads=grads), {
-            "c_loss": loss, "c_acc": jnp.mean(train.predict_labels(logits) == y),
-            "c_real": jnp.mean(p_real[: len(x_pos)]), "c_fake": jnp.mean(p_real[len(x_pos):])}
+            "c_loss": loss, "c_acc": acc, "c_real": jnp.mean(jax.nn.sigmoid(l_real)),
+            "c_fake": jnp.mean(jax.nn.sigmoid(l_fake))}
 
     return CGenSteps(generator_step, discriminator_step)
 
@@ -117,7 +158,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
 def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_orig, x_real,
                key: jax.Array, *, rounds: int, weights: losses.Weights, batch_size: int,
                g_epochs: int = 1, c_epochs: int = 1, p_params=None, t_r=None,
-               progress: bool = True, desc: str = "cGen") -> tuple[TrainState, TrainState, list]:
+               g_extra: dict | None = None, progress: bool = True,
+               desc: str = "cGen") -> tuple[TrainState, TrainState, list]:
     """Alternate generator epochs (C and P frozen) and discriminator epochs (G frozen); every
     epoch is one ``train.fit``.
 
@@ -129,6 +171,8 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
       rounds: number of (generator epochs, discriminator epochs) rounds.
       weights: ``losses.classification_weights(α)`` or ``losses.regression_weights(α, β, γ)``.
       p_params, t_r: the frozen predictor's params and the goals [N, ...] (regression only).
+      g_extra: more per-example arrays [N, ...] for the generator's batches, e.g.
+        ``{"x_ref": G₀(x_orig)}`` (see ``make_cgen_steps``).
 
     Returns:
       ``(g_state, c_state, history)``, history one dict per round with the generator's mean
@@ -137,7 +181,9 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
     weights = losses.check_weights(weights)
     if (p_params is None) != (t_r is None):
         raise ValueError("train_cgen: pass both p_params and t_r (regression) or neither")
-    g_data = {"x": x_orig} if t_r is None else {"x": x_orig, "t_r": np.asarray(t_r, np.float32)}
+    g_data = {"x": x_orig, **(g_extra or {})}
+    if t_r is not None:
+        g_data["t_r"] = np.asarray(t_r, np.float32)
     x_real = jnp.asarray(x_real)  # on the device once; each step gathers its batch there
     history = []
     bar = tqdm(range(rounds), desc=desc, disable=not progress, leave=False)

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-Kind = Literal["mse", "bce"]
+Kind = Literal["mse", "bce", "l1+l2", "hinge"]
 
 
 def check_weight(name: str, value) -> None:
@@ -38,11 +38,13 @@ def d_g(x: jax.Array, x_cf: jax.Array, kind: Kind = "mse") -> jax.Array:
 
     ``mse``: mean_i (x_i - x'_i)^2.  ``bce``: mean_i -[x_i log x'_i + (1 - x_i) log(1 - x'_i)],
     with ``x'`` clipped to [1e-6, 1 - 1e-6] (x' is a sigmoid output, x the target in [0, 1]).
+    ``l1+l2``: mean_i |x_i - x'_i| + mean_i (x_i - x'_i)^2 (the L1 part prices the area
+    changed, so edits stay sparse).
 
     Args:
       x: original, any shape, values in [0, 1].
       x_cf: counterfactual, same shape.
-      kind: ``"mse"`` (the paper) or ``"bce"``.
+      kind: ``"mse"`` (the paper), ``"bce"`` or ``"l1+l2"``.
 
     Returns:
       scalar float32.
@@ -52,19 +54,23 @@ def d_g(x: jax.Array, x_cf: jax.Array, kind: Kind = "mse") -> jax.Array:
     if kind == "bce":
         p = jnp.clip(x_cf, 1e-6, 1.0 - 1e-6)
         return jnp.mean(-(x * jnp.log(p) + (1.0 - x) * jnp.log1p(-p)))
-    raise ValueError(f"d_g: unknown kind {kind!r}; use 'mse' or 'bce'")
+    if kind == "l1+l2":
+        return jnp.mean(jnp.abs(x - x_cf)) + jnp.mean((x - x_cf) ** 2)
+    raise ValueError(f"d_g: unknown kind {kind!r}; use 'mse', 'bce' or 'l1+l2'")
 
 
 def d_c(logit: jax.Array, target: jax.Array, kind: Kind = "mse") -> jax.Array:
     """Classifier distance between C's output on x' and the wanted label t_c (one instance).
 
     ``mse``: mean (sigmoid(logit) - t_c)^2, as in the paper.
-    ``bce``: mean of the binary cross-entropy of ``logit`` against ``t_c``.
+    ``bce``: mean of the binary cross-entropy of ``logit`` against ``t_c`` (for t_c = 1 the
+    non-saturating GAN generator loss -log sigmoid(logit)).
+    ``hinge``: mean -(2 t_c - 1) · logit (the hinge GAN's generator loss, -logit for t_c = 1).
 
     Args:
       logit: C's logit(s), shape ``[]`` or ``[1]``.
       target: t_c in [0, 1] (1 = target class / real), broadcastable to ``logit``.
-      kind: ``"mse"`` or ``"bce"``.
+      kind: ``"mse"``, ``"bce"`` or ``"hinge"``.
 
     Returns:
       scalar float32.
@@ -74,7 +80,9 @@ def d_c(logit: jax.Array, target: jax.Array, kind: Kind = "mse") -> jax.Array:
         return jnp.mean((jax.nn.sigmoid(logit) - target) ** 2)
     if kind == "bce":
         return jnp.mean(optax.sigmoid_binary_cross_entropy(logit, target))
-    raise ValueError(f"d_c: unknown kind {kind!r}; use 'mse' or 'bce'")
+    if kind == "hinge":
+        return jnp.mean(-(2.0 * target - 1.0) * logit)
+    raise ValueError(f"d_c: unknown kind {kind!r}; use 'mse', 'bce' or 'hinge'")
 
 
 def d_p(pred: jax.Array, goal: jax.Array) -> jax.Array:

@@ -51,18 +51,14 @@ def im1(x_cf, recon_target, recon_original, eps: float = 1e-8) -> float:
       recon_target: AE_t(x_cf), same shape.
       recon_original: AE_o(x_cf), same shape.
     """
-    num = np.sum((_flat(x_cf) - _flat(recon_target)) ** 2, axis=1)
-    den = np.sum((_flat(x_cf) - _flat(recon_original)) ** 2, axis=1) + eps
-    return float(np.mean(num / den))
+    return float(np.mean(im1_per_image(x_cf, recon_target, recon_original, eps)))
 
 
 def im2(x_cf, recon_target, recon_all, eps: float = 1e-8) -> float:
     """IM2 of Van Looveren & Klaise (2019), lower = more realistic for the target class:
     mean_n ||AE_t(x'_n) - AE(x'_n)||²₂ / (||x'_n||₁ + ε),
     with AE trained on all classes."""
-    num = np.sum((_flat(recon_target) - _flat(recon_all)) ** 2, axis=1)
-    den = np.sum(np.abs(_flat(x_cf)), axis=1) + eps
-    return float(np.mean(num / den))
+    return float(np.mean(im2_per_image(x_cf, recon_target, recon_all, eps)))
 
 
 def mean_pairwise_l2(a, b, *, n_pairs: int = 2000, seed: int = 0) -> float:
@@ -84,3 +80,78 @@ def ms_per_item(fn: Callable, x, *, repeats: int = 5) -> float:
         jax.block_until_ready(fn(x))
         best = min(best, time.perf_counter() - t0)
     return 1000.0 * best / len(x)
+
+
+# ----------------------------------------------------------------------------- identity, collapse
+
+
+def _pairwise_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared Euclidean distances [len(a), len(b)] of flattened rows."""
+    a, b = _flat(a), _flat(b)
+    return np.maximum((a**2).sum(1)[:, None] + (b**2).sum(1)[None] - 2.0 * a @ b.T, 0.0)
+
+
+def identity_retrieval(x, x_cf) -> float:
+    """Retrieval@1 of identity: the share of counterfactuals whose nearest original (Euclidean,
+    among all ``x`` evaluated) is their own, mean_n [argmin_m ||x'_n - x_m|| == n].
+
+    Pass pixels, or latents / features of both (e.g. an autoencoder's encoder) for the same
+    measure in that space. 1.0: every edit keeps who it was; 1/N: no identity left.
+    """
+    d = _pairwise_sq(x_cf, x)
+    return float(np.mean(np.argmin(d, axis=1) == np.arange(len(d))))
+
+
+def residual_universality(x_cf, x_recon) -> float:
+    """How much every counterfactual carries one and the same edit:
+    ||mean_n Δ_n||² / mean_n ||Δ_n||², Δ_n = x'_n - G₀(x_n) (``x_recon`` = G₀(x), the
+    pre-trained autoencoder's reconstruction, so that its blur is not counted as an edit).
+
+    1.0: one pattern pasted on every input (collapse); near 0: edits that differ per input.
+    """
+    delta = _flat(x_cf) - _flat(x_recon)
+    den = float(np.mean(np.sum(delta**2, axis=1)))
+    return float(np.sum(delta.mean(0) ** 2) / den) if den > 0 else 0.0
+
+
+def mean_residual(x_cf, x_recon) -> np.ndarray:
+    """mean_n (x'_n - G₀(x_n)), the shared part of the edits, shaped like one image."""
+    return (np.asarray(x_cf, np.float64) - np.asarray(x_recon, np.float64)).mean(0)
+
+
+def diversity(x, x_cf, *, n_pairs: int = 2000, seed: int = 0) -> float:
+    """Mean pairwise distance among counterfactuals over that among their originals (same
+    random pairs): near 1 keeps the inputs' variety, near 0 maps them all to one image."""
+    rng = np.random.default_rng(seed)
+    i, j = rng.integers(0, len(x), n_pairs), rng.integers(0, len(x), n_pairs)
+    keep = i != j
+    i, j = i[keep], j[keep]
+    num = np.linalg.norm(_flat(x_cf)[i] - _flat(x_cf)[j], axis=1).mean()
+    den = np.linalg.norm(_flat(x)[i] - _flat(x)[j], axis=1).mean()
+    return float(num / den) if den > 0 else 0.0
+
+
+# A run is called collapsed when its counterfactuals share one edit, lost their identity or
+# lost their variety; each threshold is far from what a per-input edit gives (tests/test_metrics).
+COLLAPSE_THRESHOLDS = {"residual_universality_max": 0.6, "identity_retrieval_min": 0.5,
+                       "diversity_min": 0.5}
+
+
+def collapsed(universality: float, retrieval: float, diversity_ratio: float,
+              thresholds: dict = COLLAPSE_THRESHOLDS) -> bool:
+    """True if universality > 0.6, or pixel retrieval@1 < 0.5, or diversity < 0.5."""
+    return bool(universality > thresholds["residual_universality_max"]
+                or retrieval < thresholds["identity_retrieval_min"]
+                or diversity_ratio < thresholds["diversity_min"])
+
+
+def im1_per_image(x_cf, recon_target, recon_original, eps: float = 1e-8) -> np.ndarray:
+    """Per-image IM1 values [N] (``im1`` is their mean)."""
+    num = np.sum((_flat(x_cf) - _flat(recon_target)) ** 2, axis=1)
+    return num / (np.sum((_flat(x_cf) - _flat(recon_original)) ** 2, axis=1) + eps)
+
+
+def im2_per_image(x_cf, recon_target, recon_all, eps: float = 1e-8) -> np.ndarray:
+    """Per-image IM2 values [N] (``im2`` is their mean)."""
+    num = np.sum((_flat(recon_target) - _flat(recon_all)) ** 2, axis=1)
+    return num / (np.sum(np.abs(_flat(x_cf)), axis=1) + eps)

@@ -122,9 +122,11 @@ class Encoder(nn.Module):
 
 
 class Decoder(nn.Module):
-    """Latent ``[..., latent_dim]`` -> image ``[..., H, W, C]`` in (0, 1)."""
+    """Latent ``[..., latent_dim]`` -> image ``[..., H, W, C]`` in (0, 1) (``C + extra``
+    channels with ``extra_channels``, e.g. a mask)."""
 
     arch: ConvArch
+    extra_channels: int = 0
 
     @nn.compact
     def __call__(self, z: jax.Array) -> jax.Array:
@@ -138,7 +140,7 @@ class Decoder(nn.Module):
             x = act(nn.ConvTranspose(f, k, strides=(s, s), padding="SAME")(x))
         # Fully connected sigmoid output, applied to every pixel's feature vector. Its bias is
         # named so training can start it at the data mean (``train.init_output_bias``).
-        return nn.sigmoid(nn.Dense(a.image_shape[-1], name="out")(x))
+        return nn.sigmoid(nn.Dense(a.image_shape[-1] + self.extra_channels, name="out")(x))
 
 
 class Autoencoder(nn.Module):
@@ -185,6 +187,64 @@ class VAE(nn.Module):
         mean, logvar = self.encode(x)
         z = mean + jnp.exp(0.5 * logvar) * jax.random.normal(key, mean.shape, mean.dtype)
         return self.decode(z), mean, logvar
+
+
+class MaskedResidualGenerator(nn.Module):
+    """A generator that cannot cheaply repaint the whole image: ``x' = (1 - m) ⊙ x + m ⊙ y``.
+
+    An autoencoder proposes an image ``y`` and a per-pixel mask ``m`` in (0, 1) (one more
+    sigmoid output channel); the input passes through wherever ``m`` is small, so an edit costs
+    proximity only where it is made. The mask's output bias starts at logit(0.02)
+    (``train.init_output_bias``), so the generator starts close to the identity.
+    ``propose(x)`` is ``y`` alone, which pre-training fits to ``x`` as an autoencoder.
+    """
+
+    arch: ConvArch
+
+    def setup(self):
+        self.encoder = Encoder(self.arch)
+        self.decoder = Decoder(self.arch, extra_channels=1)
+
+    def _decode(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        out = self.decoder(self.encoder(x))
+        return out[..., :-1], out[..., -1:]
+
+    def propose(self, x: jax.Array) -> jax.Array:
+        return self._decode(x)[0]
+
+    def mask(self, x: jax.Array) -> jax.Array:
+        return self._decode(x)[1]
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        y, m = self._decode(x)
+        return (1.0 - m) * x + m * y
+
+
+class ResNetClassifier(nn.Module):
+    """A small residual network, the second oracle (an architecture other than ``Classifier``'s
+    plain strided trunk): a stem convolution, stages of two residual blocks (the first of each
+    later stage with stride 2), global average pooling and a dense layer to
+    ``[..., num_outputs]`` logits."""
+
+    image_shape: tuple[int, int, int]
+    widths: tuple[int, ...] = (16, 32, 64)
+    num_outputs: int = 1
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        if x.ndim < 3 or tuple(x.shape[-3:]) != tuple(self.image_shape):
+            raise ValueError(f"ResNetClassifier: expected images [..., "
+                             f"{', '.join(map(str, self.image_shape))}], got {tuple(x.shape)}")
+        h = nn.Conv(self.widths[0], (3, 3), padding="SAME")(x)
+        for i, w in enumerate(self.widths):
+            for j in range(2):
+                s = 2 if (i > 0 and j == 0) else 1
+                y = nn.Conv(w, (3, 3), strides=(s, s), padding="SAME")(act(h))
+                y = nn.Conv(w, (3, 3), padding="SAME")(act(y))
+                if s != 1 or h.shape[-1] != w:
+                    h = nn.Conv(w, (1, 1), strides=(s, s))(h)
+                h = h + y
+        return nn.Dense(self.num_outputs)(jnp.mean(act(h), axis=(-3, -2)))
 
 
 class Classifier(nn.Module):

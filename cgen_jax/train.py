@@ -51,7 +51,8 @@ def create_state(module: nn.Module, key: jax.Array, sample: jax.Array,
 def init_output_bias(params, x: np.ndarray):
     """Start the decoder's sigmoid output at the per-channel data mean.
 
-    Sets ``params["decoder"]["out"]["bias"] = logit(mean_c x)``. Started at sigmoid(0) = 0.5
+    Sets ``params["decoder"]["out"]["bias"] = logit(mean_c x)`` (and a mask channel beyond the
+    image's, if any, to logit(0.02)). Started at sigmoid(0) = 0.5
     instead, MSE training of a sigmoid output on mostly-dark images (MNIST) first drives every
     output towards 0 and can saturate there for good; this data-dependent init avoids that.
     """
@@ -59,6 +60,9 @@ def init_output_bias(params, x: np.ndarray):
     scale = 255.0 if x.dtype == np.uint8 else 1.0
     mean = np.clip(x.reshape(-1, x.shape[-1]).mean(0, dtype=np.float64) / scale, 0.01, 0.99)
     bias = np.log(mean / (1.0 - mean)).astype(np.float32)
+    extra = params["decoder"]["out"]["bias"].shape[-1] - bias.shape[-1]
+    if extra:  # a mask channel (``nets.MaskedResidualGenerator``): start it nearly closed
+        bias = np.concatenate([bias, np.full((extra,), np.log(0.02 / 0.98), np.float32)])
     dec = dict(params["decoder"])
     dec["out"] = {**dec["out"], "bias": jnp.asarray(bias)}
     return {**params, "decoder": dec}
@@ -99,7 +103,8 @@ def _epoch_means(metrics: list[Mapping[str, jax.Array]]) -> dict[str, float]:
 
 def fit(step: Step, state, data: Mapping[str, np.ndarray], key: jax.Array, *, epochs: int,
         batch_size: int, step_key: bool = False, on_epoch: Callable | None = None,
-        desc: str = "train", progress: bool = True, leave: bool = False) -> tuple:
+        max_steps: int | None = None, desc: str = "train", progress: bool = True,
+        leave: bool = False) -> tuple:
     """Train ``state`` for ``epochs`` epochs of ``step`` over ``data``; the one training loop.
 
     Each epoch: ``key, perm_key = split(key)``, the examples are shuffled with ``perm_key`` and
@@ -115,6 +120,9 @@ def fit(step: Step, state, data: Mapping[str, np.ndarray], key: jax.Array, *, ep
       data: arrays of equal length ``N`` along axis 0.
       on_epoch: optional ``(epoch, state) -> dict`` of extra numbers for that epoch's row
         (e.g. a validation error).
+      max_steps: stop after this many steps in all (mid-epoch if need be; that epoch's row
+        averages the steps it ran), e.g. to give models on datasets of different sizes the same
+        number of optimisation steps.
       desc, progress, leave: the progress bar.
 
     Returns:
@@ -127,11 +135,16 @@ def fit(step: Step, state, data: Mapping[str, np.ndarray], key: jax.Array, *, ep
     if len(n) != 1:
         raise ValueError(f"fit: data arrays differ in length {sorted(n)}; pass aligned arrays")
     n = n.pop()
-    history = []
+    history, done = [], 0
     for epoch in tqdm(range(epochs), desc=desc, disable=not progress, leave=leave):
+        if max_steps is not None and done >= max_steps:
+            break
         key, perm_key = jax.random.split(key)
         metrics = []
         for idx in batch_indices(perm_key, n, batch_size):
+            if max_steps is not None and done >= max_steps:
+                break
+            done += 1
             batch = {k: v[idx] for k, v in data.items()}
             if step_key:
                 key, k = jax.random.split(key)
@@ -182,16 +195,41 @@ def vae_step(state: TrainState, batch: Mapping[str, jax.Array], key: jax.Array, 
 
 def train_autoencoder(state: TrainState, x: np.ndarray, key: jax.Array, *, epochs: int,
                       batch_size: int, desc: str = "autoencoder", progress: bool = True,
-                      vae: bool = False, beta_kl: float = 1.0) -> tuple[TrainState, list[float]]:
-    """Train an ``Autoencoder`` (or a ``VAE`` with ``vae=True``) for ``epochs`` epochs.
+                      vae: bool = False, beta_kl: float = 1.0, steps: int | None = None
+                      ) -> tuple[TrainState, list[float]]:
+    """Train an ``Autoencoder`` (or a ``VAE`` with ``vae=True``) for ``epochs`` epochs, or for
+    exactly ``steps`` optimisation steps when given.
 
     Returns:
       the trained state and the mean training loss of each epoch.
     """
     step = functools.partial(vae_step, beta_kl=beta_kl) if vae else ae_step
+    if steps is not None:
+        epochs = -(-steps // max(1, len(x) // min(batch_size, len(x))))
     state, hist = fit(step, state, {"x": x}, key, epochs=epochs, batch_size=batch_size,
-                      step_key=vae, desc=desc, progress=progress)
+                      step_key=vae, max_steps=steps, desc=desc, progress=progress)
     return state, [row["loss"] for row in hist]
+
+
+# --------------------------------------------------------------------------- augmentation
+
+
+def augment_images(key: jax.Array, x: jax.Array, *, brightness: float = 0.0,
+                   noise_std: float = 0.0, shift_px: int = 0, flip: bool = False) -> jax.Array:
+    """Label-preserving augmentation of a batch ``x [B, H, W, C]`` in [0, 1], clipped back:
+    ``x · (1 + U(-b, b))`` per image, ``+ N(0, noise_std²)`` per pixel, a random wrapped
+    translation by up to ``shift_px`` pixels, and (``flip``) a random left-right mirror."""
+    k_b, k_n, k_s = jax.random.split(key, 3)
+    b = x.shape[0]
+    scale = 1.0 + jax.random.uniform(k_b, (b, 1, 1, 1), minval=-1, maxval=1) * brightness
+    x = x * scale + noise_std * jax.random.normal(k_n, x.shape)
+    if shift_px:
+        shifts = jax.random.randint(k_s, (b, 2), -shift_px, shift_px + 1)
+        x = jax.vmap(lambda im, s: jnp.roll(im, s, axis=(0, 1)))(x, shifts)
+    if flip:
+        mirror = jax.random.bernoulli(jax.random.fold_in(k_s, 1), 0.5, (b, 1, 1, 1))
+        x = jnp.where(mirror, x[:, :, ::-1], x)
+    return jnp.clip(x, 0.0, 1.0)
 
 
 # --------------------------------------------------------------------------- classifiers
@@ -222,15 +260,20 @@ def predict_labels(logits: jax.Array) -> jax.Array:
     return jnp.argmax(logits, axis=-1).astype(jnp.int32)
 
 
-@functools.partial(jax.jit, static_argnames="noise_std")
+@functools.partial(jax.jit, static_argnames=("noise_std", "shift_px", "flip"))
 def classifier_step(state: TrainState, batch: Mapping[str, jax.Array],
-                    key: jax.Array | None = None, *,
-                    noise_std: float = 0.0) -> tuple[TrainState, dict]:
-    """One Adam step on the weighted cross-entropy of ``batch = {"x", "y", "w"}``; with
-    ``noise_std`` the images get N(0, noise_std²) noise first (augmentation that makes C's input
-    gradients smoother and more aligned with the image's content)."""
+                    key: jax.Array | None = None, *, noise_std: float = 0.0, shift_px: int = 0,
+                    flip: bool = False) -> tuple[TrainState, dict]:
+    """One Adam step on the weighted cross-entropy of ``batch = {"x", "y", "w"}``.
+
+    With ``noise_std`` the images get N(0, noise_std²) noise first (which makes C's input
+    gradients smoother and more aligned with the image's content); with ``shift_px`` / ``flip``
+    they are also translated / mirrored (``augment_images``, for an oracle that a pasted
+    pattern does not fool as easily)."""
     x = as_float(batch["x"])
-    if noise_std:
+    if shift_px or flip:
+        x = augment_images(key, x, noise_std=noise_std, shift_px=shift_px, flip=flip)
+    elif noise_std:
         x = x + noise_std * jax.random.normal(key, x.shape, x.dtype)
 
     def loss_fn(params):
@@ -244,38 +287,43 @@ def classifier_step(state: TrainState, batch: Mapping[str, jax.Array],
 
 def train_classifier(state: TrainState, x: np.ndarray, y: np.ndarray, key: jax.Array, *,
                      epochs: int, batch_size: int, num_classes: int, balanced: bool = True,
-                     noise_std: float = 0.0, desc: str = "classifier",
+                     noise_std: float = 0.0, shift_px: int = 0, flip: bool = False,
+                     desc: str = "classifier",
                      progress: bool = True) -> tuple[TrainState, list[dict]]:
     """Train a ``Classifier`` on integer labels ``y`` (binary when ``num_outputs == 1``).
 
     Args:
       balanced: weight examples by inverse class frequency (CelebA's Eyeglasses is 6 %).
-      noise_std: Gaussian pixel-noise augmentation of the training images (0: none).
+      noise_std, shift_px, flip: augmentation of the training images (0 / False: none).
 
     Returns:
       the trained state and per-epoch ``{"epoch", "loss", "acc"}`` means.
     """
     chex.assert_equal_shape_prefix((x, y), 1)
     w = class_weights(y, num_classes) if balanced else np.ones(len(y), np.float32)
-    step = functools.partial(classifier_step, noise_std=float(noise_std))
+    step = functools.partial(classifier_step, noise_std=float(noise_std), shift_px=int(shift_px),
+                             flip=bool(flip))
     return fit(step, state, {"x": x, "y": np.asarray(y, np.int32), "w": w}, key, epochs=epochs,
-               batch_size=batch_size, step_key=bool(noise_std), desc=desc, progress=progress)
+               batch_size=batch_size, step_key=bool(noise_std or shift_px or flip), desc=desc,
+               progress=progress)
 
 
 # --------------------------------------------------------------------------- inference
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def jit_apply(module: nn.Module, params, x: jax.Array) -> jax.Array:
-    """``module.apply({"params": params}, as_float(x))``, jitted once per (equal) module; params
-    are an argument, never baked in as constants."""
-    return module.apply({"params": params}, as_float(x))
+@functools.partial(jax.jit, static_argnames=("module", "method"))
+def jit_apply(module: nn.Module, params, x: jax.Array, method: str | None = None) -> jax.Array:
+    """``module.apply({"params": params}, as_float(x), method=method)``, jitted once per (equal)
+    module and method; params are an argument, never baked in as constants."""
+    return module.apply({"params": params}, as_float(x), method=method)
 
 
-def make_predict(module: nn.Module, batch_size: int = 512) -> Callable:
+def make_predict(module: nn.Module, batch_size: int = 512, method: str | None = None
+                 ) -> Callable:
     """A function ``(params, x [N, ...]) -> outputs [N, ...]`` (NumPy) that applies ``module``
-    in jitted chunks of one fixed size (the last padded), so any N, any params and every
-    ``make_predict`` of an equal module reuse one compilation. uint8 images are accepted."""
+    (its ``method``, e.g. ``"encode"``) in jitted chunks of one fixed size (the last padded), so
+    any N, any params and every ``make_predict`` of an equal module reuse one compilation.
+    uint8 images are accepted."""
 
     def predict(params, x):
         x = np.asarray(x)
@@ -287,7 +335,7 @@ def make_predict(module: nn.Module, batch_size: int = 512) -> Callable:
             pad = b - len(xb)
             if pad:
                 xb = np.concatenate([xb, np.zeros((pad,) + xb.shape[1:], xb.dtype)])
-            outs.append(jit_apply(module, params, xb)[: b - pad])
+            outs.append(jit_apply(module, params, xb, method=method)[: b - pad])
         return np.concatenate(jax.device_get(outs))
 
     return predict

@@ -185,3 +185,35 @@ def test_train_cgen_rejects_bad_arguments(key, batch):
     with pytest.raises(ValueError, match="both p_params and t_r"):
         cgen.train_cgen(steps, g, c, batch["x"], batch["x"], key, rounds=1,
                         weights=losses.regression_weights(), batch_size=4, p_params=P_P)
+
+
+def test_hinge_critic_and_r1_penalty_against_formulas(key):
+    lr_, lf = jnp.array([[2.0], [0.5]]), jnp.array([[-3.0], [0.2]])
+    np.testing.assert_allclose(cgen.critic_loss(lr_, lf, "hinge"),
+                               np.mean([0.0, 0.5]) + np.mean([0.0, 1.2]), rtol=1e-6)
+    # A linear critic D(x) = <w, x>: its input gradient is w for every image, R1 = ||w||².
+    w = jax.random.normal(key, (6, 6, 1))
+    linear = lambda p, x: jnp.sum(x * p["w"], axis=(1, 2, 3))[:, None]  # noqa: E731
+    np.testing.assert_allclose(cgen.r1_penalty(linear, {"w": w}, jnp.ones((4, 6, 6, 1))),
+                               jnp.sum(w ** 2), rtol=1e-5)
+    steps = cgen.make_cgen_steps(g_plain, linear, critic="hinge", r1_gamma=10.0)
+    x = jax.random.uniform(key, (4, 6, 6, 1))
+    _, m = steps.discriminator(train.new_state(None, {"w": w}, tx=optax.sgd(0.0)), {"x": x}, key,
+                               g_params=G_P, x_real=np.ones((3, 6, 6, 1), np.float32))
+    ref = cgen.critic_loss(linear({"w": w}, jnp.ones((4, 6, 6, 1))),
+                           linear({"w": w}, g_plain(G_P, x)),
+                           "hinge") + 5.0 * jnp.sum(w ** 2)
+    np.testing.assert_allclose(m["c_loss"], ref, rtol=1e-5)
+    with pytest.raises(ValueError, match="critic must be one of"):
+        cgen.make_cgen_steps(g_plain, linear, critic="wgan")
+
+
+def test_masked_residual_generator_starts_near_identity(key):
+    arch = nets.rgb64_arch(4, 8)
+    x = np.asarray(jax.random.uniform(key, (4, 64, 64, 3)))
+    g = nets.MaskedResidualGenerator(arch)
+    params = train.create_autoencoder_state(g, key, x, 1e-3).params
+    m = g.apply({"params": params}, x, method="mask")
+    assert m.shape == (4, 64, 64, 1) and float(jnp.max(jnp.abs(m - 0.02))) < 0.01
+    out = nets.apply_fn(g)(params, x)
+    assert float(jnp.mean(jnp.abs(out - x))) < 0.03  # 2 % blend of a proposal

@@ -61,7 +61,8 @@ def test_demonstrator_completes_the_tour_without_collisions():
         keys[1], jax.tree.map(lambda a: a[1], layouts))
     np.testing.assert_allclose(one.pose, r.pose[1], atol=1e-4)
     before = dm.batch_rollout._cache_size()
-    dm.batch_rollout(scene, cfg, keys, layouts)
+    keys2 = jax.random.split(jax.random.key(12), 4)  # new worlds, same shapes
+    dm.batch_rollout(scene, cfg, keys2, hk.sample_layouts(scene, keys2, "cones"))
     assert dm.batch_rollout._cache_size() == before
 
 

@@ -28,6 +28,14 @@ def _check_outputs(out, h, w, c):
         assert k in res["identity_baseline"] or k in ("n", "alpha", "ms_per_counterfactual")
     assert {"l_g", "l_c", "l_p", "l_cgen", "c_acc", "c_real", "c_fake"} <= set(
         res["cgen_history"][0])
+    for k in ("validity_oracle2", "validity_both", "identity_retrieval_pixel",
+              "identity_retrieval_latent", "residual_universality", "transplant_validity",
+              "diversity", "im1_median", "im2_median"):
+        assert np.isfinite(res[k]) and np.isfinite(res["identity_baseline"][k]), k
+    assert isinstance(res["collapsed"], bool)
+    assert res["validity_both"] <= min(res["validity"], res["validity_oracle2"])
+    assert res["identity_baseline"]["identity_retrieval_pixel"] == 1.0  # x' = x keeps all
+    assert res["oracle"]["oracle2"]["val_accuracy"] > 0
     assert set(res["timings_s"]) >= {"pretrain_generator_s", "cgen_train_s", "alpha_sweep_s"}
     assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []  # no temp
     arr = np.load(out / "counterfactuals.npz")
@@ -64,6 +72,8 @@ def test_celeba_tiny_end_to_end(celeba_dir, tmp_path):
     assert rc == 0
     res = _check_outputs(out, 64, 64, 3)
     assert res["target_class"] == "Eyeglasses"
+    # The tiny CelebA preset plays the critic game: a frozen class signal (L_p), a critic.
+    assert res["config"]["method"] == "critic" and res["cgen_history"][0]["l_p"] > 0
 
 
 def test_cli_missing_data_is_one_line(tmp_path, capsys):

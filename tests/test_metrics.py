@@ -33,3 +33,51 @@ def test_ms_per_item_measures_the_call():
 
     ms = metrics.ms_per_item(slow, np.ones((10, 3)), repeats=2)
     assert 2.0 * 0.9 <= ms < 2.0 * 5  # 20 ms for 10 items: about 2 ms each
+
+
+def _faces(n=40, seed=0):
+    """Distinct random "inputs" and a blurry reconstruction of them (G₀)."""
+    rng = np.random.default_rng(seed)
+    x = rng.random((n, 8, 8, 3)).astype(np.float32)
+    return x, 0.9 * x + 0.05
+
+
+def test_one_pattern_on_every_input_is_flagged_collapsed():
+    x, x0 = _faces()
+    pattern = np.zeros((8, 8, 3), np.float32)
+    pattern[2:4, 1:7] = -0.6  # a dark band, the same on every face
+    x_cf = np.clip(x0 + pattern, 0, 1)
+    u = metrics.residual_universality(x_cf, x0)
+    assert u > 0.8  # clipping at 0 makes the pasted band a little uneven
+    assert metrics.collapsed(u, metrics.identity_retrieval(x, x_cf), metrics.diversity(x, x_cf))
+    # A generator that outputs one image for every input: no identity, no variety.
+    same = np.repeat(x[:1], len(x), 0)
+    assert metrics.identity_retrieval(x, same) == pytest.approx(1 / len(x))
+    assert metrics.diversity(x, same) == 0.0
+    assert metrics.collapsed(metrics.residual_universality(same, x0),
+                             metrics.identity_retrieval(x, same), 0.0)
+
+
+def test_per_input_edits_are_not_collapsed():
+    x, x0 = _faces()
+    rng = np.random.default_rng(1)
+    edits = np.zeros_like(x)
+    for n in range(len(x)):  # each input gets its own small square, at its own place
+        r, c = rng.integers(0, 6, 2)
+        edits[n, r:r + 2, c:c + 2] = rng.choice([-0.3, 0.3])
+    x_cf = np.clip(x0 + edits, 0, 1)
+    u = metrics.residual_universality(x_cf, x0)
+    ret = metrics.identity_retrieval(x, x_cf)
+    div = metrics.diversity(x, x_cf)
+    assert u < 0.2 and ret == 1.0 and 0.8 < div < 1.2
+    assert not metrics.collapsed(u, ret, div)
+    np.testing.assert_allclose(metrics.mean_residual(x_cf, x0), (x_cf - x0).mean(0), atol=1e-6)
+
+
+def test_identity_retrieval_against_a_loop():
+    rng = np.random.default_rng(2)
+    x, x_cf = rng.random((12, 5)), rng.random((12, 5))
+    loop = np.mean([np.argmin([np.linalg.norm(x_cf[i] - x[j]) for j in range(12)]) == i
+                    for i in range(12)])
+    assert metrics.identity_retrieval(x, x_cf) == pytest.approx(loop)
+    assert metrics.identity_retrieval(x, x + 1e-3) == 1.0

@@ -63,15 +63,10 @@ def module(cfg: PredictorConfig) -> nets.Predictor:
 
 
 def augment(key: jax.Array, x: jax.Array, cfg: PredictorConfig) -> jax.Array:
-    """Label-preserving augmentation of a batch ``x [B, H, W, C]``: brightness, noise, shift."""
-    k_b, k_n, k_s = jax.random.split(key, 3)
-    b = x.shape[0]
-    scale = 1.0 + jax.random.uniform(k_b, (b, 1, 1, 1), minval=-1, maxval=1) * cfg.brightness
-    x = x * scale + cfg.noise_std * jax.random.normal(k_n, x.shape)
-    if cfg.shift_px:
-        shifts = jax.random.randint(k_s, (b, 2), -cfg.shift_px, cfg.shift_px + 1)
-        x = jax.vmap(lambda im, s: jnp.roll(im, s, axis=(0, 1)))(x, shifts)
-    return jnp.clip(x, 0.0, 1.0)
+    """Label-preserving augmentation of a batch ``x [B, H, W, C]``: brightness, noise, shift
+    (``train.augment_images`` with the config's ranges)."""
+    return train.augment_images(key, x, brightness=cfg.brightness, noise_std=cfg.noise_std,
+                                shift_px=cfg.shift_px)
 
 
 def _regression_loss(err: jax.Array, kind: str) -> jax.Array:

@@ -67,9 +67,25 @@ class Config:
     alpha: float = 0.8
     sweep_alphas: tuple[float, ...] = (0.0, 0.2, 0.5, 0.8, 0.95)
     sweep_rounds: int = 4
-    kind_g: str = "mse"  # d_g: "mse" (the paper) or "bce"
-    kind_c: str = "mse"  # d_c: "mse" (the paper) or "bce"
+    kind_g: str = "mse"  # d_g: "mse" (the paper), "bce" or "l1+l2"
+    kind_c: str = "mse"  # d_c of G's C term: "mse" (the paper), "bce" (non-saturating), "hinge"
     c_noise_std: float = 0.0  # Gaussian noise augmentation of C's pre-training images
+    # The game. "paper": C, pre-trained target vs rest, is both the class signal and the
+    # adversary (real target-class images vs G's); L = (1-α)·L_g + α·L_c. "critic": C stays
+    # frozen as the class signal (the predictor slot, wanted output 1) and a critic D, trained
+    # from scratch on real images vs G's, prices realism: L = (1-α)·L_g + w_D·L_D + α·L_class.
+    method: str = "paper"
+    generator: str = "autoencoder"  # or "masked_residual" (nets.MaskedResidualGenerator)
+    critic_loss: str = "bce"  # the discriminator's loss: "bce" (the paper) or "hinge"
+    r1_gamma: float = 0.0  # R1 penalty weight on the discriminator (0: none)
+    critic_weight: float = 0.1  # w_D, method "critic"
+    critic_real: str = "target"  # the critic's real images: "target" class or "all"
+    proximity_ref: bool = False  # L_g also against G₀(x), the pre-trained reconstruction
+    # The second oracle (a ResNet, nets.ResNetClassifier) and its training augmentation.
+    oracle2_widths: tuple[int, ...] = (16, 32, 64)
+    oracle2_shift_px: int = 2
+    oracle2_flip: bool = False
+    im_ae_steps: int | None = None  # IM autoencoders: this many steps each (None: epochs)
     n_figure: int = 10
     max_eval: int | None = None  # cap on held-out originals evaluated (None = all)
 
@@ -79,9 +95,13 @@ class Config:
         check_weight("alpha", self.alpha)
         for a in self.sweep_alphas:
             check_weight("sweep alpha", a)
-        for f in ("kind_g", "kind_c"):
-            if getattr(self, f) not in ("mse", "bce"):
-                raise ValueError(f"{f} must be 'mse' or 'bce', got {getattr(self, f)!r}")
+        for f, ok in (("kind_g", ("mse", "bce", "l1+l2")), ("kind_c", ("mse", "bce", "hinge")),
+                      ("method", ("paper", "critic")),
+                      ("generator", ("autoencoder", "masked_residual")),
+                      ("critic_loss", ("bce", "hinge")), ("critic_real", ("target", "all"))):
+            if getattr(self, f) not in ok:
+                raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
+        check_weight("critic_weight", self.critic_weight)
         for f in ("batch_size", "ae_epochs", "clf_epochs", "oracle_epochs", "im_ae_epochs",
                   "rounds", "g_epochs", "c_epochs", "n_figure"):
             if getattr(self, f) < (1 if f in ("batch_size", "n_figure", "rounds") else 0):
@@ -116,10 +136,15 @@ PRESETS: dict[str, dict[str, Config]] = {
                         clf_epochs=10, oracle_epochs=10, im_ae_epochs=20, rounds=6,
                         sweep_alphas=(0.0, 0.2, 0.5, 0.8, 0.9, 0.95, 1.0), sweep_rounds=6,
                         c_noise_std=0.1),
+        # tiny (tests): the critic game with the masked residual generator, so the tests run
+        # both games (MNIST tiny plays the paper's).
         "tiny": Config(nets.rgb64_arch(4, 8), nets.rgb64_arch(4, 8), "celeba", batch_size=16,
                        ae_epochs=1, clf_epochs=1, oracle_epochs=1, im_ae_epochs=1, rounds=1,
                        g_epochs=1, sweep_alphas=(0.8,), sweep_rounds=1, n_figure=4,
-                       max_eval=16, kind_g="bce"),
+                       max_eval=16, kind_g="l1+l2", method="critic",
+                       generator="masked_residual", critic_loss="hinge", kind_c="bce",
+                       r1_gamma=1.0, critic_real="all", oracle2_widths=(4, 8), oracle2_flip=True,
+                       im_ae_steps=20),
     },
 }
 
@@ -189,55 +214,118 @@ def _check_task(task: ClassTask, cfg: Config) -> None:
 
 
 class Judges(NamedTuple):
-    """What evaluates counterfactuals and is never seen by cGen: the oracle's labels and the
-    IM1/IM2 autoencoders (target class, original class, all data)."""
+    """What evaluates counterfactuals and is never seen by cGen: two oracles of different
+    architectures, the IM1/IM2 autoencoders (target class, original class, all data) and the
+    all-data autoencoder's encoder (the latent space of identity retrieval)."""
 
-    oracle_labels: object  # (x [N, ...]) -> int labels [N]
+    oracle_labels: object  # (x [N, ...]) -> int labels [N]: the CNN oracle
+    oracle2_labels: object  # the ResNet oracle, trained with augmentation
     autoencoders: dict  # name -> (x [N, ...]) -> reconstruction [N, ...]
-    oracle_report: dict
+    encode: object  # (x) -> AE_all latents [N, latent_dim]
+    report: dict
     params: dict  # checkpoint name -> params
+
+
+def _train_oracle(module, task: ClassTask, cfg: Config, k_init, k_train, desc: str,
+                  progress: bool, **augment):
+    state = train.create_state(module, k_init, task.train_x[:1], cfg.lr)
+    state, hist = train.train_classifier(
+        state, task.train_x, task.train_y, k_train, epochs=cfg.oracle_epochs,
+        batch_size=cfg.batch_size, num_classes=task.num_classes, desc=desc, progress=progress,
+        **augment)
+    predict = train.make_predict(module)
+
+    def labels(x):
+        return np.asarray(train.predict_labels(predict(state.params, x)))
+
+    val_pred = labels(task.val_x)
+    per_class = [float(np.mean(val_pred[task.val_y == c] == c))
+                 for c in range(task.num_classes) if np.any(task.val_y == c)]
+    report = {"val_accuracy": float(np.mean(val_pred == task.val_y)),
+              "val_balanced_accuracy": float(np.mean(per_class)), "train_history": hist}
+    return labels, report, state.params
 
 
 def _train_judges(task: ClassTask, cfg: Config, keys: dict, progress: bool) -> Judges:
     oracle = nets.Classifier(cfg.oracle_arch, num_outputs=task.num_classes, hidden=128)
-    o_state = train.create_state(oracle, keys["o_init"], task.train_x[:1], cfg.lr)
-    o_state, o_hist = train.train_classifier(
-        o_state, task.train_x, task.train_y, keys["o_train"], epochs=cfg.oracle_epochs,
-        batch_size=cfg.batch_size, num_classes=task.num_classes, desc="oracle",
-        progress=progress)
-    o_apply = train.make_predict(oracle)
-
-    def oracle_labels(x):
-        return np.asarray(train.predict_labels(o_apply(o_state.params, x)))
-
-    val_pred = oracle_labels(task.val_x)
-    per_class = [float(np.mean(val_pred[task.val_y == c] == c))
-                 for c in range(task.num_classes) if np.any(task.val_y == c)]
-    report = {"val_accuracy": float(np.mean(val_pred == task.val_y)),
-              "val_balanced_accuracy": float(np.mean(per_class)), "train_history": o_hist}
+    o_labels, o_report, o_params = _train_oracle(oracle, task, cfg, keys["o_init"],
+                                                 keys["o_train"], "oracle", progress)
+    resnet = nets.ResNetClassifier(cfg.arch.image_shape, cfg.oracle2_widths, task.num_classes)
+    o2_labels, o2_report, o2_params = _train_oracle(
+        resnet, task, cfg, keys["o2_init"], keys["o2_train"], "oracle 2 (ResNet)", progress,
+        noise_std=0.05, shift_px=cfg.oracle2_shift_px, flip=cfg.oracle2_flip)
     G = nets.Autoencoder(cfg.arch)
-    g_predict = train.make_predict(G)
+    g_predict, g_encode = train.make_predict(G), train.make_predict(G, method="encode")
     data = {"target": task.train_x[task.train_y == task.target],
             "original": task.train_x[task.train_y == task.original], "all": task.train_x}
-    params = {"oracle": o_state.params}
+    params = {"oracle": o_params, "oracle2": o2_params}
     autoencoders = {}
     for (name, x), k_init, k_train in zip(data.items(), jax.random.split(keys["im_init"], 3),
                                           jax.random.split(keys["im_train"], 3)):
         s = train.create_autoencoder_state(G, k_init, x, cfg.lr)
         s, _ = train.train_autoencoder(s, x, k_train, epochs=cfg.im_ae_epochs,
-                                       batch_size=cfg.batch_size, desc=f"AE_{name}",
-                                       progress=progress)
+                                       steps=cfg.im_ae_steps, batch_size=cfg.batch_size,
+                                       desc=f"AE_{name}", progress=progress)
         params[f"ae_{name}"] = s.params
         autoencoders[name] = functools.partial(g_predict, s.params)
-    return Judges(oracle_labels, autoencoders, report, params)
+    report = {**o_report, "oracle2": o2_report}
+    return Judges(o_labels, o2_labels, autoencoders, functools.partial(g_encode, params["ae_all"]),
+                  report, params)
 
 
-def _pretrain(task: ClassTask, cfg: Config, keys: dict, stages: Stages, G, C, progress: bool):
-    """G as an autoencoder of the original class; C as a target-vs-rest classifier."""
+def _evaluate(x, x_cf, x_g0, target: int, judges: Judges) -> dict:
+    """All metrics of counterfactuals ``x_cf`` of originals ``x`` (``cgen_jax.metrics``);
+    ``x_g0`` = G₀(x), the pre-trained generator's reconstruction, is the reference of the
+    residuals Δ = x' - G₀(x)."""
+    x, x_cf, x_g0 = (np.asarray(a, np.float32) for a in (x, x_cf, x_g0))
+    rec_t, rec_o, rec_a = (judges.autoencoders[k](x_cf) for k in ("target", "original", "all"))
+    ok1, ok2 = judges.oracle_labels(x_cf) == target, judges.oracle2_labels(x_cf) == target
+    im1 = metrics.im1_per_image(x_cf, rec_t, rec_o)
+    im2 = metrics.im2_per_image(x_cf, rec_t, rec_a)
+    shared = metrics.mean_residual(x_cf, x_g0)
+    x_moved = np.clip(x + shared, 0.0, 1.0).astype(np.float32)
+    res = {
+        "validity": float(ok1.mean()), "validity_oracle2": float(ok2.mean()),
+        "validity_both": float((ok1 & ok2).mean()),
+        "proximity_l1": metrics.proximity_l1(x, x_cf),
+        "proximity_l2": metrics.proximity_l2(x, x_cf),
+        "sparsity": metrics.sparsity(x, x_cf),
+        "im1": float(im1.mean()), "im1_median": float(np.median(im1)),
+        "im2": float(im2.mean()), "im2_median": float(np.median(im2)),
+        "identity_retrieval_pixel": metrics.identity_retrieval(x, x_cf),
+        "identity_retrieval_latent": metrics.identity_retrieval(judges.encode(x),
+                                                                judges.encode(x_cf)),
+        "residual_universality": metrics.residual_universality(x_cf, x_g0),
+        "transplant_validity": float(np.mean(judges.oracle_labels(x_moved) == target)),
+        "diversity": metrics.diversity(x, x_cf),
+    }
+    res["collapsed"] = metrics.collapsed(res["residual_universality"],
+                                         res["identity_retrieval_pixel"], res["diversity"])
+    return res
+
+
+def _as_float01(x) -> np.ndarray:
+    x = np.asarray(x)
+    return x.astype(np.float32) / 255.0 if x.dtype == np.uint8 else x.astype(np.float32)
+
+
+def _generator(cfg: Config):
+    """G and the method whose output is G₀(x), the reconstruction pre-training fits."""
+    if cfg.generator == "masked_residual":
+        return nets.MaskedResidualGenerator(cfg.arch), "propose"
+    return nets.Autoencoder(cfg.arch), None
+
+
+def _pretrain(task: ClassTask, cfg: Config, keys: dict, stages: Stages, progress: bool):
+    """G as an autoencoder of the original class (its proposal, for the masked residual
+    generator); C as a target-vs-rest classifier."""
     x_orig, bs = task.train_x[task.train_y == task.original], cfg.batch_size
+    G, g0_method = _generator(cfg)
+    C = nets.Classifier(cfg.arch, num_outputs=1)
     with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(x_orig)} "
                 f"'{task.class_names[task.original]}' images"):
         g_state = train.create_autoencoder_state(G, keys["g_init"], x_orig, cfg.lr)
+        g_state = g_state.replace(apply_fn=functools.partial(G.apply, method=g0_method))
         g_state, g_hist = train.train_autoencoder(g_state, x_orig, keys["g_pre"],
                                                   epochs=cfg.ae_epochs, batch_size=bs,
                                                   desc="G pre-train", progress=progress)
@@ -250,23 +338,44 @@ def _pretrain(task: ClassTask, cfg: Config, keys: dict, stages: Stages, G, C, pr
     return g_state, g_hist, c_state, c_hist
 
 
-def _evaluate(x, x_cf, target: int, judges: Judges) -> dict:
-    """All metrics of counterfactuals ``x_cf`` of originals ``x`` (see ``cgen_jax.metrics``)."""
-    x, x_cf = np.asarray(x, np.float32), np.asarray(x_cf, np.float32)
-    rec_t, rec_o, rec_a = (judges.autoencoders[k](x_cf) for k in ("target", "original", "all"))
-    return {
-        "validity": metrics.validity(judges.oracle_labels(x_cf), target),
-        "proximity_l1": metrics.proximity_l1(x, x_cf),
-        "proximity_l2": metrics.proximity_l2(x, x_cf),
-        "sparsity": metrics.sparsity(x, x_cf),
-        "im1": metrics.im1(x_cf, rec_t, rec_o),
-        "im2": metrics.im2(x_cf, rec_t, rec_a),
-    }
+class Game(NamedTuple):
+    """The alternation's pieces: its steps, the adversary's start, its real images, the frozen
+    class signal (method "critic") and the weights of an α."""
+
+    steps: cgen.CGenSteps
+    adversary: object  # the TrainState the discriminator epochs train
+    x_real: np.ndarray
+    p_params: object
+    weights: object  # α -> losses.Weights
 
 
-def _as_float01(x) -> np.ndarray:
-    x = np.asarray(x)
-    return x.astype(np.float32) / 255.0 if x.dtype == np.uint8 else x.astype(np.float32)
+def _game(cfg: Config, task: ClassTask, c_state, key) -> Game:
+    G, _ = _generator(cfg)
+    C = nets.Classifier(cfg.arch, num_outputs=1)
+    kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
+              r1_gamma=cfg.r1_gamma)
+    x_real = (task.train_x if cfg.critic_real == "all"
+              else task.train_x[task.train_y == task.target])
+    if cfg.method == "paper":
+        return Game(cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), **kw),
+                    train.with_new_optimizer(c_state, cfg.c_lr), x_real, None,
+                    losses.classification_weights)
+    critic = train.create_state(C, key, task.train_x[:1], cfg.c_lr)
+    steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C),
+                                 _Probability(nets.apply_fn(C)), **kw)
+    return Game(steps, critic, x_real, c_state.params,
+                lambda a: losses.check_weights((1.0 - a, cfg.critic_weight, a)))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Probability:
+    """``sigmoid(apply(params, x))``: the frozen class classifier's P(target), [B, 1], as the
+    predictor output whose wanted value is 1 (hashable, like the apply it wraps)."""
+
+    apply: nets.ModuleApply
+
+    def __call__(self, params, x):
+        return jax.nn.sigmoid(self.apply(params, x))
 
 
 # ----------------------------------------------------------------------------- run
@@ -291,71 +400,73 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
     """
     task = task or load_task(cfg, data_dir, seed=seed, download=download, progress=progress)
     _check_task(task, cfg)
-    out = Path(out_dir)
     stages = Stages(task.name, log)
+    root = jax.random.key(seed)
     keys = dict(zip(("g_init", "c_init", "o_init", "im_init", "g_pre", "c_pre", "o_train",
-                     "im_train", "cgen", "sweep"), jax.random.split(jax.random.key(seed), 10)))
+                     "im_train", "cgen", "sweep"), jax.random.split(root, 10)))
+    # Keys of later additions come from a fold of the root, so the ten above stay as they were.
+    keys.update(zip(("o2_init", "o2_train", "d_init"),
+                    jax.random.split(jax.random.fold_in(root, 1), 3)))
     x_orig, x_tgt = (task.train_x[task.train_y == c] for c in (task.original, task.target))
     x_eval = _as_float01(task.val_x[task.val_y == task.original][: cfg.max_eval])
-    G, C = nets.Autoencoder(cfg.arch), nets.Classifier(cfg.arch, num_outputs=1)
-    bs, names = cfg.batch_size, task.class_names
-
-    g_state, g_hist, c_state, c_hist = _pretrain(task, cfg, keys, stages, G, C, progress)
+    G, g0_method = _generator(cfg)
+    g_state, g_hist, c_state, c_hist = _pretrain(task, cfg, keys, stages, progress)
     with stages("oracle_and_im_autoencoders",
-                "training the independent oracle and the IM1/IM2 autoencoders"):
+                "training the two oracles and the IM1/IM2 autoencoders"):
         judges = _train_judges(task, cfg, keys, progress)
-
-    steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), kind_g=cfg.kind_g,
-                                 kind_c=cfg.kind_c)
-    g_adv = train.with_new_optimizer(g_state, cfg.g_lr)
-    c_adv = train.with_new_optimizer(c_state, cfg.c_lr)
+    game = _game(cfg, task, c_state, keys["d_init"])
+    g_predict, g0_predict = train.make_predict(G), train.make_predict(G, method=g0_method)
+    g_extra = {"x_ref": g0_predict(g_state.params, x_orig)} if cfg.proximity_ref else None
+    t_r = None if game.p_params is None else np.ones((len(x_orig), 1), np.float32)
 
     def alternate(alpha, rounds, key):
-        return cgen.train_cgen(steps, g_adv, c_adv, x_orig, x_tgt, key, rounds=rounds,
-                               weights=losses.classification_weights(alpha), batch_size=bs,
-                               g_epochs=cfg.g_epochs, c_epochs=cfg.c_epochs, progress=progress,
-                               desc=f"cGen α={alpha:g}")
+        return cgen.train_cgen(
+            game.steps, train.with_new_optimizer(g_state, cfg.g_lr), game.adversary, x_orig,
+            game.x_real, key, rounds=rounds, weights=game.weights(alpha),
+            batch_size=cfg.batch_size, g_epochs=cfg.g_epochs, c_epochs=cfg.c_epochs,
+            p_params=game.p_params, t_r=t_r, g_extra=g_extra, progress=progress,
+            desc=f"cGen α={alpha:g}")
 
-    g_predict = train.make_predict(G)
     with stages("cgen_train", f"cGen alternation at α={cfg.alpha:g}, {cfg.rounds} rounds"):
         g_final, c_final, cgen_hist = alternate(cfg.alpha, cfg.rounds, keys["cgen"])
+    x_g0 = g0_predict(g_state.params, x_eval)
     x_cf = g_predict(g_final.params, x_eval)
-    result = _evaluate(x_eval, x_cf, task.target, judges)
+    result = _evaluate(x_eval, x_cf, x_g0, task.target, judges)
     result["ms_per_counterfactual"] = metrics.ms_per_item(
         functools.partial(train.jit_apply, G, g_final.params), x_eval)
-    baselines = {
-        "identity_baseline": _evaluate(x_eval, x_eval, task.target, judges),
-        "pretrained_autoencoder_baseline": _evaluate(
-            x_eval, g_predict(g_state.params, x_eval), task.target, judges)}
-
+    baselines = {"identity_baseline": _evaluate(x_eval, x_eval, x_g0, task.target, judges),
+                 "pretrained_autoencoder_baseline": _evaluate(x_eval, x_g0, x_g0, task.target,
+                                                              judges)}
     with stages("alpha_sweep", f"α sweep {cfg.sweep_alphas}, {cfg.sweep_rounds} rounds each"):
-        sweep = [_sweep_point(alpha, alternate(alpha, cfg.sweep_rounds, k)[0], x_eval, g_predict,
-                              task.target, judges, log)
+        sweep = [_sweep_point(alpha, alternate(alpha, cfg.sweep_rounds, k)[0], x_eval, x_g0,
+                              g_predict, task.target, judges, log)
                  for alpha, k in zip(cfg.sweep_alphas,
                                      jax.random.split(keys["sweep"], len(cfg.sweep_alphas)))]
-
+    names = task.class_names
     results = {
         "task": task.name, "original_class": names[task.original],
         "target_class": names[task.target], **result, "n": int(len(x_eval)),
         "alpha": float(cfg.alpha), **baselines,
         "reference_l2_random_original_target_pairs": metrics.mean_pairwise_l2(
             x_eval, _as_float01(task.val_x[task.val_y == task.target])),
-        "oracle": judges.oracle_report, "classifier_pretrain_history": c_hist,
+        "oracle": judges.report, "classifier_pretrain_history": c_hist,
         "generator_pretrain_loss": g_hist, "cgen_history": cgen_hist, "alpha_sweep": sweep,
         "alpha_sweep_rounds": cfg.sweep_rounds, "config": dataclasses.asdict(cfg), "seed": seed,
+        "collapse_thresholds": metrics.COLLAPSE_THRESHOLDS,
         "n_train_original": int(len(x_orig)), "n_train_target": int(len(x_tgt)),
         "timings_s": stages.timings_s, "device": device_kind(),
     }
-    _write_outputs(out, cfg, task, results, x_eval, x_cf, judges,
-                   {"generator": g_final.params, "classifier": c_final.params})
-    log(f"[{task.name}] validity {result['validity']:.3f}, L2 {result['proximity_l2']:.3f} "
-        f"(random pairs {results['reference_l2_random_original_target_pairs']:.3f}); "
-        f"wrote {out}")
+    _write_outputs(Path(out_dir), cfg, task, results, x_eval, x_cf, judges,
+                   {"generator": g_final.params, "adversary": c_final.params})
+    log(f"[{task.name}] validity {result['validity']:.3f} (both oracles "
+        f"{result['validity_both']:.3f}), L2 {result['proximity_l2']:.3f}, identity "
+        f"retrieval {result['identity_retrieval_pixel']:.2f}, collapsed "
+        f"{result['collapsed']}; wrote {out_dir}")
     return results
 
 
-def _sweep_point(alpha, g_state, x_eval, g_predict, target, judges, log) -> dict:
-    ev = _evaluate(x_eval, g_predict(g_state.params, x_eval), target, judges)
+def _sweep_point(alpha, g_state, x_eval, x_g0, g_predict, target, judges, log) -> dict:
+    ev = _evaluate(x_eval, g_predict(g_state.params, x_eval), x_g0, target, judges)
     log(f"  α={alpha:g}: validity {ev['validity']:.3f}, L2 {ev['proximity_l2']:.3f}")
     return {"alpha": float(alpha), **ev}
 
@@ -373,7 +484,10 @@ def _write_outputs(out: Path, cfg: Config, task: ClassTask, results: dict, x_eva
     plots.counterfactual_grid(
         x_eval[:k], x_cf[:k], out / "counterfactuals.png", captions=captions,
         title=f"{task.name}: {names[task.original]} → {names[task.target]}, α={cfg.alpha:g} "
-              f"(validity {results['validity']:.2f})")
+              f"(validity {results['validity']:.2f}, both oracles "
+              f"{results['validity_both']:.2f}, identity kept "
+              f"{results['identity_retrieval_pixel']:.2f})"
+              + ("  COLLAPSED" if results["collapsed"] else ""))
     plots.alpha_tradeoff(results["alpha_sweep"], out / "alpha_tradeoff.png",
                          title=f"{task.name}: validity vs proximity ({cfg.sweep_rounds} rounds)")
     write_json(out / "results.json", results)
