@@ -173,8 +173,14 @@ def gaussian_kl(mean: jax.Array, logvar: jax.Array) -> jax.Array:
     return -0.5 * jnp.sum(1.0 + logvar - mean**2 - jnp.exp(logvar))
 
 
+def single_elbo_parts(x, x_recon, mean, logvar) -> tuple[jax.Array, jax.Array]:
+    """The two terms of one instance's negative ELBO with a Bernoulli decoder:
+    (Σ_i BCE(x_i, x̂_i), KL(q(z|x) || N(0, I)))."""
+    return d_g(x, x_recon, "bce") * x.size, gaussian_kl(mean, logvar)
+
+
 def single_elbo_loss(x, x_recon, mean, logvar, beta_kl: float = 1.0) -> jax.Array:
     """Negative ELBO of one instance with a Bernoulli decoder:
     Σ_i BCE(x_i, x̂_i) + β_KL · KL(q(z|x) || N(0, I))."""
-    rec = d_g(x, x_recon, "bce") * x.size
-    return rec + beta_kl * gaussian_kl(mean, logvar)
+    rec, kl = single_elbo_parts(x, x_recon, mean, logvar)
+    return rec + beta_kl * kl

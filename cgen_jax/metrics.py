@@ -98,8 +98,11 @@ def identity_retrieval(x, x_cf) -> float:
     Pass pixels, or latents / features of both (e.g. an autoencoder's encoder) for the same
     measure in that space. 1.0: every edit keeps who it was; 1/N: no identity left.
     """
-    d = _pairwise_sq(x_cf, x)
-    return float(np.mean(np.argmin(d, axis=1) == np.arange(len(d))))
+    hits, chunk = 0, 1024  # rows at a time: memory chunk x N, not N x N
+    for i in range(0, len(x_cf), chunk):
+        d = _pairwise_sq(x_cf[i:i + chunk], x)
+        hits += int(np.sum(np.argmin(d, axis=1) == np.arange(i, i + len(d))))
+    return hits / len(x_cf)
 
 
 def residual_universality(x_cf, x_recon) -> float:

@@ -12,6 +12,7 @@ network's step, so freezing is structural (``cgen.make_cgen_steps``).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Callable, Iterator, Mapping
 
@@ -31,6 +32,28 @@ from cgen_jax.data.common import as_float
 Step = Callable[..., tuple[TrainState, Mapping[str, jax.Array]]]
 
 
+@dataclasses.dataclass(frozen=True)
+class VariablesApply:
+    """``module.apply(variables, *args, method=method)`` as a ``TrainState.apply_fn`` that is
+    equal (and hashes equal) for equal modules: the apply function is a static part of the
+    state, so a bound ``module.apply`` (compared by identity) would recompile every jitted step
+    for every new state."""
+
+    module: nn.Module
+    method: str | None = None
+
+    def __call__(self, variables, *args):
+        return self.module.apply(variables, *args, method=self.method)
+
+
+@functools.lru_cache(maxsize=None)
+def adam(lr: float | optax.Schedule) -> optax.GradientTransformation:
+    """``optax.adam(lr)``, one object per step size: a ``TrainState``'s optimiser is a static
+    part of it, compared by identity, so a fresh ``optax.adam`` for every new state would
+    recompile every jitted step that takes the state."""
+    return optax.adam(lr)
+
+
 def new_state(apply_fn: Callable | None, params, lr: float | optax.Schedule | None = None, *,
               tx: optax.GradientTransformation | None = None) -> TrainState:
     """``TrainState`` with Adam(lr) (``lr`` a float or an optax schedule of the step), or with
@@ -38,14 +61,15 @@ def new_state(apply_fn: Callable | None, params, lr: float | optax.Schedule | No
     first and later calls of a jitted step share one compilation."""
     if (lr is None) == (tx is None):
         raise ValueError("new_state: pass a learning rate lr or an optimiser tx, not both")
-    state = TrainState.create(apply_fn=apply_fn, params=params, tx=tx or optax.adam(lr))
+    state = TrainState.create(apply_fn=apply_fn, params=params, tx=tx or adam(lr))
     return state.replace(step=jnp.zeros((), jnp.int32))
 
 
 def create_state(module: nn.Module, key: jax.Array, sample: jax.Array,
                  lr: float | optax.Schedule, *init_args) -> TrainState:
     """Initialise ``module`` on one example and wrap it with Adam(lr) in a ``TrainState``."""
-    return new_state(module.apply, module.init(key, as_float(sample), *init_args)["params"], lr)
+    params = module.init(key, as_float(sample), *init_args)["params"]
+    return new_state(VariablesApply(module), params, lr)
 
 
 def init_output_bias(params, x: np.ndarray):
@@ -72,7 +96,7 @@ def create_autoencoder_state(module: nn.Module, key: jax.Array, x: np.ndarray, l
                              *init_args) -> TrainState:
     """``create_state`` for an ``Autoencoder`` / ``VAE`` with ``init_output_bias`` applied."""
     params = module.init(key, as_float(x[:1]), *init_args)["params"]
-    return new_state(module.apply, init_output_bias(params, x), lr)
+    return new_state(VariablesApply(module), init_output_bias(params, x), lr)
 
 
 def with_new_optimizer(state: TrainState, lr: float) -> TrainState:
@@ -185,8 +209,7 @@ def vae_step(state: TrainState, batch: Mapping[str, jax.Array], key: jax.Array, 
 
     def loss_fn(params):
         recon, mean, logvar = state.apply_fn({"params": params}, x, key)
-        rec = jax.vmap(losses.d_g, in_axes=(0, 0, None))(x, recon, "bce") * x[0].size
-        kl = jax.vmap(losses.gaussian_kl)(mean, logvar)
+        rec, kl = jax.vmap(losses.single_elbo_parts)(x, recon, mean, logvar)
         return jnp.mean(rec + beta_kl * kl), (jnp.mean(rec), jnp.mean(kl))
 
     (loss, (rec, kl)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
@@ -321,14 +344,15 @@ def jit_apply(module: nn.Module, params, x: jax.Array, method: str | None = None
 def make_predict(module: nn.Module, batch_size: int = 512, method: str | None = None
                  ) -> Callable:
     """A function ``(params, x [N, ...]) -> outputs [N, ...]`` (NumPy) that applies ``module``
-    (its ``method``, e.g. ``"encode"``) in jitted chunks of one fixed size (the last padded), so
-    any N, any params and every ``make_predict`` of an equal module reuse one compilation.
-    uint8 images are accepted."""
+    (its ``method``, e.g. ``"encode"``) in jitted chunks of ``batch_size`` (the last one
+    padded), so any N, any params and every ``make_predict`` of an equal module reuse one
+    compilation. uint8 images are accepted."""
 
     def predict(params, x):
         x = np.asarray(x)
-        n = len(x)
-        b = min(batch_size, max(n, 1))
+        n, b = len(x), batch_size  # every call pads to one chunk shape: one compilation
+        if n == 0:
+            raise ValueError("make_predict: no inputs (x is empty)")
         outs = []
         for i in range(0, n, b):
             xb = x[i:i + b]

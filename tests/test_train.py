@@ -152,3 +152,18 @@ def test_make_predict_matches_apply_pads_and_compiles_once(key, toy_images):
     params2 = jax.tree.map(lambda p: p + 0.01, params)
     train.make_predict(nets.Autoencoder(ARCH), batch_size=24)(params2, a[:30])  # equal module
     assert train.jit_apply._cache_size() == n  # new params, new wrapper: no new compilation
+
+
+def test_fresh_states_share_one_compilation(key, toy_images):
+    """A new state of an equal module with the same step size (a new run, an α sweep's fresh
+    optimiser) reuses the compiled step: the optimiser is cached per step size."""
+    x, _ = toy_images
+    s1 = train.create_autoencoder_state(nets.Autoencoder(ARCH), key, x, 1e-3)
+    train.fit(train.ae_step, s1, {"x": x}, key, epochs=1, batch_size=16, progress=False)
+    n = train.ae_step._cache_size()
+    s2 = train.create_autoencoder_state(nets.Autoencoder(ARCH), jax.random.key(1), x, 1e-3)
+    for s in (s2, train.with_new_optimizer(s2, 1e-3)):
+        train.fit(train.ae_step, s, {"x": x}, key, epochs=1, batch_size=16, progress=False)
+    assert train.ae_step._cache_size() == n
+    with pytest.raises(ValueError, match="no inputs"):
+        train.make_predict(nets.Autoencoder(ARCH))(s1.params, x[:0])

@@ -49,9 +49,11 @@ class PredictorConfig:
             raise ValueError(f"loss must be 'mse' or 'huber', got {self.loss!r}")
 
 
+@functools.lru_cache(maxsize=64)
 def learning_rate(cfg: PredictorConfig, n_train: int) -> float | optax.Schedule:
     """The Adam step size: ``cfg.lr``, or its cosine decay over ``cfg.epochs`` epochs of
-    ``n_train`` samples (the last partial batch of an epoch is dropped)."""
+    ``n_train`` samples (the last partial batch of an epoch is dropped). Cached, so equal
+    arguments give the same schedule object (and so one optimiser, one compilation)."""
     if cfg.lr_schedule == "constant":
         return cfg.lr
     steps = max(1, cfg.epochs * (n_train // min(cfg.batch_size, n_train)))

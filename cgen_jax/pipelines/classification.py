@@ -325,7 +325,7 @@ def _pretrain(task: ClassTask, cfg: Config, keys: dict, stages: Stages, progress
     with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(x_orig)} "
                 f"'{task.class_names[task.original]}' images"):
         g_state = train.create_autoencoder_state(G, keys["g_init"], x_orig, cfg.lr)
-        g_state = g_state.replace(apply_fn=functools.partial(G.apply, method=g0_method))
+        g_state = g_state.replace(apply_fn=train.VariablesApply(G, g0_method))
         g_state, g_hist = train.train_autoencoder(g_state, x_orig, keys["g_pre"],
                                                   epochs=cfg.ae_epochs, batch_size=bs,
                                                   desc="G pre-train", progress=progress)

@@ -185,7 +185,8 @@ def _samples(arrays: dict, mask: np.ndarray) -> dict:
 def husky_part(cfg: Config, key, data_dir: Path, out: Path, progress: bool) -> dict:
     data = _husky_data(data_dir)
     splits = {}
-    for regime, k in zip(hk.REGIMES, jax.random.split(key, len(hk.REGIMES))):
+    k_split, key = jax.random.split(key)  # the demo splits get their own keys
+    for regime, k in zip(hk.REGIMES, jax.random.split(k_split, len(hk.REGIMES))):
         demos = np.unique(data[regime]["demo"])
         tr_d, va_d = _split(k, len(demos), cfg.val_fraction)
         d = data[regime]["demo"]
