@@ -179,6 +179,8 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
       ``l_g, l_c, l_p, l_cgen`` and the discriminator's mean ``c_loss, c_acc, c_real, c_fake``.
     """
     weights = losses.check_weights(weights)
+    chex.assert_rank(x_orig, 4)  # [N, H, W, C]
+    chex.assert_equal_shape_suffix((x_orig, x_real), 3)  # real images of the same size
     if (p_params is None) != (t_r is None):
         raise ValueError("train_cgen: pass both p_params and t_r (regression) or neither")
     g_data = {"x": x_orig, **(g_extra or {})}

@@ -341,7 +341,7 @@ def jit_apply(module: nn.Module, params, x: jax.Array, method: str | None = None
     return module.apply({"params": params}, as_float(x), method=method)
 
 
-def make_predict(module: nn.Module, batch_size: int = 512, method: str | None = None
+def make_predict(module: nn.Module, batch_size: int = 256, method: str | None = None
                  ) -> Callable:
     """A function ``(params, x [N, ...]) -> outputs [N, ...]`` (NumPy) that applies ``module``
     (its ``method``, e.g. ``"encode"``) in jitted chunks of ``batch_size`` (the last one

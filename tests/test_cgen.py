@@ -209,11 +209,10 @@ def test_hinge_critic_and_r1_penalty_against_formulas(key):
 
 
 def test_masked_residual_generator_starts_near_identity(key):
-    arch = nets.rgb64_arch(4, 8)
-    x = np.asarray(jax.random.uniform(key, (4, 64, 64, 3)))
-    g = nets.MaskedResidualGenerator(arch)
+    x = np.asarray(jax.random.uniform(key, (4,) + ARCH.image_shape))
+    g = nets.MaskedResidualGenerator(ARCH)
     params = train.create_autoencoder_state(g, key, x, 1e-3).params
     m = g.apply({"params": params}, x, method="mask")
-    assert m.shape == (4, 64, 64, 1) and float(jnp.max(jnp.abs(m - 0.02))) < 0.01
+    assert m.shape == (4, 28, 28, 1) and float(jnp.max(jnp.abs(m - 0.02))) < 0.01
     out = nets.apply_fn(g)(params, x)
     assert float(jnp.mean(jnp.abs(out - x))) < 0.03  # 2 % blend of a proposal

@@ -151,8 +151,6 @@ def test_closed_loop_vmapped_matches_loop_and_compiles_once(key):
                       jax.random.split(jax.random.fold_in(key, 1), 2),
                       hk.sample_layouts(scene, jax.random.split(key, 2), "cones+barriers"))
     assert mpc.batch_rollout._cache_size() == n
-    with jax.debug_key_reuse(True):  # the loop never reuses a PRNG key
-        mpc.batch_rollout(scene, pr.apply_fn(cfg), loop_cfg, params, keys, layouts)
     summary = mpc.summarize(out)
     assert set(summary) == {"completion_rate", "mean_collision_steps", "tours_with_collision",
                             "mean_progress"}

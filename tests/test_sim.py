@@ -59,12 +59,12 @@ def test_jitted_reset_step_shapes_no_nan_and_vmap_matches_loop(name, husky_scene
 
 @pytest.mark.parametrize("name", SCENES)
 def test_scenes_never_reuse_a_prng_key(name, husky_scene, arm_scene):
-    """Layout sampling, reset and step under JAX's key-reuse checker (raises on any reuse)."""
-    scene, sample, action, _ = _scene_case(name, husky_scene, arm_scene)
+    """Layout sampling and reset, the scenes' users of keys, under JAX's key-reuse checker
+    (raises on any reuse; ``step`` takes no key)."""
+    scene, sample, _, _ = _scene_case(name, husky_scene, arm_scene)
     with jax.debug_key_reuse(True):
         k_layout, k_reset = jax.random.split(jax.random.key(4))
-        state = jax.jit(scene.reset)(k_reset, jax.jit(sample)(k_layout))
-        jax.jit(scene.step)(state, action)
+        jax.jit(scene.reset)(k_reset, jax.jit(sample)(k_layout))
 
 
 # ----------------------------------------------------------------------------- Husky

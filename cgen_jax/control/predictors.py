@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 
+import chex
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -122,6 +123,7 @@ def train_predictor(cfg: PredictorConfig, key: jax.Array, x, y, *, x_val=None, y
     Returns the final state and one history row per epoch (``train_loss``, and ``val_mae`` in
     target units when validation data are given).
     """
+    chex.assert_shape(x, (None, *cfg.arch.image_shape))
     y = np.asarray(y, np.float32).reshape(len(x), -1)
     if y.shape[1] != cfg.out_dim:
         raise ValueError(f"targets have {y.shape[1]} columns, the predictor outputs "

@@ -124,7 +124,8 @@ PRESETS: dict[str, dict[str, Config]] = {
         "tiny": Config(nets.mnist_arch(4, 8), nets.mnist_arch(4, 8), batch_size=32,
                        ae_epochs=1, clf_epochs=1, oracle_epochs=1, im_ae_epochs=1, rounds=1,
                        g_epochs=1, sweep_alphas=(0.2, 0.8), sweep_rounds=1, n_figure=4,
-                       max_eval=32, kind_g="bce", c_noise_std=0.3),
+                       max_eval=32, kind_g="bce", c_noise_std=0.3, oracle2_widths=(4, 8),
+                       im_ae_steps=20),
     },
     "celeba": {
         "quick": Config(nets.rgb64_arch(8, 64), nets.rgb64_arch(16, 64), "celeba", ae_epochs=6,
@@ -143,7 +144,7 @@ PRESETS: dict[str, dict[str, Config]] = {
                        g_epochs=1, sweep_alphas=(0.8,), sweep_rounds=1, n_figure=4,
                        max_eval=16, kind_g="l1+l2", method="critic",
                        generator="masked_residual", critic_loss="hinge", kind_c="bce",
-                       r1_gamma=1.0, critic_real="all", oracle2_widths=(4, 8), oracle2_flip=True,
+                       critic_real="all", oracle2_widths=(4, 8), oracle2_flip=True,
                        im_ae_steps=20),
     },
 }
