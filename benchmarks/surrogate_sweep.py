@@ -15,6 +15,7 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 import flax.linen as nn
 import jax
@@ -22,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import nets
+from cgen_jax.io import atomic_write
 from cgen_jax.control import predictors as pr
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
@@ -87,9 +89,10 @@ def run(name, n_train, epochs, features, strides, coords=False, hidden=(128,), b
          "acc_margin5-10mm": float(ok[(marg >= .005) & (marg < .01)].mean()),
          "acc_margin>=10mm": float(ok[marg >= .01].mean()), "frac<5mm": float((marg < .005).mean())}
     print(json.dumps(r), flush=True)
-    os.makedirs(OUT, exist_ok=True)
-    with open(f"{OUT}/surrogate_sweep.jsonl", "a") as f:
-        f.write(json.dumps(r) + "\n")
+    path = Path(OUT) / "surrogate_sweep.jsonl"  # one line more, the file replaced atomically
+    old = path.read_text() if path.is_file() else ""
+    with atomic_write(path, "w") as f:
+        f.write(old + json.dumps(r) + "\n")
 
 
 B, S = (16, 32, 64, 128), (2, 2, 2, 2)
