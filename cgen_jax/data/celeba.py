@@ -25,6 +25,7 @@ from PIL import Image
 from tqdm.auto import tqdm
 
 from cgen_jax.data.common import DataError, cache_root, candidate_dirs
+from cgen_jax.io import atomic_write
 
 ATTR_FILE = "list_attr_celeba.txt"
 PARTITION_FILE = "list_eval_partition.txt"
@@ -176,10 +177,8 @@ def load_celeba(
     if images is None:
         images = load_images(folder, attrs.files, crop, image_size, progress)
         if cache:
-            cache_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cache_path.with_suffix(f".{os.getpid()}.tmp.npy")
-            np.save(tmp, images)
-            os.replace(tmp, cache_path)
+            with atomic_write(cache_path) as f:
+                np.save(f, images)
     labels = (attrs.values[:, attrs.names.index(attribute)] > 0).astype(np.int32)
     x = images.astype(np.float32) / 255.0
     parts = [attrs.partition == PARTITIONS[p] for p in ("train", "val", "test")]

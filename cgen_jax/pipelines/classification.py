@@ -20,6 +20,7 @@ import jax
 import numpy as np
 
 from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train
+from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.losses import check_weight
 from cgen_jax.pipelines.common import Stages, device_kind, pick
@@ -305,9 +306,9 @@ def _evaluate(x, x_cf, x_g0, target: int, judges: Judges) -> dict:
     return res
 
 
-def _as_float01(x) -> np.ndarray:
-    x = np.asarray(x)
-    return x.astype(np.float32) / 255.0 if x.dtype == np.uint8 else x.astype(np.float32)
+def _to_numpy_float(x) -> np.ndarray:
+    """``data.common.as_float`` (uint8 -> /255, floats cast) as a NumPy array."""
+    return np.asarray(as_float(x))
 
 
 def _generator(cfg: Config):
@@ -317,11 +318,11 @@ def _generator(cfg: Config):
     return nets.Autoencoder(cfg.arch), None
 
 
-def _pretrain(task: ClassTask, cfg: Config, keys: dict, stages: Stages, progress: bool):
+def _pretrain(task: ClassTask, cfg: Config, G, keys: dict, stages: Stages, progress: bool):
     """G as an autoencoder of the original class (its proposal, for the masked residual
     generator); C as a target-vs-rest classifier."""
     x_orig, bs = task.train_x[task.train_y == task.original], cfg.batch_size
-    G, g0_method = _generator(cfg)
+    g0_method = _generator(cfg)[1]
     C = nets.Classifier(cfg.arch, num_outputs=1)
     with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(x_orig)} "
                 f"'{task.class_names[task.original]}' images"):
@@ -350,8 +351,7 @@ class Game(NamedTuple):
     weights: object  # α -> losses.Weights
 
 
-def _game(cfg: Config, task: ClassTask, c_state, key) -> Game:
-    G, _ = _generator(cfg)
+def _game(cfg: Config, task: ClassTask, G, c_state, key) -> Game:
     C = nets.Classifier(cfg.arch, num_outputs=1)
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
               r1_gamma=cfg.r1_gamma)
@@ -409,13 +409,13 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
     keys.update(zip(("o2_init", "o2_train", "d_init"),
                     jax.random.split(jax.random.fold_in(root, 1), 3)))
     x_orig, x_tgt = (task.train_x[task.train_y == c] for c in (task.original, task.target))
-    x_eval = _as_float01(task.val_x[task.val_y == task.original][: cfg.max_eval])
+    x_eval = _to_numpy_float(task.val_x[task.val_y == task.original][: cfg.max_eval])
     G, g0_method = _generator(cfg)
-    g_state, g_hist, c_state, c_hist = _pretrain(task, cfg, keys, stages, progress)
+    g_state, g_hist, c_state, c_hist = _pretrain(task, cfg, G, keys, stages, progress)
     with stages("oracle_and_im_autoencoders",
                 "training the two oracles and the IM1/IM2 autoencoders"):
         judges = _train_judges(task, cfg, keys, progress)
-    game = _game(cfg, task, c_state, keys["d_init"])
+    game = _game(cfg, task, G, c_state, keys["d_init"])
     g_predict, g0_predict = train.make_predict(G), train.make_predict(G, method=g0_method)
     g_extra = {"x_ref": g0_predict(g_state.params, x_orig)} if cfg.proximity_ref else None
     t_r = None if game.p_params is None else np.ones((len(x_orig), 1), np.float32)
@@ -449,7 +449,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
         "target_class": names[task.target], **result, "n": int(len(x_eval)),
         "alpha": float(cfg.alpha), **baselines,
         "reference_l2_random_original_target_pairs": metrics.mean_pairwise_l2(
-            x_eval, _as_float01(task.val_x[task.val_y == task.target])),
+            x_eval, _to_numpy_float(task.val_x[task.val_y == task.target])),
         "oracle": judges.report, "classifier_pretrain_history": c_hist,
         "generator_pretrain_loss": g_hist, "cgen_history": cgen_hist, "alpha_sweep": sweep,
         "alpha_sweep_rounds": cfg.sweep_rounds, "config": dataclasses.asdict(cfg), "seed": seed,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import sys
 import time
@@ -50,20 +51,14 @@ class Stages:
     def __init__(self, name: str, log: Callable[[str], object] = print):
         self.name, self.log, self.timings_s = name, log, {}
 
+    @contextlib.contextmanager
     def __call__(self, key: str, message: str | None = None):
-        return _Stage(self, key, message or key.replace("_", " "))
-
-
-class _Stage:
-    def __init__(self, stages: Stages, key: str, message: str):
-        self.stages, self.key, self.message = stages, key, message
-
-    def __enter__(self):
-        self.stages.log(f"[{self.stages.name}] {self.message}")
-        self.t0 = time.perf_counter()
-
-    def __exit__(self, *exc):
-        self.stages.timings_s[f"{self.key}_s"] = round(time.perf_counter() - self.t0, 3)
+        self.log(f"[{self.name}] {message or key.replace('_', ' ')}")
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings_s[f"{key}_s"] = round(time.perf_counter() - t0, 3)
 
 
 def base_parser(description: str, presets: Sequence[str], *, data_dir: bool = True

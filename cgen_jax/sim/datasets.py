@@ -21,7 +21,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cgen_jax.data.common import to_uint8
-from cgen_jax.io import DataError, atomic_write
+from cgen_jax.io import DataError, write_npz
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import demos as dm
 from cgen_jax.sim import husky as hk
@@ -189,10 +189,7 @@ def stored_layouts(cls, arrays: dict, index=slice(None)):
 def save_dataset(path, arrays: dict, meta: dict) -> Path:
     """Write ``arrays`` and ``meta`` (JSON) to ``path`` (.npz) atomically: a crash leaves no
     half-written file."""
-    path = Path(path)
-    with atomic_write(path) as f:
-        np.savez_compressed(f, meta=np.asarray(json.dumps(meta)), **arrays)
-    return path
+    return write_npz(path, meta=np.asarray(json.dumps(meta)), **arrays)
 
 
 def load_dataset(path) -> tuple[dict, dict]:
