@@ -220,6 +220,46 @@ class MaskedResidualGenerator(nn.Module):
         return (1.0 - m) * x + m * y
 
 
+class LatentShiftGenerator(nn.Module):
+    """A generator whose edits are decoded changes: ``x' = clip(x + Dec(z + δ(z)) - Dec(z))``
+    with ``z = Enc(x)``.
+
+    The encoder and decoder form an autoencoder pre-trained first (``reconstruct``); in the
+    generator they are frozen (zero gradients: the shift sees the encoder's output through
+    ``stop_gradient`` and the decoder's params through ``stop_gradient``), so only the shift
+    network ``δ`` (a small MLP, last layer zero-initialised: G starts as the identity) learns.
+    The edit is the difference of two decoded images, so it is drawn in the decoder's strokes
+    rather than per-pixel noise, and everything the shift does not touch passes through from
+    ``x`` unchanged.
+    """
+
+    arch: ConvArch
+    hidden: int = 256
+
+    def setup(self):
+        self.encoder = Encoder(self.arch)
+        self.decoder = Decoder(self.arch)
+        self.shift = nn.Sequential([nn.Dense(self.hidden), act, nn.Dense(self.hidden), act,
+                                    nn.Dense(self.arch.latent_dim,
+                                             kernel_init=nn.initializers.zeros)])
+
+    def reconstruct(self, x: jax.Array) -> jax.Array:
+        """The autoencoder, which pre-training fits (shift unused)."""
+        return self.decoder(self.encoder(x))
+
+    def edit(self, x: jax.Array) -> jax.Array:
+        """``Dec(z + δ(z)) - Dec(z)``, the decoded change, in [-1, 1]."""
+        z = jax.lax.stop_gradient(self.encoder(x))
+        if self.is_initializing():
+            self.decoder(z)
+        frozen = {"params": jax.lax.stop_gradient(self.decoder.variables["params"])}
+        dec = Decoder(self.arch, parent=None)  # unbound: applied with the frozen params
+        return dec.apply(frozen, z + self.shift(z)) - dec.apply(frozen, z)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return jnp.clip(x + self.edit(x), 0.0, 1.0)
+
+
 class ResNetClassifier(nn.Module):
     """A small residual network, the second oracle (an architecture other than ``Classifier``'s
     plain strided trunk): a stem convolution, stages of two residual blocks (the first of each

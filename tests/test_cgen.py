@@ -216,3 +216,42 @@ def test_masked_residual_generator_starts_near_identity(key):
     assert m.shape == (4, 28, 28, 1) and float(jnp.max(jnp.abs(m - 0.02))) < 0.01
     out = nets.apply_fn(g)(params, x)
     assert float(jnp.mean(jnp.abs(out - x))) < 0.03  # 2 % blend of a proposal
+
+
+def test_latent_shift_generator_starts_as_identity_and_trains_only_its_shift(key):
+    x = np.asarray(jax.random.uniform(key, (4,) + ARCH.image_shape))
+    g = nets.LatentShiftGenerator(ARCH, hidden=16)
+    params = train.create_autoencoder_state(g, key, x, 1e-3).params
+    assert set(params) == {"encoder", "decoder", "shift"}
+    np.testing.assert_array_equal(nets.apply_fn(g)(params, x), x)  # δ = 0: x' = x exactly
+    assert g.apply({"params": params}, x, method="reconstruct").shape == x.shape
+    moved = {**params, "shift": jax.tree.map(lambda a: a + 0.05, params["shift"])}
+    grads = jax.grad(lambda p: jnp.sum(nets.apply_fn(g)(p, x) * x[::-1]))(moved)
+    norm = {k: float(sum(jnp.sum(jnp.abs(v)) for v in jax.tree.leaves(t)))
+            for k, t in grads.items()}
+    assert norm["encoder"] == 0.0 and norm["decoder"] == 0.0 and norm["shift"] > 0.0
+    # Pre-training (``reconstruct``) does train the autoencoder.
+    rec = jax.grad(lambda p: jnp.sum(g.apply({"params": p}, x, method="reconstruct")))(params)
+    assert float(jnp.sum(jnp.abs(rec["decoder"]["out"]["kernel"]))) > 0.0
+
+
+def test_class_margin_signal_is_the_logit_shortfall():
+    from cgen_jax.pipelines.classification import _Shortfall
+
+    logits = jnp.array([[-5.0], [0.0], [2.0], [9.0]])
+    out = _Shortfall(lambda p, x: x, 2.0)(None, logits)
+    np.testing.assert_allclose(out, jax.nn.softplus(2.0 - logits), rtol=1e-6)
+    assert float(out[-1, 0]) < 1e-3 < float(out[0, 0])  # no push once C is sure enough
+
+
+def test_paper_presets_are_the_papers_game_and_nothing_added():
+    from cgen_jax.pipelines import classification as cl
+
+    for dataset in ("mnist", "celeba"):
+        cfg = cl.get_config(dataset, "paper")
+        assert (cfg.kind_g, cfg.kind_c, cfg.alpha, cfg.g_epochs, cfg.c_epochs) == (
+            "mse", "mse", 0.8, 1, 1)
+        assert cfg.c_noise_std == 0.0 and cfg.c_shift_px == 0 and cfg.g_lr == cfg.c_lr == cfg.lr
+        assert (cfg.method, cfg.generator, cfg.proximity_ref) == ("paper", "autoencoder", False)
+    with pytest.raises(ValueError, match="generator must be one of"):
+        cl.get_config("mnist", "tiny", generator="gan")

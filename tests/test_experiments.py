@@ -52,18 +52,6 @@ def _check_outputs(out, h, w, c):
 
 
 @pytest.mark.slow
-def test_mnist_tiny_end_to_end(mnist_dir, tmp_path):
-    out = tmp_path / "mnist"
-    rc = _load_script("mnist").main(["--preset", "tiny", "--data-dir", str(mnist_dir),
-                                     "--out", str(out), "--no-progress"])
-    assert rc == 0
-    res = _check_outputs(out, 28, 28, 1)
-    assert res["original_class"] == "0" and res["target_class"] == "8"
-    assert [r["alpha"] for r in res["alpha_sweep"]] == [0.2, 0.8]
-    assert res["config"]["dataset"] == "mnist" and res["seed"] == 0
-
-
-@pytest.mark.slow
 def test_celeba_tiny_end_to_end(celeba_dir, tmp_path):
     out = tmp_path / "celeba"
     rc = _load_script("celeba").main(["--preset", "tiny", "--attribute", "Eyeglasses",
@@ -126,7 +114,12 @@ def test_readme_api_snippet_runs_as_written(mnist_dir, tmp_path, monkeypatch):
     scope: dict = {}
     exec(compile(_readme_block("## API in a few lines"), "README.md", "exec"), scope)
     assert scope["x_cf"].shape == scope["x"].shape
-    assert (tmp_path / "runs" / "mnist_tiny" / "results.json").is_file()
+    # Its last lines are the MNIST experiment end to end (the CLI is the CelebA test's).
+    res = _check_outputs(tmp_path / "runs" / "mnist_tiny", 28, 28, 1)
+    assert res == json.loads(json.dumps(scope["results"]))  # returned = written
+    assert res["original_class"] == "0" and res["target_class"] == "8"
+    assert [r["alpha"] for r in res["alpha_sweep"]] == [0.2, 0.8]
+    assert res["config"]["dataset"] == "mnist" and res["seed"] == 0
 
 
 def test_import_leaves_matplotlib_backend_alone():

@@ -35,14 +35,20 @@ SCENES = ["husky", "arm"]
 
 @pytest.mark.parametrize("name", SCENES)
 def test_jitted_reset_step_shapes_no_nan_and_vmap_matches_loop(name, husky_scene, arm_scene):
+    """Batched reset / step against a per-instance loop. Layout sampling and reset, the
+    scenes' users of keys, run under JAX's key-reuse checker (it raises on any reuse; ``step``
+    takes no key)."""
     scene, sample, action, qpos = _scene_case(name, husky_scene, arm_scene)
-    keys = jax.random.split(jax.random.key(3), 3)
-    layouts = jax.vmap(sample)(keys)
     reset, step = jax.jit(scene.reset), jax.jit(scene.step)
     vreset, vstep = jax.jit(jax.vmap(scene.reset)), jax.jit(jax.vmap(scene.step, (0, None)))
-    batch = vreset(keys, layouts)
+    with jax.debug_key_reuse(True):
+        k_layout, k_reset = jax.random.split(jax.random.key(3))
+        layouts = jax.jit(jax.vmap(sample))(jax.random.split(k_layout, 3))
+        keys = jax.random.split(k_reset, 3)
+        batch = vreset(keys, layouts)
     for _ in range(3):
         batch = vstep(batch, action)
+    keys = jax.random.split(k_reset, 3)  # the same keys again, outside the checker: the loop
     for i in range(3):
         s = reset(keys[i], jax.tree.map(lambda a, i=i: a[i], layouts))
         for _ in range(3):
@@ -55,16 +61,6 @@ def test_jitted_reset_step_shapes_no_nan_and_vmap_matches_loop(name, husky_scene
                            (lambda st: arm_scene.render(st.layout))))(batch)
     assert img.shape == (3, 64, 64, 3) and img.dtype == jnp.float32
     assert float(img.min()) >= 0 and float(img.max()) <= 1
-
-
-@pytest.mark.parametrize("name", SCENES)
-def test_scenes_never_reuse_a_prng_key(name, husky_scene, arm_scene):
-    """Layout sampling and reset, the scenes' users of keys, under JAX's key-reuse checker
-    (raises on any reuse; ``step`` takes no key)."""
-    scene, sample, _, _ = _scene_case(name, husky_scene, arm_scene)
-    with jax.debug_key_reuse(True):
-        k_layout, k_reset = jax.random.split(jax.random.key(4))
-        jax.jit(scene.reset)(k_reset, jax.jit(sample)(k_layout))
 
 
 # ----------------------------------------------------------------------------- Husky

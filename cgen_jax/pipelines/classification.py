@@ -71,16 +71,25 @@ class Config:
     kind_g: str = "mse"  # d_g: "mse" (the paper), "bce" or "l1+l2"
     kind_c: str = "mse"  # d_c of G's C term: "mse" (the paper), "bce" (non-saturating), "hinge"
     c_noise_std: float = 0.0  # Gaussian noise augmentation of C's pre-training images
+    c_shift_px: int = 0  # random shifts (up to this many pixels) of C's pre-training images
     # The game. "paper": C, pre-trained target vs rest, is both the class signal and the
     # adversary (real target-class images vs G's); L = (1-α)·L_g + α·L_c. "critic": C stays
     # frozen as the class signal (the predictor slot, wanted output 1) and a critic D, trained
     # from scratch on real images vs G's, prices realism: L = (1-α)·L_g + w_D·L_D + α·L_class.
     method: str = "paper"
-    generator: str = "autoencoder"  # or "masked_residual" (nets.MaskedResidualGenerator)
+    # G: "autoencoder" (the paper), "masked_residual" (nets.MaskedResidualGenerator) or
+    # "latent_shift" (nets.LatentShiftGenerator: decoded edits, its autoencoder frozen).
+    generator: str = "autoencoder"
+    g_pretrain_data: str = "original"  # G's pre-training images: "original" class or "all"
     critic_loss: str = "bce"  # the discriminator's loss: "bce" (the paper) or "hinge"
     r1_gamma: float = 0.0  # R1 penalty weight on the discriminator (0: none)
     critic_weight: float = 0.1  # w_D, method "critic"
     critic_real: str = "target"  # the critic's real images: "target" class or "all"
+    # Method "critic", the frozen class classifier's term: "probability": (P(target) - 1)²;
+    # "margin": softplus(class_margin - logit)², strong while C says "original" and near zero
+    # once C is sure enough, so G stops editing there (a minimal-edit price).
+    class_loss: str = "probability"
+    class_margin: float = 2.0
     proximity_ref: bool = False  # L_g also against G₀(x), the pre-trained reconstruction
     # The second oracle (a ResNet, nets.ResNetClassifier) and its training augmentation.
     oracle2_widths: tuple[int, ...] = (16, 32, 64)
@@ -98,8 +107,10 @@ class Config:
             check_weight("sweep alpha", a)
         for f, ok in (("kind_g", ("mse", "bce", "l1+l2")), ("kind_c", ("mse", "bce", "hinge")),
                       ("method", ("paper", "critic")),
-                      ("generator", ("autoencoder", "masked_residual")),
-                      ("critic_loss", ("bce", "hinge")), ("critic_real", ("target", "all"))):
+                      ("generator", ("autoencoder", "masked_residual", "latent_shift")),
+                      ("g_pretrain_data", ("original", "all")),
+                      ("critic_loss", ("bce", "hinge")), ("critic_real", ("target", "all")),
+                      ("class_loss", ("probability", "margin"))):
             if getattr(self, f) not in ok:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
@@ -109,19 +120,27 @@ class Config:
                 raise ValueError(f"{f} must be a positive integer, got {getattr(self, f)}")
 
 
+# The paper's game as far as the paper gives it (Sec. 3): MSE for d_g and d_c, α = 0.8, one
+# generator epoch then one classifier epoch, Adam at its usual 1e-3 for both, C's pre-training
+# plain. Nothing added; whatever it yields is reported.
+PAPER_GAME = dict(kind_g="mse", kind_c="mse", alpha=0.8, g_epochs=1, c_epochs=1, g_lr=1e-3,
+                  c_lr=1e-3, c_noise_std=0.0, method="paper", generator="autoencoder")
+# Until 2026-12-15 the "paper" presets added three generator epochs per round, Adam steps of
+# 3e-5 in the alternation and Gaussian noise on C's pre-training images (0.3 MNIST, 0.1
+# CelebA); docs/RESULTS.md keeps those runs under their settings.
+
 # "quick": CPU-sized, with d_g = BCE (the paper's loss option), which keeps the original's
 # strokes: with MSE for both distances the (1-α) = 0.2 weight of a per-pixel-mean d_g is too
 # weak at α = 0.8 and G erases parts of the digit (the README reports both). "paper": the
-# paper's losses (MSE both) and larger networks, for a GPU. "tiny": tests and smoke runs.
+# paper's game (PAPER_GAME) with larger networks, for a GPU. "tiny": tests and smoke runs.
 PRESETS: dict[str, dict[str, Config]] = {
     "mnist": {
         "quick": Config(nets.mnist_arch(16, 32), nets.mnist_arch(24, 32), ae_epochs=30,
                         clf_epochs=3, oracle_epochs=4, im_ae_epochs=5, rounds=6,
                         kind_g="bce", c_noise_std=0.3),
         "paper": Config(nets.mnist_arch(32, 64), nets.mnist_arch(32, 64), ae_epochs=60,
-                        clf_epochs=10, oracle_epochs=10, im_ae_epochs=30, rounds=4,
-                        sweep_alphas=(0.0, 0.1, 0.2, 0.4, 0.6, 0.8, 0.9, 0.95, 1.0),
-                        c_noise_std=0.3),
+                        clf_epochs=10, oracle_epochs=10, im_ae_epochs=30, rounds=4, **PAPER_GAME,
+                        sweep_alphas=(0.0, 0.1, 0.2, 0.4, 0.6, 0.8, 0.9, 0.95, 1.0)),
         "tiny": Config(nets.mnist_arch(4, 8), nets.mnist_arch(4, 8), batch_size=32,
                        ae_epochs=1, clf_epochs=1, oracle_epochs=1, im_ae_epochs=1, rounds=1,
                        g_epochs=1, sweep_alphas=(0.2, 0.8), sweep_rounds=1, n_figure=4,
@@ -134,10 +153,9 @@ PRESETS: dict[str, dict[str, Config]] = {
                         sweep_alphas=(0.2, 0.8, 0.95), sweep_rounds=3, kind_g="bce",
                         c_noise_std=0.1),
         "paper": Config(nets.rgb64_arch(32, 128), nets.rgb64_arch(32, 128), "celeba",
-                        ae_epochs=40,
-                        clf_epochs=10, oracle_epochs=10, im_ae_epochs=20, rounds=6,
-                        sweep_alphas=(0.0, 0.2, 0.5, 0.8, 0.9, 0.95, 1.0), sweep_rounds=6,
-                        c_noise_std=0.1),
+                        ae_epochs=40, clf_epochs=10, oracle_epochs=10, im_ae_epochs=20, rounds=6,
+                        **PAPER_GAME, sweep_alphas=(0.0, 0.2, 0.5, 0.8, 0.9, 0.95, 1.0),
+                        sweep_rounds=6),
         # tiny (tests): the critic game with the masked residual generator, so the tests run
         # both games (MNIST tiny plays the paper's).
         "tiny": Config(nets.rgb64_arch(4, 8), nets.rgb64_arch(4, 8), "celeba", batch_size=16,
@@ -312,20 +330,28 @@ def _to_numpy_float(x) -> np.ndarray:
 
 
 def _generator(cfg: Config):
-    """G and the method whose output is G₀(x), the reconstruction pre-training fits."""
+    """G and the method that pre-training fits as an autoencoder (None: G itself)."""
     if cfg.generator == "masked_residual":
         return nets.MaskedResidualGenerator(cfg.arch), "propose"
+    if cfg.generator == "latent_shift":
+        return nets.LatentShiftGenerator(cfg.arch), "reconstruct"
     return nets.Autoencoder(cfg.arch), None
 
 
 def _pretrain(task: ClassTask, cfg: Config, G, keys: dict, stages: Stages, progress: bool):
-    """G as an autoencoder of the original class (its proposal, for the masked residual
-    generator); C as a target-vs-rest classifier."""
-    x_orig, bs = task.train_x[task.train_y == task.original], cfg.batch_size
+    """G as an autoencoder of the original class or of all images (``cfg.g_pretrain_data``;
+    its proposal or its frozen autoencoder, for the residual generators); C as a
+    target-vs-rest classifier."""
+    bs = cfg.batch_size
+    if cfg.g_pretrain_data == "all":
+        x_orig, what = task.train_x, "training"
+    else:
+        x_orig = task.train_x[task.train_y == task.original]
+        what = f"'{task.class_names[task.original]}'"
     g0_method = _generator(cfg)[1]
     C = nets.Classifier(cfg.arch, num_outputs=1)
     with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(x_orig)} "
-                f"'{task.class_names[task.original]}' images"):
+                f"{what} images"):
         g_state = train.create_autoencoder_state(G, keys["g_init"], x_orig, cfg.lr)
         g_state = g_state.replace(apply_fn=train.VariablesApply(G, g0_method))
         g_state, g_hist = train.train_autoencoder(g_state, x_orig, keys["g_pre"],
@@ -336,7 +362,8 @@ def _pretrain(task: ClassTask, cfg: Config, G, keys: dict, stages: Stages, progr
         c_state, c_hist = train.train_classifier(
             c_state, task.train_x, (task.train_y == task.target).astype(np.int32),
             keys["c_pre"], epochs=cfg.clf_epochs, batch_size=bs, num_classes=2,
-            noise_std=cfg.c_noise_std, desc="C pre-train", progress=progress)
+            noise_std=cfg.c_noise_std, shift_px=cfg.c_shift_px, desc="C pre-train",
+            progress=progress)
     return g_state, g_hist, c_state, c_hist
 
 
@@ -348,10 +375,11 @@ class Game(NamedTuple):
     adversary: object  # the TrainState the discriminator epochs train
     x_real: np.ndarray
     p_params: object
+    t_r: np.ndarray | None  # the class term's wanted outputs [N, 1] (method "critic")
     weights: object  # α -> losses.Weights
 
 
-def _game(cfg: Config, task: ClassTask, G, c_state, key) -> Game:
+def _game(cfg: Config, task: ClassTask, G, c_state, key, n: int) -> Game:
     C = nets.Classifier(cfg.arch, num_outputs=1)
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
               r1_gamma=cfg.r1_gamma)
@@ -359,12 +387,15 @@ def _game(cfg: Config, task: ClassTask, G, c_state, key) -> Game:
               else task.train_x[task.train_y == task.target])
     if cfg.method == "paper":
         return Game(cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), **kw),
-                    train.with_new_optimizer(c_state, cfg.c_lr), x_real, None,
+                    train.with_new_optimizer(c_state, cfg.c_lr), x_real, None, None,
                     losses.classification_weights)
     critic = train.create_state(C, key, task.train_x[:1], cfg.c_lr)
-    steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C),
-                                 _Probability(nets.apply_fn(C)), **kw)
-    return Game(steps, critic, x_real, c_state.params,
+    if cfg.class_loss == "margin":
+        signal, wanted = _Shortfall(nets.apply_fn(C), cfg.class_margin), 0.0
+    else:
+        signal, wanted = _Probability(nets.apply_fn(C)), 1.0
+    steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), signal, **kw)
+    return Game(steps, critic, x_real, c_state.params, np.full((n, 1), wanted, np.float32),
                 lambda a: losses.check_weights((1.0 - a, cfg.critic_weight, a)))
 
 
@@ -377,6 +408,18 @@ class _Probability:
 
     def __call__(self, params, x):
         return jax.nn.sigmoid(self.apply(params, x))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Shortfall:
+    """``softplus(margin - apply(params, x))``: how far the frozen classifier's logit falls short
+    of ``margin``, [B, 1], as the predictor output whose wanted value is 0."""
+
+    apply: nets.ModuleApply
+    margin: float
+
+    def __call__(self, params, x):
+        return jax.nn.softplus(self.margin - self.apply(params, x))
 
 
 # ----------------------------------------------------------------------------- run
@@ -410,27 +453,28 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
                     jax.random.split(jax.random.fold_in(root, 1), 3)))
     x_orig, x_tgt = (task.train_x[task.train_y == c] for c in (task.original, task.target))
     x_eval = _to_numpy_float(task.val_x[task.val_y == task.original][: cfg.max_eval])
-    G, g0_method = _generator(cfg)
+    G = _generator(cfg)[0]
     g_state, g_hist, c_state, c_hist = _pretrain(task, cfg, G, keys, stages, progress)
     with stages("oracle_and_im_autoencoders",
                 "training the two oracles and the IM1/IM2 autoencoders"):
         judges = _train_judges(task, cfg, keys, progress)
-    game = _game(cfg, task, G, c_state, keys["d_init"])
-    g_predict, g0_predict = train.make_predict(G), train.make_predict(G, method=g0_method)
-    g_extra = {"x_ref": g0_predict(g_state.params, x_orig)} if cfg.proximity_ref else None
-    t_r = None if game.p_params is None else np.ones((len(x_orig), 1), np.float32)
+    game = _game(cfg, task, G, c_state, keys["d_init"], len(x_orig))
+    # G₀ = G after pre-training (the reconstruction, or the identity for residual generators):
+    # the reference of the residuals Δ = x' - G₀(x) and of ``proximity_ref``.
+    g_predict = train.make_predict(G)
+    g_extra = {"x_ref": g_predict(g_state.params, x_orig)} if cfg.proximity_ref else None
 
     def alternate(alpha, rounds, key):
         return cgen.train_cgen(
             game.steps, train.with_new_optimizer(g_state, cfg.g_lr), game.adversary, x_orig,
             game.x_real, key, rounds=rounds, weights=game.weights(alpha),
             batch_size=cfg.batch_size, g_epochs=cfg.g_epochs, c_epochs=cfg.c_epochs,
-            p_params=game.p_params, t_r=t_r, g_extra=g_extra, progress=progress,
+            p_params=game.p_params, t_r=game.t_r, g_extra=g_extra, progress=progress,
             desc=f"cGen α={alpha:g}")
 
     with stages("cgen_train", f"cGen alternation at α={cfg.alpha:g}, {cfg.rounds} rounds"):
         g_final, c_final, cgen_hist = alternate(cfg.alpha, cfg.rounds, keys["cgen"])
-    x_g0 = g0_predict(g_state.params, x_eval)
+    x_g0 = g_predict(g_state.params, x_eval)
     x_cf = g_predict(g_final.params, x_eval)
     result = _evaluate(x_eval, x_cf, x_g0, task.target, judges)
     result["ms_per_counterfactual"] = metrics.ms_per_item(
