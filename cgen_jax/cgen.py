@@ -158,8 +158,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
 def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_orig, x_real,
                key: jax.Array, *, rounds: int, weights: losses.Weights, batch_size: int,
                g_epochs: int = 1, c_epochs: int = 1, p_params=None, t_r=None,
-               g_extra: dict | None = None, progress: bool = True,
-               desc: str = "cGen") -> tuple[TrainState, TrainState, list]:
+               g_extra: dict | None = None, g_average: float | None = None,
+               progress: bool = True, desc: str = "cGen") -> tuple[TrainState, TrainState, list]:
     """Alternate generator epochs (C and P frozen) and discriminator epochs (G frozen); every
     epoch is one ``train.fit``.
 
@@ -173,6 +173,10 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
       p_params, t_r: the frozen predictor's params and the goals [N, ...] (regression only).
       g_extra: more per-example arrays [N, ...] for the generator's batches, e.g.
         ``{"x_ref": G₀(x_orig)}`` (see ``make_cgen_steps``).
+      g_average: if given, a decay d in [0, 1): the returned generator's params are the
+        exponential average over rounds ``ḡ ← d·ḡ + (1 - d)·g`` of G's params after each
+        round (started at the first round's), which damps the round-to-round swing of the
+        game; the discriminator always trains against the current G.
 
     Returns:
       ``(g_state, c_state, history)``, history one dict per round with the generator's mean
@@ -186,8 +190,10 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
     g_data = {"x": x_orig, **(g_extra or {})}
     if t_r is not None:
         g_data["t_r"] = np.asarray(t_r, np.float32)
+    if g_average is not None and not 0.0 <= g_average < 1.0:
+        raise ValueError(f"g_average must be a decay in [0, 1), got {g_average}")
     x_real = jnp.asarray(x_real)  # on the device once; each step gathers its batch there
-    history = []
+    history, g_mean = [], None
     bar = tqdm(range(rounds), desc=desc, disable=not progress, leave=False)
     for _ in bar:
         key, g_key, c_key = jax.random.split(key, 3)
@@ -195,6 +201,9 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
                                    p_params=p_params, weights=weights)
         g_state, g_hist = train.fit(g_step, g_state, g_data, g_key, epochs=g_epochs,
                                     batch_size=batch_size, progress=False)
+        if g_average is not None:
+            g_mean = g_state.params if g_mean is None else _ema(g_mean, g_state.params,
+                                                                g_average)
         c_step = functools.partial(steps.discriminator, g_params=g_state.params, x_real=x_real)
         c_state, c_hist = train.fit(c_step, c_state, {"x": x_orig}, c_key, epochs=c_epochs,
                                     batch_size=batch_size, step_key=True, progress=False)
@@ -202,7 +211,14 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
         history.append(rec)
         bar.set_postfix(l_c=f"{rec['l_c']:.3f}", l_g=f"{rec['l_g']:.4f}",
                         c_acc=f"{rec.get('c_acc', float('nan')):.2f}")
+    if g_mean is not None:
+        g_state = g_state.replace(params=g_mean)
     return g_state, c_state, history
+
+
+@jax.jit
+def _ema(mean, params, decay):
+    return jax.tree.map(lambda m, p: decay * m + (1.0 - decay) * p, mean, params)
 
 
 def _mean_rows(rows: list[dict]) -> dict:

@@ -255,3 +255,24 @@ def test_paper_presets_are_the_papers_game_and_nothing_added():
         assert (cfg.method, cfg.generator, cfg.proximity_ref) == ("paper", "autoencoder", False)
     with pytest.raises(ValueError, match="generator must be one of"):
         cl.get_config("mnist", "tiny", generator="gan")
+
+
+def test_generator_average_over_rounds_is_the_exponential_mean(key, batch):
+    steps = cgen.make_cgen_steps(g_plain, c_plain, p_plain, kind_c="bce")
+    x, x_real = batch["x"], np.ones((4, 6, 6, 1), np.float32)
+    kw = dict(weights=losses.regression_weights(0.1, 0.1, 0.8), batch_size=4, p_params=P_P,
+              t_r=batch["t_r"], progress=False)
+
+    def run(rounds, **extra):
+        g = cgen.train_cgen(steps, train.new_state(None, G_P, 0.05),
+                            train.new_state(None, C_P, 1e-3), x, x_real, key, rounds=rounds,
+                            **kw, **extra)[0]
+        return g.params
+
+    p1, p2 = run(1), run(2)  # the two-round run's first round is the one-round run
+    averaged = run(2, g_average=0.25)
+    for k in G_P:
+        np.testing.assert_allclose(averaged[k], 0.25 * p1[k] + 0.75 * p2[k], rtol=1e-6)
+        assert float(averaged[k]) != float(p2[k])
+    with pytest.raises(ValueError, match="g_average must be a decay in"):
+        run(1, g_average=1.0)

@@ -91,6 +91,7 @@ class Config:
     class_loss: str = "probability"
     class_margin: float = 2.0
     proximity_ref: bool = False  # L_g also against G₀(x), the pre-trained reconstruction
+    g_average: float | None = None  # G's params averaged over rounds with this decay
     # The second oracle (a ResNet, nets.ResNetClassifier) and its training augmentation.
     oracle2_widths: tuple[int, ...] = (16, 32, 64)
     oracle2_shift_px: int = 2
@@ -469,7 +470,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
             game.steps, train.with_new_optimizer(g_state, cfg.g_lr), game.adversary, x_orig,
             game.x_real, key, rounds=rounds, weights=game.weights(alpha),
             batch_size=cfg.batch_size, g_epochs=cfg.g_epochs, c_epochs=cfg.c_epochs,
-            p_params=game.p_params, t_r=game.t_r, g_extra=g_extra, progress=progress,
+            p_params=game.p_params, t_r=game.t_r, g_extra=g_extra,
+            g_average=cfg.g_average, progress=progress,
             desc=f"cGen α={alpha:g}")
 
     with stages("cgen_train", f"cGen alternation at α={cfg.alpha:g}, {cfg.rounds} rounds"):
