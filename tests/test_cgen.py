@@ -253,8 +253,14 @@ def test_paper_presets_are_the_papers_game_and_nothing_added():
             "mse", "mse", 0.8, 1, 1)
         assert cfg.c_noise_std == 0.0 and cfg.c_shift_px == 0 and cfg.g_lr == cfg.c_lr == cfg.lr
         assert (cfg.method, cfg.generator, cfg.proximity_ref) == ("paper", "autoencoder", False)
+        assert (cfg.g_average, cfg.g_pretrain_data, cfg.class_loss, cfg.r1_gamma) == (
+            None, "original", "probability", 0.0)
     with pytest.raises(ValueError, match="generator must be one of"):
         cl.get_config("mnist", "tiny", generator="gan")
+    with pytest.raises(ValueError, match="g_average must be a decay in"):
+        cl.get_config("mnist", "tiny", g_average=1.0)
+    with pytest.raises(ValueError, match="c_shift_px must be >= 0"):
+        cl.get_config("mnist", "tiny", c_shift_px=-1)
 
 
 def test_generator_average_over_rounds_is_the_exponential_mean(key, batch):

@@ -115,6 +115,10 @@ class Config:
             if getattr(self, f) not in ok:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
+        if self.g_average is not None and not 0.0 <= self.g_average < 1.0:
+            raise ValueError(f"g_average must be a decay in [0, 1) or None, got {self.g_average}")
+        if self.c_shift_px < 0:
+            raise ValueError(f"c_shift_px must be >= 0, got {self.c_shift_px}")
         for f in ("batch_size", "ae_epochs", "clf_epochs", "oracle_epochs", "im_ae_epochs",
                   "rounds", "g_epochs", "c_epochs", "n_figure"):
             if getattr(self, f) < (1 if f in ("batch_size", "n_figure", "rounds") else 0):
@@ -481,8 +485,11 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
     result = _evaluate(x_eval, x_cf, x_g0, task.target, judges)
     result["ms_per_counterfactual"] = metrics.ms_per_item(
         functools.partial(train.jit_apply, G, g_final.params), x_eval)
+    # The pre-trained autoencoder alone: G₀ itself, or the proposal / reconstruction that
+    # pre-training fitted for the residual generators.
+    x_ae = train.make_predict(G, method=_generator(cfg)[1])(g_state.params, x_eval)
     baselines = {"identity_baseline": _evaluate(x_eval, x_eval, x_g0, task.target, judges),
-                 "pretrained_autoencoder_baseline": _evaluate(x_eval, x_g0, x_g0, task.target,
+                 "pretrained_autoencoder_baseline": _evaluate(x_eval, x_ae, x_g0, task.target,
                                                               judges)}
     with stages("alpha_sweep", f"α sweep {cfg.sweep_alphas}, {cfg.sweep_rounds} rounds each"):
         sweep = [_sweep_point(alpha, alternate(alpha, cfg.sweep_rounds, k)[0], x_eval, x_g0,
