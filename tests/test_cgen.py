@@ -242,6 +242,17 @@ def test_class_margin_signal_is_the_logit_shortfall():
     out = _Shortfall(lambda p, x: x, 2.0)(None, logits)
     np.testing.assert_allclose(out, jax.nn.softplus(2.0 - logits), rtol=1e-6)
     assert float(out[-1, 0]) < 1e-3 < float(out[0, 0])  # no push once C is sure enough
+    # An ensemble (params stacked on a leading axis): the members' mean signal.
+    from cgen_jax.pipelines.classification import _Probability
+
+    scaled = lambda p, x: x * p["w"]  # noqa: E731
+    members = {"w": jnp.array([1.0, 3.0])}
+    np.testing.assert_allclose(
+        _Probability(scaled, ensemble=True)(members, logits),
+        0.5 * (jax.nn.sigmoid(logits) + jax.nn.sigmoid(3.0 * logits)), rtol=1e-6)
+    np.testing.assert_allclose(
+        _Shortfall(scaled, 2.0, ensemble=True)(members, logits),
+        0.5 * (jax.nn.softplus(2.0 - logits) + jax.nn.softplus(2.0 - 3.0 * logits)), rtol=1e-6)
 
 
 def test_paper_presets_are_the_papers_game_and_nothing_added():
@@ -259,6 +270,8 @@ def test_paper_presets_are_the_papers_game_and_nothing_added():
         cl.get_config("mnist", "tiny", generator="gan")
     with pytest.raises(ValueError, match="g_average must be a decay in"):
         cl.get_config("mnist", "tiny", g_average=1.0)
+    with pytest.raises(ValueError, match="n_classifiers must be 1, or more with method"):
+        cl.get_config("mnist", "tiny", n_classifiers=3)  # tiny MNIST plays the paper game
     with pytest.raises(ValueError, match="c_shift_px must be >= 0"):
         cl.get_config("mnist", "tiny", c_shift_px=-1)
 

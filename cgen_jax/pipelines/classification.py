@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train
@@ -90,6 +91,7 @@ class Config:
     # once C is sure enough, so G stops editing there (a minimal-edit price).
     class_loss: str = "probability"
     class_margin: float = 2.0
+    n_classifiers: int = 1  # method "critic": the class term averages this many C's
     proximity_ref: bool = False  # L_g also against G₀(x), the pre-trained reconstruction
     g_average: float | None = None  # G's params averaged over rounds with this decay
     # The second oracle (a ResNet, nets.ResNetClassifier) and its training augmentation.
@@ -117,6 +119,9 @@ class Config:
         check_weight("critic_weight", self.critic_weight)
         if self.g_average is not None and not 0.0 <= self.g_average < 1.0:
             raise ValueError(f"g_average must be a decay in [0, 1) or None, got {self.g_average}")
+        if self.n_classifiers < 1 or (self.n_classifiers > 1 and self.method == "paper"):
+            raise ValueError(f"n_classifiers must be 1, or more with method 'critic'; got "
+                             f"{self.n_classifiers} with method {self.method!r}")
         if self.c_shift_px < 0:
             raise ValueError(f"c_shift_px must be >= 0, got {self.c_shift_px}")
         for f in ("batch_size", "ae_epochs", "clf_epochs", "oracle_epochs", "im_ae_epochs",
@@ -362,14 +367,33 @@ def _pretrain(task: ClassTask, cfg: Config, G, keys: dict, stages: Stages, progr
         g_state, g_hist = train.train_autoencoder(g_state, x_orig, keys["g_pre"],
                                                   epochs=cfg.ae_epochs, batch_size=bs,
                                                   desc="G pre-train", progress=progress)
-    with stages("pretrain_classifier", "pre-training C: target vs rest"):
-        c_state = train.create_state(C, keys["c_init"], task.train_x[:1], cfg.lr)
-        c_state, c_hist = train.train_classifier(
-            c_state, task.train_x, (task.train_y == task.target).astype(np.int32),
-            keys["c_pre"], epochs=cfg.clf_epochs, batch_size=bs, num_classes=2,
-            noise_std=cfg.c_noise_std, shift_px=cfg.c_shift_px, desc="C pre-train",
-            progress=progress)
+    with stages("pretrain_classifier", f"pre-training C ({cfg.n_classifiers}): target vs rest"):
+        c_state, c_hist = _pretrain_classifier(task, cfg, keys["c_init"], keys["c_pre"],
+                                               progress)
     return g_state, g_hist, c_state, c_hist
+
+
+def _pretrain_classifier(task: ClassTask, cfg: Config, k_init, k_train, progress: bool):
+    """One class classifier C, target vs rest (class-balanced, ``cfg``'s augmentation)."""
+    C = nets.Classifier(cfg.arch, num_outputs=1)
+    c_state = train.create_state(C, k_init, task.train_x[:1], cfg.lr)
+    return train.train_classifier(
+        c_state, task.train_x, (task.train_y == task.target).astype(np.int32), k_train,
+        epochs=cfg.clf_epochs, batch_size=cfg.batch_size, num_classes=2,
+        noise_std=cfg.c_noise_std, shift_px=cfg.c_shift_px, desc="C pre-train",
+        progress=progress)
+
+
+def _class_params(task: ClassTask, cfg: Config, c_state, keys: dict, progress: bool):
+    """The frozen class signal's params: C's, or (``n_classifiers > 1``) C's and further
+    members', trained with keys folded from C's, stacked on a leading axis."""
+    if cfg.n_classifiers == 1:
+        return c_state.params
+    members = [c_state.params] + [
+        _pretrain_classifier(task, cfg, jax.random.fold_in(keys["c_init"], i),
+                             jax.random.fold_in(keys["c_pre"], i), progress)[0].params
+        for i in range(1, cfg.n_classifiers)]
+    return jax.tree.map(lambda *a: np.stack(a), *members)
 
 
 class Game(NamedTuple):
@@ -384,7 +408,7 @@ class Game(NamedTuple):
     weights: object  # α -> losses.Weights
 
 
-def _game(cfg: Config, task: ClassTask, G, c_state, key, n: int) -> Game:
+def _game(cfg: Config, task: ClassTask, G, c_state, key, n: int, class_params=None) -> Game:
     C = nets.Classifier(cfg.arch, num_outputs=1)
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
               r1_gamma=cfg.r1_gamma)
@@ -395,12 +419,14 @@ def _game(cfg: Config, task: ClassTask, G, c_state, key, n: int) -> Game:
                     train.with_new_optimizer(c_state, cfg.c_lr), x_real, None, None,
                     losses.classification_weights)
     critic = train.create_state(C, key, task.train_x[:1], cfg.c_lr)
+    many = cfg.n_classifiers > 1
     if cfg.class_loss == "margin":
-        signal, wanted = _Shortfall(nets.apply_fn(C), cfg.class_margin), 0.0
+        signal, wanted = _Shortfall(nets.apply_fn(C), cfg.class_margin, many), 0.0
     else:
-        signal, wanted = _Probability(nets.apply_fn(C)), 1.0
+        signal, wanted = _Probability(nets.apply_fn(C), many), 1.0
     steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), signal, **kw)
-    return Game(steps, critic, x_real, c_state.params, np.full((n, 1), wanted, np.float32),
+    params = c_state.params if class_params is None else class_params
+    return Game(steps, critic, x_real, params, np.full((n, 1), wanted, np.float32),
                 lambda a: losses.check_weights((1.0 - a, cfg.critic_weight, a)))
 
 
@@ -410,9 +436,11 @@ class _Probability:
     predictor output whose wanted value is 1 (hashable, like the apply it wraps)."""
 
     apply: nets.ModuleApply
+    ensemble: bool = False  # params stacked on a leading axis: the members' mean
 
     def __call__(self, params, x):
-        return jax.nn.sigmoid(self.apply(params, x))
+        return _mean_over_members(lambda p: jax.nn.sigmoid(self.apply(p, x)), params,
+                                  self.ensemble)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -422,9 +450,15 @@ class _Shortfall:
 
     apply: nets.ModuleApply
     margin: float
+    ensemble: bool = False
 
     def __call__(self, params, x):
-        return jax.nn.softplus(self.margin - self.apply(params, x))
+        return _mean_over_members(lambda p: jax.nn.softplus(self.margin - self.apply(p, x)),
+                                  params, self.ensemble)
+
+
+def _mean_over_members(fn, params, ensemble: bool):
+    return jnp.mean(jax.vmap(fn)(params), axis=0) if ensemble else fn(params)
 
 
 # ----------------------------------------------------------------------------- run
@@ -463,7 +497,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
     with stages("oracle_and_im_autoencoders",
                 "training the two oracles and the IM1/IM2 autoencoders"):
         judges = _train_judges(task, cfg, keys, progress)
-    game = _game(cfg, task, G, c_state, keys["d_init"], len(x_orig))
+    game = _game(cfg, task, G, c_state, keys["d_init"], len(x_orig),
+                 None if cfg.method == "paper" else _class_params(task, cfg, c_state, keys,
+                                                                   progress))
     # G₀ = G after pre-training (the reconstruction, or the identity for residual generators):
     # the reference of the residuals Δ = x' - G₀(x) and of ``proximity_ref``.
     g_predict = train.make_predict(G)
