@@ -359,7 +359,6 @@ def _pretrain(task: ClassTask, cfg: Config, G, keys: dict, stages: Stages, progr
         x_orig = task.train_x[task.train_y == task.original]
         what = f"'{task.class_names[task.original]}'"
     g0_method = _generator(cfg)[1]
-    C = nets.Classifier(cfg.arch, num_outputs=1)
     with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(x_orig)} "
                 f"{what} images"):
         g_state = train.create_autoencoder_state(G, keys["g_init"], x_orig, cfg.lr)
