@@ -295,3 +295,26 @@ def test_generator_average_over_rounds_is_the_exponential_mean(key, batch):
         assert float(averaged[k]) != float(p2[k])
     with pytest.raises(ValueError, match="g_average must be a decay in"):
         run(1, g_average=1.0)
+
+
+def test_mnist_report_half_is_disjoint_fixed_and_used_by_test_split():
+    from types import SimpleNamespace
+
+    from cgen_jax.pipelines import classification as cl
+
+    rng = np.random.default_rng(0)
+    y = np.tile(np.arange(10), 20).astype(np.int32)
+    x = rng.random((200, 28, 28, 1)).astype(np.float32)
+    x[:, 0, 0, 0] = np.arange(200) / 200  # an id per image, to check the split
+    data = SimpleNamespace(train_x=x, train_y=y, val_x=x, val_y=y)
+    plain, a, b = cl.mnist_task(data), cl.mnist_task(data, held_out=True), cl.mnist_task(
+        data, held_out=True)
+    assert plain.test_x is None and len(plain.val_x) == 200
+    np.testing.assert_array_equal(a.test_x, b.test_x)  # one fixed draw
+    ids_val, ids_test = set(a.val_x[:, 0, 0, 0]), set(a.test_x[:, 0, 0, 0])
+    assert len(ids_val) == len(ids_test) == 100 and not ids_val & ids_test
+    cfg = cl.get_config("mnist", "tiny", report_split="test", max_eval=None)
+    got = cl._report_originals(a, cfg)
+    np.testing.assert_array_equal(got, a.test_x[a.test_y == 0])
+    with pytest.raises(ValueError, match="report_split='test' but the task has no test split"):
+        cl._report_originals(plain, cfg)

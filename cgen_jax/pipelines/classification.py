@@ -43,6 +43,8 @@ class ClassTask(NamedTuple):
     target: int
     num_classes: int
     class_names: tuple[str, ...]
+    test_x: np.ndarray | None = None  # the report split (``Config.report_split="test"``)
+    test_y: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +103,10 @@ class Config:
     im_ae_steps: int | None = None  # IM autoencoders: this many steps each (None: epochs)
     n_figure: int = 10
     max_eval: int | None = None  # cap on held-out originals evaluated (None = all)
+    # The originals evaluated: "val" (the split tuning looks at) or "test" (CelebA's official
+    # test partition; MNIST: half of the validation split, drawn once with a fixed seed, that
+    # tuning never sees; the other half is then the validation split).
+    report_split: str = "val"
 
     def __post_init__(self):
         if self.dataset not in ("mnist", "celeba"):
@@ -113,7 +119,8 @@ class Config:
                       ("generator", ("autoencoder", "masked_residual", "latent_shift")),
                       ("g_pretrain_data", ("original", "all")),
                       ("critic_loss", ("bce", "hinge")), ("critic_real", ("target", "all")),
-                      ("class_loss", ("probability", "margin"))):
+                      ("class_loss", ("probability", "margin")),
+                      ("report_split", ("val", "test"))):
             if getattr(self, f) not in ok:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
@@ -139,6 +146,16 @@ PAPER_GAME = dict(kind_g="mse", kind_c="mse", alpha=0.8, g_epochs=1, c_epochs=1,
 # 3e-5 in the alternation and Gaussian noise on C's pre-training images (0.3 MNIST, 0.1
 # CelebA); docs/RESULTS.md keeps those runs under their settings.
 
+# The improved game (trials in docs/RESULTS.md; each deviation from PAPER_GAME listed in the
+# README): a critic trained from scratch on real digits/faces vs G's (hinge, R1) beside the
+# frozen class classifier C (trained with shifts), decoded edits (the latent-shift generator
+# on a frozen autoencoder of all training images), L1 + L2 proximity, α = 0.5, Adam 3e-4, G
+# averaged over rounds, reported on the held-out test split.
+IMPROVED_GAME = dict(method="critic", generator="latent_shift", g_pretrain_data="all",
+                     kind_g="l1+l2", kind_c="bce", critic_loss="hinge", r1_gamma=1.0,
+                     critic_weight=0.1, critic_real="all", g_epochs=1, c_epochs=1, g_lr=3e-4,
+                     c_lr=3e-4, c_shift_px=2, g_average=0.8, alpha=0.5, report_split="test")
+
 # "quick": CPU-sized, with d_g = BCE (the paper's loss option), which keeps the original's
 # strokes: with MSE for both distances the (1-α) = 0.2 weight of a per-pixel-mean d_g is too
 # weak at α = 0.8 and G erases parts of the digit (the README reports both). "paper": the
@@ -151,6 +168,11 @@ PRESETS: dict[str, dict[str, Config]] = {
         "paper": Config(nets.mnist_arch(32, 64), nets.mnist_arch(32, 64), ae_epochs=60,
                         clf_epochs=10, oracle_epochs=10, im_ae_epochs=30, rounds=4, **PAPER_GAME,
                         sweep_alphas=(0.0, 0.1, 0.2, 0.4, 0.6, 0.8, 0.9, 0.95, 1.0)),
+        # The improved game, CPU-sized (about 6 min on two cores).
+        "improved": Config(nets.mnist_arch(16, 32), nets.mnist_arch(24, 32), ae_epochs=10,
+                           clf_epochs=3, oracle_epochs=4, im_ae_epochs=5, rounds=16,
+                           c_noise_std=0.3, sweep_alphas=(0.4, 0.6), sweep_rounds=16,
+                           **IMPROVED_GAME),
         "tiny": Config(nets.mnist_arch(4, 8), nets.mnist_arch(4, 8), batch_size=32,
                        ae_epochs=1, clf_epochs=1, oracle_epochs=1, im_ae_epochs=1, rounds=1,
                        g_epochs=1, sweep_alphas=(0.2, 0.8), sweep_rounds=1, n_figure=4,
@@ -191,15 +213,28 @@ def get_config(dataset: str, preset: str, **overrides) -> Config:
 # ----------------------------------------------------------------------------- tasks
 
 
-def mnist_task(data, original: int = 0, target: int = 8) -> ClassTask:
-    """The paper's MNIST question (0 -> 8 by default) from a ``cgen_jax.data.MNIST``."""
+MNIST_TEST_SEED = 20261215  # the one draw that sets MNIST's report half aside
+
+
+def mnist_task(data, original: int = 0, target: int = 8, *,
+               held_out: bool = False) -> ClassTask:
+    """The paper's MNIST question (0 -> 8 by default) from a ``cgen_jax.data.MNIST``.
+
+    ``held_out``: split the validation set in two halves by one fixed permutation
+    (``MNIST_TEST_SEED``): the first half stays the validation split, the second becomes the
+    report (test) split that tuning never sees."""
     for name, d in (("original", original), ("target", target)):
         if d not in range(10):
             raise ValueError(f"{name} digit must be 0..9, got {d}")
     if original == target:
         raise ValueError(f"original and target digits are both {original}; choose two digits")
-    return ClassTask("mnist", data.train_x, data.train_y, data.val_x, data.val_y, original,
-                     target, 10, tuple(str(d) for d in range(10)))
+    vx, vy, tx, ty = data.val_x, data.val_y, None, None
+    if held_out:
+        perm = np.random.default_rng(MNIST_TEST_SEED).permutation(len(vx))
+        keep, test = np.sort(perm[: len(vx) // 2]), np.sort(perm[len(vx) // 2:])
+        vx, vy, tx, ty = vx[keep], vy[keep], vx[test], vy[test]
+    return ClassTask("mnist", data.train_x, data.train_y, vx, vy, original, target, 10,
+                     tuple(str(d) for d in range(10)), tx, ty)
 
 
 def celeba_task(data) -> ClassTask:
@@ -207,7 +242,7 @@ def celeba_task(data) -> ClassTask:
     the official validation partition is held out for evaluation."""
     a = data.attribute
     return ClassTask(f"celeba-{a.lower()}", data.train_x, data.train_y, data.val_x, data.val_y,
-                     0, 1, 2, (f"no {a}", a))
+                     0, 1, 2, (f"no {a}", a), data.test_x, data.test_y)
 
 
 def load_task(cfg: Config, data_dir=None, *, seed: int = 0, download: bool = True,
@@ -217,13 +252,26 @@ def load_task(cfg: Config, data_dir=None, *, seed: int = 0, download: bool = Tru
 
     if cfg.dataset == "mnist":
         return mnist_task(load_mnist(data_dir, download=download, seed=seed), cfg.original,
-                          cfg.target)
+                          cfg.target, held_out=cfg.report_split == "test")
     return celeba_task(load_celeba(data_dir, attribute=cfg.attribute,
                                    image_size=cfg.arch.image_shape[0], progress=progress))
 
 
+def _report_originals(task: ClassTask, cfg: Config) -> np.ndarray:
+    """The original-class images evaluated: of the validation or the test split."""
+    if cfg.report_split == "test":
+        if task.test_x is None:
+            raise ValueError(f"{task.name}: report_split='test' but the task has no test split; "
+                             "build it with mnist_task(..., held_out=True) or use 'val'")
+        x, y = task.test_x, task.test_y
+    else:
+        x, y = task.val_x, task.val_y
+    return x[y == task.original][: cfg.max_eval]
+
+
 def _check_task(task: ClassTask, cfg: Config) -> None:
-    for name in ("train_x", "val_x"):
+    splits = ("train", "val") + (("test",) if task.test_x is not None else ())
+    for name in (f"{s}_x" for s in splits):
         x = getattr(task, name)
         ok = x.ndim == 4 and (x.dtype == np.uint8 or (np.isfinite(x).all() and x.min() >= 0
                                                       and x.max() <= 1))
@@ -233,7 +281,8 @@ def _check_task(task: ClassTask, cfg: Config) -> None:
         if tuple(x.shape[1:]) != tuple(cfg.arch.image_shape):
             raise ValueError(f"{task.name}: {name} images are {x.shape[1:]}, the config's nets "
                              f"take {cfg.arch.image_shape}; resize or pick another preset")
-    for split, y in (("train", task.train_y), ("val", task.val_y)):
+    for split in splits:
+        y = getattr(task, f"{split}_y")
         for c in (task.original, task.target):
             if not np.any(y == c):
                 raise ValueError(f"{task.name}: no {task.class_names[c]!r} images in the {split} "
@@ -490,7 +539,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
     keys.update(zip(("o2_init", "o2_train", "d_init"),
                     jax.random.split(jax.random.fold_in(root, 1), 3)))
     x_orig, x_tgt = (task.train_x[task.train_y == c] for c in (task.original, task.target))
-    x_eval = _to_numpy_float(task.val_x[task.val_y == task.original][: cfg.max_eval])
+    x_eval = _to_numpy_float(_report_originals(task, cfg))
     G = _generator(cfg)[0]
     g_state, g_hist, c_state, c_hist = _pretrain(task, cfg, G, keys, stages, progress)
     with stages("oracle_and_im_autoencoders",
