@@ -190,8 +190,7 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
     g_data = {"x": x_orig, **(g_extra or {})}
     if t_r is not None:
         g_data["t_r"] = np.asarray(t_r, np.float32)
-    if g_average is not None and not 0.0 <= g_average < 1.0:
-        raise ValueError(f"g_average must be a decay in [0, 1), got {g_average}")
+    check_average(g_average)
     x_real = jnp.asarray(x_real)  # on the device once; each step gathers its batch there
     history, g_mean = [], None
     bar = tqdm(range(rounds), desc=desc, disable=not progress, leave=False)
@@ -214,6 +213,13 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
     if g_mean is not None:
         g_state = g_state.replace(params=g_mean)
     return g_state, c_state, history
+
+
+def check_average(g_average: float | None) -> None:
+    """One-line ``ValueError`` unless ``g_average`` (``train_cgen``) is None or a decay in
+    [0, 1)."""
+    if g_average is not None and not 0.0 <= g_average < 1.0:
+        raise ValueError(f"g_average must be a decay in [0, 1) or None, got {g_average}")
 
 
 @jax.jit

@@ -124,8 +124,7 @@ class Config:
             if getattr(self, f) not in ok:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
-        if self.g_average is not None and not 0.0 <= self.g_average < 1.0:
-            raise ValueError(f"g_average must be a decay in [0, 1) or None, got {self.g_average}")
+        cgen.check_average(self.g_average)
         if self.n_classifiers < 1 or (self.n_classifiers > 1 and self.method == "paper"):
             raise ValueError(f"n_classifiers must be 1, or more with method 'critic'; got "
                              f"{self.n_classifiers} with method {self.method!r}")
@@ -409,28 +408,33 @@ def _generator(cfg: Config):
     return nets.Autoencoder(cfg.arch), None
 
 
-def _pretrain(task: ClassTask, cfg: Config, G, keys: dict, stages: Stages, progress: bool):
-    """G as an autoencoder of the original class or of all images (``cfg.g_pretrain_data``;
-    its proposal or its frozen autoencoder, for the residual generators); C as a
-    target-vs-rest classifier."""
+def _pretrain(task: ClassTask, cfg: Config, G, ae_method: str | None, keys: dict,
+              stages: Stages, progress: bool):
+    """G as an autoencoder (its method ``ae_method``: the proposal or the frozen autoencoder
+    of the residual generators) of the original class or of all images
+    (``cfg.g_pretrain_data``); C, and with ``cfg.n_classifiers > 1`` the further members of
+    the class signal, as target-vs-rest classifiers.
+
+    Returns ``(g_state, g_hist, c_state, c_hist, class_params)``, ``class_params`` C's params
+    or the members' stacked on a leading axis (``_class_params``)."""
     bs = cfg.batch_size
     if cfg.g_pretrain_data == "all":
         x_orig, what = task.train_x, "training"
     else:
         x_orig = task.train_x[task.train_y == task.original]
         what = f"'{task.class_names[task.original]}'"
-    g0_method = _generator(cfg)[1]
     with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(x_orig)} "
                 f"{what} images"):
         g_state = train.create_autoencoder_state(G, keys["g_init"], x_orig, cfg.lr)
-        g_state = g_state.replace(apply_fn=train.VariablesApply(G, g0_method))
+        g_state = g_state.replace(apply_fn=train.VariablesApply(G, ae_method))
         g_state, g_hist = train.train_autoencoder(g_state, x_orig, keys["g_pre"],
                                                   epochs=cfg.ae_epochs, batch_size=bs,
                                                   desc="G pre-train", progress=progress)
     with stages("pretrain_classifier", f"pre-training C ({cfg.n_classifiers}): target vs rest"):
         c_state, c_hist = _pretrain_classifier(task, cfg, keys["c_init"], keys["c_pre"],
                                                progress)
-    return g_state, g_hist, c_state, c_hist
+        class_params = _class_params(task, cfg, c_state, keys, progress)
+    return g_state, g_hist, c_state, c_hist, class_params
 
 
 def _pretrain_classifier(task: ClassTask, cfg: Config, k_init, k_train, progress: bool):
@@ -468,7 +472,9 @@ class Game(NamedTuple):
     weights: object  # α -> losses.Weights
 
 
-def _game(cfg: Config, task: ClassTask, G, c_state, key, n: int, class_params=None) -> Game:
+def _game(cfg: Config, task: ClassTask, G, c_state, class_params, key, n: int) -> Game:
+    """The game ``cfg.method`` names: "paper" trains C itself as the adversary; "critic" keeps
+    ``class_params`` frozen as the class signal beside a critic initialised with ``key``."""
     C = nets.Classifier(cfg.arch, num_outputs=1)
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
               r1_gamma=cfg.r1_gamma)
@@ -485,8 +491,7 @@ def _game(cfg: Config, task: ClassTask, G, c_state, key, n: int, class_params=No
     else:
         signal, wanted = _Probability(nets.apply_fn(C), many), 1.0
     steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), signal, **kw)
-    params = c_state.params if class_params is None else class_params
-    return Game(steps, critic, x_real, params, np.full((n, 1), wanted, np.float32),
+    return Game(steps, critic, x_real, class_params, np.full((n, 1), wanted, np.float32),
                 lambda a: losses.check_weights((1.0 - a, cfg.critic_weight, a)))
 
 
@@ -552,14 +557,13 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
                     jax.random.split(jax.random.fold_in(root, 1), 3)))
     x_orig, x_tgt = (task.train_x[task.train_y == c] for c in (task.original, task.target))
     x_eval = _to_numpy_float(_report_originals(task, cfg))
-    G = _generator(cfg)[0]
-    g_state, g_hist, c_state, c_hist = _pretrain(task, cfg, G, keys, stages, progress)
+    G, ae_method = _generator(cfg)
+    g_state, g_hist, c_state, c_hist, class_params = _pretrain(task, cfg, G, ae_method, keys,
+                                                               stages, progress)
     with stages("oracle_and_im_autoencoders",
                 "training the two oracles and the IM1/IM2 autoencoders"):
         judges = _train_judges(task, cfg, keys, progress)
-    game = _game(cfg, task, G, c_state, keys["d_init"], len(x_orig),
-                 None if cfg.method == "paper" else _class_params(task, cfg, c_state, keys,
-                                                                   progress))
+    game = _game(cfg, task, G, c_state, class_params, keys["d_init"], len(x_orig))
     # G₀ = G after pre-training (the reconstruction, or the identity for residual generators):
     # the reference of the residuals Δ = x' - G₀(x) and of ``proximity_ref``.
     g_predict = train.make_predict(G)
@@ -583,7 +587,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
         functools.partial(train.jit_apply, G, g_final.params), x_eval)
     # The pre-trained autoencoder alone: G₀ itself, or the proposal / reconstruction that
     # pre-training fitted for the residual generators.
-    x_ae = train.make_predict(G, method=_generator(cfg)[1])(g_state.params, x_eval)
+    x_ae = train.make_predict(G, method=ae_method)(g_state.params, x_eval)
     baselines = {"identity_baseline": _evaluate(x_eval, x_eval, x_g0, task.target, judges),
                  "pretrained_autoencoder_baseline": _evaluate(x_eval, x_ae, x_g0, task.target,
                                                               judges)}
