@@ -181,3 +181,37 @@ def tours(rows: list[dict], path, *, title: str = "") -> Path:
     if title:
         fig.suptitle(title, fontsize=10)
     return write_figure(fig, path)
+
+
+def counterfactual_triptych(originals: np.ndarray, counterfactuals: np.ndarray, path, *,
+                            captions: Sequence[str] | None = None, title: str = "") -> Path:
+    """The paper's three panels for each scene, one scene per column: the original (top), the
+    counterfactual (middle) and their difference (bottom: ``|x' - x|`` summed over channels,
+    brighter = more changed, on one scale for all scenes).
+
+    Args:
+      originals, counterfactuals: [N, H, W, C] in [0, 1] (or uint8).
+      captions: optional text under each scene's difference panel.
+    """
+    def as_float(a):
+        a = np.asarray(a)
+        return a.astype(np.float32) / (255.0 if a.dtype == np.uint8 else 1.0)
+
+    x, x_cf = as_float(originals), as_float(counterfactuals)
+    diff = np.abs(x_cf - x).sum(-1)
+    top = max(float(diff.max()), 1e-6)
+    n = len(x)
+    fig, axes = _figure(3, n, (1.8 * n, 5.8))
+    for j in range(n):
+        _show(axes[0, j], x[j])
+        _show(axes[1, j], x_cf[j])
+        axes[2, j].imshow(diff[j], cmap="magma", vmin=0.0, vmax=top)
+        axes[2, j].set_xticks([])
+        axes[2, j].set_yticks([])
+        if captions is not None:
+            axes[2, j].set_xlabel(captions[j], fontsize=7)
+    for i, lab in enumerate(("original", "counterfactual", "|difference|")):
+        axes[i, 0].set_ylabel(lab, fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return write_figure(fig, path)

@@ -1,0 +1,345 @@
+"""The arm regression cGen experiment (the paper's PR2 reaching task, in MJX).
+
+``run(cfg, out_dir, *, seed)`` generates arm scenes, labels them with the classical vision
+controller, trains its CNN surrogate P, pre-trains the autoencoder generator G on scene images,
+then trains G against a real-vs-generated critic C (from scratch) with P frozen, on
+``α·L_g + β·L_c + γ·L_p(P(x'), 0)`` (the cGen engine, ``cgen_jax.cgen``), one generator epoch
+then one critic epoch. Held-out failing scenes are turned into counterfactuals, passed through
+the pre-trained autoencoder to remove noise (the paper's denoising step), and verified without
+trusting P (``cgen_jax.verify``): the classical controller on the image, then the image parsed
+into objects, matched to the original's, rebuilt in MJX and executed.
+
+Writes ``results.json`` (last), ``counterfactuals.npz``, ``counterfactuals.png`` and orbax
+checkpoints; the surrogate and the pre-trained G are reused from ``checkpoints/`` when a run of
+the same settings left them there.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+import json
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train, verify
+from cgen_jax.control import classical
+from cgen_jax.control import predictors as pr
+from cgen_jax.data.common import as_float
+from cgen_jax.io import to_jsonable, write_json, write_npz
+from cgen_jax.losses import check_weight
+from cgen_jax.pipelines.common import Stages, device_kind, pick
+from cgen_jax.sim import arm as am
+from cgen_jax.sim import datasets as ds
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Hyper-parameters of the arm regression cGen (presets in ``PRESETS``)."""
+
+    arch: nets.ConvArch  # G (an autoencoder) and the critic's trunk
+    surrogate: pr.PredictorConfig
+    n_scenes: int = 16384  # generated, half of them with a chain that reaches the target
+    val_fraction: float = 0.2  # held out: the surrogate's validation and the evaluated scenes
+    n_eval: int = 256  # held-out failing scenes turned into counterfactuals
+    batch_size: int = 64
+    lr: float = 1e-3  # G's pre-training
+    ae_epochs: int = 4
+    rounds: int = 4  # (generator epoch, critic epoch) rounds, as the paper alternates
+    g_epochs: int = 1
+    c_epochs: int = 1
+    g_lr: float = 1e-3
+    c_lr: float = 1e-3
+    alpha: float = 0.8  # L_g
+    beta: float = 0.1  # L_c, the critic
+    gamma: float = 0.1  # L_p, the surrogate to t_r = 0
+    kind_g: str = "mse"  # d_g: "mse" (the paper), "bce" or "l1+l2"
+    kind_c: str = "mse"  # d_c of G's critic term: "mse" (the paper), "bce", "hinge"
+    critic_loss: str = "bce"  # the critic's own loss: "bce" (the paper) or "hinge"
+    r1_gamma: float = 0.0
+    # G: "autoencoder" (the paper: x' = G(x)) or "masked_residual" (x' = (1-m)·x + m·y).
+    generator: str = "autoencoder"
+    # P and C judge the denoised counterfactual D(G(x)) during training (D: the pre-trained
+    # autoencoder, frozen), so G learns edits that survive the denoising the result goes through.
+    through_denoiser: bool = False
+    denoise: bool = True  # the reported counterfactual is D(G(x)), as in the paper
+    max_train_failing: int | None = None  # cap on the failing training scenes G learns from
+    verify_max_cubes: int = 8  # cubes a rebuilt scene may hold (the sampler draws at most 5)
+    match_m: float = 0.045  # a parsed cube within this of an original one is that cube
+    move_m: float = 0.02  # ... and moved if displaced more (one pixel is 1.4 cm)
+    n_figure: int = 8
+
+    def __post_init__(self):
+        for name in ("alpha", "beta", "gamma"):
+            check_weight(name, getattr(self, name))
+        for f, ok in (("kind_g", ("mse", "bce", "l1+l2")), ("kind_c", ("mse", "bce", "hinge")),
+                      ("critic_loss", ("bce", "hinge")),
+                      ("generator", ("autoencoder", "masked_residual"))):
+            if getattr(self, f) not in ok:
+                raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        for f in ("n_scenes", "n_eval", "batch_size", "rounds", "verify_max_cubes"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"{f} must be a positive integer, got {getattr(self, f)}")
+
+
+def _surrogate(width: int, epochs: int) -> pr.PredictorConfig:
+    return pr.PredictorConfig(nets.rgb64_arch(width), out_dim=1, hidden=(128,), epochs=epochs,
+                              shift_px=2, target_scale=0.3, lr_schedule="cosine")
+
+
+PRESETS = {
+    "quick": Config(nets.rgb64_arch(8, 64), _surrogate(16, 12)),
+    "paper": Config(nets.rgb64_arch(32, 128), _surrogate(32, 30), n_scenes=40000, n_eval=1024,
+                    ae_epochs=20, rounds=10, batch_size=128),
+    "tiny": Config(nets.rgb64_arch(4, 8), _surrogate(4, 1), n_scenes=256, n_eval=8,
+                   batch_size=16, ae_epochs=1, rounds=1, n_figure=4),
+}
+
+
+def get_config(preset: str, **overrides) -> Config:
+    return pick(PRESETS, preset, **overrides)
+
+
+# ----------------------------------------------------------------------------- stages
+
+
+def make_scenes(key: jax.Array, n: int, scene: am.ArmScene, progress: bool = True) -> dict:
+    """``n`` rendered arm scenes (half reachable) with the hop rule's verdict and the classical
+    controller's output on each image (``label``: metres, 0 = target reached, NaN where it saw
+    no start or target)."""
+    arrays, _ = ds.arm_scenes(scene, key, n, batch_size=min(n, 512), simulate=False,
+                              progress=progress)
+    cfg = scene.cfg
+    arrays["label"] = classical.batch_classical(arrays["images"], cfg.delta_m,
+                                                cfg.table_half_m)["outcome"].astype(np.float32)
+    return arrays
+
+
+def _cached(path: Path, spec: dict, train_fn):
+    """``train_fn() -> (params, report)``, or both restored from ``path`` when a run with the
+    same ``spec`` saved them there (``path.json`` holds the spec and the report)."""
+    meta = path.parent / f"{path.name}.json"
+    spec = to_jsonable(spec)
+    if path.is_dir() and meta.is_file():
+        saved = json.loads(meta.read_text())
+        if saved.get("spec") == spec:
+            return checkpoint.restore(path), {**saved["report"], "reused_checkpoint": True}
+    params, report = train_fn()
+    checkpoint.save(path, params)
+    write_json(meta, {"spec": spec, "report": report})
+    return params, report
+
+
+def _train_surrogate(cfg: Config, key, x_tr, y_tr, x_va, y_va, progress: bool):
+    state, hist = pr.train_predictor(cfg.surrogate, key, x_tr, y_tr[:, None], x_val=x_va,
+                                     y_val=y_va[:, None], desc="surrogate P", progress=progress)
+    return state.params, {"history": hist}
+
+
+def _surrogate_report(cfg: Config, p_params, x_va, y_va, delta_m: float) -> dict:
+    pred = pr.make_predict_fn(cfg.surrogate)(p_params, x_va)[:, 0]
+    ok = (pred < delta_m / 2) == (y_va == 0)
+    return {"val_mae_m": float(np.abs(pred - y_va).mean()), "val_success_accuracy": float(
+        ok.mean()), "success_threshold_m": delta_m / 2, "n_val": int(len(y_va))}
+
+
+def _generator(cfg: Config):
+    """G and the method pre-training fits as an autoencoder (also the denoiser D)."""
+    if cfg.generator == "masked_residual":
+        return nets.MaskedResidualGenerator(cfg.arch), "propose"
+    return nets.Autoencoder(cfg.arch), None
+
+
+def _pretrain_generator(cfg: Config, G, ae_method, key, x, progress: bool):
+    k_init, k_train = jax.random.split(key)
+    state = train.create_autoencoder_state(G, k_init, x, cfg.lr)
+    state = state.replace(apply_fn=train.VariablesApply(G, ae_method))
+    state, hist = train.train_autoencoder(state, x, k_train, epochs=cfg.ae_epochs,
+                                          batch_size=cfg.batch_size, desc="G pre-train",
+                                          progress=progress)
+    return state.params, {"loss": hist}
+
+
+@dataclasses.dataclass(frozen=True)
+class _Composed:
+    """``outer(inner(params, x))`` with ``outer`` fixed (a frozen network closed over), so the
+    generator's output is judged after the denoiser. Hashable by identity."""
+
+    inner: object
+    outer: object
+
+    def __call__(self, params, x):
+        return self.outer(self.inner(params, x))
+
+
+def _per_instance_parts(cfg: Config, g_apply, c_apply, p_apply, g_params, c_params, p_params,
+                        x) -> dict:
+    """The loss parts of counterfactuals of ``x`` under the final G and C, batch means."""
+    weights = losses.regression_weights(cfg.alpha, cfg.beta, cfg.gamma)
+
+    @jax.jit
+    def parts(x):
+        x = as_float(x)
+        x_cf = g_apply(g_params, x)
+        l_g = jax.vmap(losses.d_g, in_axes=(0, 0, None))(x, x_cf, cfg.kind_g)
+        l_c = jax.vmap(losses.d_c, in_axes=(0, None, None))(c_apply(c_params, x_cf), 1.0,
+                                                            cfg.kind_c)
+        l_p = jax.vmap(losses.d_p)(p_apply(p_params, x_cf), jnp.zeros((len(x), 1)))
+        return losses.weighted(losses.LossParts(l_g, l_c, l_p, 0 * l_g), weights)
+
+    rows = [jax.device_get(parts(x[i:i + 256])) for i in range(0, len(x), 256)]
+    return {k: float(np.mean(np.concatenate([getattr(r, k) for r in rows])))
+            for k in losses.LossParts._fields}
+
+
+def _summary(v: dict, surrogate_ok: np.ndarray) -> dict:
+    """Rates, means and histograms of one ``verify.verify_arm`` result."""
+    n = len(v["mjx_success"])
+    out = {"n": int(n), "mjx_success_rate": float(v["mjx_success"].mean()),
+           "classical_success_rate": float(np.mean(v["classical_outcome"] == 0)),
+           "surrogate_success_rate": float(surrogate_ok.mean()),
+           "realisable_rate": float(v["realisable"].mean()),
+           "failed_at_added_object": int(v["failed_at_added"].sum()),
+           "unrealisable_reasons": dict(collections.Counter(r for r in v["reasons"] if r))}
+    for f in ("added", "moved", "removed"):
+        out[f"objects_{f}"] = {"mean": float(v[f].mean()), "histogram": {
+            str(k): int(c) for k, c in sorted(collections.Counter(v[f].tolist()).items())}}
+    won = collections.Counter(
+        (int(a), int(m), int(r)) for a, m, r, ok in
+        zip(v["added"], v["moved"], v["removed"], v["mjx_success"]) if ok)
+    out["modifications_of_successes"] = [
+        {"added": a, "moved": m, "removed": r, "count": c} for (a, m, r), c in won.most_common(5)]
+    return out
+
+
+# ----------------------------------------------------------------------------- run
+
+
+# run reads top to bottom as the experiment's stages (each a helper call under one timer).
+def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bool = True,
+        log=print) -> dict:
+    """Run the arm regression cGen experiment and write its outputs to ``out_dir``.
+
+    Returns the results dictionary written to ``results.json``: ``n_failing``,
+    ``classical_success_rate``, ``mjx_success_rate`` (the verdict that counts),
+    ``objects_added`` / ``objects_moved`` / ``objects_removed`` (mean and histogram),
+    ``proximity_l1``, the loss parts, ``ms_per_counterfactual``, the same before denoising and
+    for the baselines, the surrogate's accuracy and the alternation's history.
+    """
+    out = Path(out_dir)
+    stages = Stages("arm", log)
+    scene = am.ArmScene()
+    vscene = am.ArmScene(dataclasses.replace(scene.cfg, max_cubes=cfg.verify_max_cubes))
+    keys = dict(zip(("scenes", "split", "surrogate", "g_pre", "critic", "cgen", "verify"),
+                    jax.random.split(jax.random.key(seed), 7)))
+    with stages("scenes", f"{cfg.n_scenes} arm scenes, labelled by the classical controller"):
+        data = make_scenes(keys["scenes"], cfg.n_scenes, scene, progress)
+    perm = np.asarray(jax.random.permutation(keys["split"], cfg.n_scenes))
+    n_val = max(1, int(round(cfg.n_scenes * cfg.val_fraction)))
+    tr, va = np.sort(perm[n_val:]), np.sort(perm[:n_val])
+    seen = np.isfinite(data["label"])
+    tr_s, va_s = tr[seen[tr]], va[seen[va]]
+    images, label = data["images"], data["label"]
+    ckpt = out / "checkpoints"
+    with stages("surrogate", f"surrogate P of the classical controller on {len(tr_s)} scenes"):
+        p_params, p_report = _cached(
+            ckpt / "surrogate", {"cfg": cfg.surrogate, "n_scenes": cfg.n_scenes, "seed": seed},
+            lambda: _train_surrogate(cfg, keys["surrogate"], images[tr_s], label[tr_s],
+                                     images[va_s], label[va_s], progress))
+        p_report.update(_surrogate_report(cfg, p_params, images[va_s], label[va_s],
+                                          scene.cfg.delta_m))
+    G, ae_method = _generator(cfg)
+    with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(tr)} scenes"):
+        g0_params, g0_report = _cached(
+            ckpt / "generator_pretrained",
+            {"arch": cfg.arch, "generator": cfg.generator, "ae_epochs": cfg.ae_epochs,
+             "lr": cfg.lr, "batch_size": cfg.batch_size, "n_scenes": cfg.n_scenes, "seed": seed},
+            lambda: _pretrain_generator(cfg, G, ae_method, keys["g_pre"], images[tr], progress))
+    # Failing: the hop rule and the classical controller both say the target is not reached.
+    failing = seen & ~data["reached_target"] & (label > 0)
+    x_orig = images[tr[failing[tr]]][: cfg.max_train_failing]
+    eval_idx = va[failing[va]][: cfg.n_eval]
+    x_eval = np.asarray(as_float(images[eval_idx]))
+    denoise = functools.partial(train.make_predict(G, method=ae_method), g0_params)
+    g_apply, c_apply = nets.apply_fn(G), nets.apply_fn(nets.Classifier(cfg.arch, num_outputs=1))
+    p_apply = pr.apply_fn(cfg.surrogate)
+    judged = g_apply
+    if cfg.through_denoiser:
+        judged = _Composed(g_apply, functools.partial(nets.apply_fn(G, ae_method), g0_params))
+    steps = cgen.make_cgen_steps(judged, c_apply, p_apply, kind_g=cfg.kind_g, kind_c=cfg.kind_c,
+                                 critic=cfg.critic_loss, r1_gamma=cfg.r1_gamma)
+    g_state = train.new_state(train.VariablesApply(G), g0_params, cfg.g_lr)
+    c_state = train.create_state(nets.Classifier(cfg.arch, num_outputs=1), keys["critic"],
+                                 images[:1], cfg.c_lr)
+    weights = losses.regression_weights(cfg.alpha, cfg.beta, cfg.gamma)
+    with stages("cgen_train", f"cGen on {len(x_orig)} failing scenes, {cfg.rounds} rounds"):
+        g_state, c_state, hist = cgen.train_cgen(
+            steps, g_state, c_state, x_orig, images[tr], keys["cgen"], rounds=cfg.rounds,
+            weights=weights, batch_size=cfg.batch_size, g_epochs=cfg.g_epochs,
+            c_epochs=cfg.c_epochs, p_params=p_params, t_r=np.zeros((len(x_orig), 1)),
+            progress=progress, desc="arm cGen")
+    with stages("counterfactuals", f"counterfactuals of {len(x_eval)} held-out failing scenes"):
+        predict = train.make_predict(G)
+        x_raw = predict(g_state.params, x_eval)
+        x_cf = denoise(x_raw) if cfg.denoise else x_raw
+        ms = metrics.ms_per_item(lambda x: denoise(predict(g_state.params, x)), x_eval)
+        parts = _per_instance_parts(cfg, judged, c_apply, p_apply, g_state.params,
+                                    c_state.params, p_params, x_eval)
+    says = pr.make_predict_fn(cfg.surrogate)
+    thr = scene.cfg.delta_m / 2
+
+    def check(x, key):
+        v = verify.verify_arm(vscene, key, x_eval, x, match_m=cfg.match_m, move_m=cfg.move_m)
+        return v, {**_summary(v, says(p_params, x)[:, 0] < thr),
+                   "proximity_l1": metrics.proximity_l1(x_eval, x)}
+
+    k_cf, k_raw, k_id, k_ae = jax.random.split(keys["verify"], 4)
+    with stages("verify", "verifying in MJX: parse, match, rebuild, execute"):
+        v, result = check(x_cf, k_cf)
+        before = check(x_raw, k_raw)[1]
+        baselines = {"identity_baseline": check(x_eval, k_id)[1],
+                     "autoencoder_baseline": check(denoise(x_eval), k_ae)[1]}
+    results = {
+        "n_failing": int(len(x_eval)), **result, "loss_parts": parts,
+        "ms_per_counterfactual": ms, "before_denoising": before, **baselines,
+        "n_train_failing": int(len(x_orig)), "n_scenes": cfg.n_scenes,
+        "surrogate": p_report, "generator_pretrain": g0_report, "cgen_history": hist,
+        "weights": {"alpha": cfg.alpha, "beta": cfg.beta, "gamma": cfg.gamma, "t_r": 0.0},
+        "config": dataclasses.asdict(cfg), "seed": seed, "timings_s": stages.timings_s,
+        "device": device_kind()}
+    _write_outputs(out, cfg, results, x_eval, x_raw, x_cf, v,
+                   {"generator": g_state.params, "critic": c_state.params})
+    log(f"[arm] {len(x_eval)} failing scenes: MJX-verified success {result['mjx_success_rate']:.3f}"
+        f" (classical on the image {result['classical_success_rate']:.3f}, surrogate "
+        f"{result['surrogate_success_rate']:.3f}); cubes added {result['objects_added']['mean']:.2f}"
+        f", moved {result['objects_moved']['mean']:.2f}, removed "
+        f"{result['objects_removed']['mean']:.2f}; wrote {out}")
+    return results
+
+
+def _write_outputs(out: Path, cfg: Config, results: dict, x_eval, x_raw, x_cf, v: dict,
+                   params: dict) -> None:
+    """Checkpoints, arrays and the figure first, ``results.json`` last (each file atomic)."""
+    for name, p in params.items():
+        checkpoint.save(out / "checkpoints" / name, p)
+    write_npz(out / "counterfactuals.npz", originals=x_eval.astype(np.float32),
+              counterfactuals=np.asarray(x_cf, np.float32),
+              before_denoising=np.asarray(x_raw, np.float32),
+              mjx_success=v["mjx_success"], classical_outcome=v["classical_outcome"],
+              added=v["added"], moved=v["moved"], removed=v["removed"])
+    k = min(cfg.n_figure, len(x_eval))
+    caps = [("MJX: reached" if v["mjx_success"][i] else "MJX: not reached")
+            + f"\n+{v['added'][i]} ~{v['moved'][i]} -{v['removed'][i]}" for i in range(k)]
+    plots.counterfactual_triptych(
+        x_eval[:k], x_cf[:k], out / "counterfactuals.png", captions=caps,
+        title=f"arm: failing scenes and their counterfactuals (MJX-verified success "
+              f"{results['mjx_success_rate']:.2f} of {results['n_failing']}; cubes +added "
+              f"~moved -removed)")
+    write_json(out / "results.json", results)

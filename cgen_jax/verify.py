@@ -1,0 +1,206 @@
+"""Verification that never trusts the model a counterfactual explains.
+
+Arm scenes: a counterfactual image is parsed into objects with the classical controller's own
+detector (colours, coverage-weighted centroids), the objects are matched to those parsed from
+the original image (``scipy.optimize.linear_sum_assignment``) to count cubes added, moved and
+removed, the scene is rebuilt as an MJX layout, and the arm is driven through the rebuilt
+scene's hop chain; the counterfactual is valid only if the simulated end effector ends at the
+red target.
+
+The hop rule visits objects left to right (by x), whatever their distance across the table, so
+an added cube can *break* a chain: if it lies between two hops of a working chain but more than
+δ from the object before it, the rule stops there. ``verify_arm`` reports, per counterfactual,
+whether its chain stopped at an added cube (``failed_at_added``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from cgen_jax.control import classical
+from cgen_jax.sim import arm as am
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmParse:
+    """One image's objects in table coordinates (metres, x right, y up); ``reason`` is empty
+    when the scene can be rebuilt, else why not."""
+
+    start: np.ndarray | None  # [2]
+    target: np.ndarray | None  # [2]
+    cubes: np.ndarray  # [K, 2]
+    cube_colors: np.ndarray  # [K] int32 index into arm.PALETTE
+    reason: str = ""
+
+    @property
+    def realisable(self) -> bool:
+        return not self.reason
+
+
+def parse_arm(image: np.ndarray, cfg: am.ArmConfig, max_cubes: int) -> ArmParse:
+    """Parse one table image ``[H, W, 3]`` (float in [0, 1] or uint8) into objects.
+
+    Not realisable (``reason`` set) when the start or the red target is missing, when there are
+    more than ``max_cubes`` cubes, or when two objects' centres are closer than a cube's side
+    (they would interpenetrate on the table).
+    """
+    det = classical.detect_objects(image)
+    size = np.asarray(image).shape[0]
+
+    def to_table(rc):
+        return classical.pixels_to_table(rc, size, cfg.table_half_m)
+
+    cubes, colors = to_table(det["cubes"]).reshape(-1, 2), det["cube_colors"]
+    start = None if det["start"] is None else to_table(det["start"])
+    target = None if det["target"] is None else to_table(det["target"])
+    reason = ""
+    if start is None or target is None:
+        reason = "no start point" if start is None else "no red target"
+    elif len(cubes) > max_cubes:
+        reason = f"{len(cubes)} cubes, more than the {max_cubes} a rebuilt scene holds"
+    else:
+        pts = np.concatenate([cubes, target[None]], 0)
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + 1e9 * np.eye(len(pts))
+        if d.min() < 2 * cfg.cube_half_m:
+            reason = "objects overlap"
+    return ArmParse(start, target, cubes, colors, reason)
+
+
+def layout_from_parse(parse: ArmParse, max_cubes: int) -> am.Layout:
+    """The rebuilt scene's layout (NumPy, ``max_cubes`` padded slots, yaw 0). Raises
+    ``ValueError`` for an unrealisable parse."""
+    if not parse.realisable:
+        raise ValueError(f"cannot rebuild this scene: {parse.reason}")
+    k = len(parse.cubes)
+    xy = np.zeros((max_cubes, 2), np.float32)
+    xy[:k] = parse.cubes
+    color = np.zeros((max_cubes,), np.int32)
+    color[:k] = parse.cube_colors
+    return am.Layout(start_xy=np.asarray(parse.start, np.float32),
+                     target_xy=np.asarray(parse.target, np.float32), cube_xy=xy,
+                     cube_yaw=np.zeros((max_cubes,), np.float32), cube_color=color,
+                     cube_mask=np.arange(max_cubes) < k)
+
+
+def match_objects(before: np.ndarray, after: np.ndarray, radius_m: float
+                  ) -> tuple[list[tuple[int, int]], np.ndarray, np.ndarray]:
+    """Match cube positions ``before [K, 2]`` to ``after [L, 2]`` (Hungarian, on distance).
+
+    Pairs farther apart than ``radius_m`` are not a match (the cube was removed there and
+    another added elsewhere). Returns ``(pairs, removed [K] bool, added [L] bool)``.
+    """
+    before, after = np.reshape(before, (-1, 2)), np.reshape(after, (-1, 2))
+    pairs = []
+    if len(before) and len(after):
+        cost = np.linalg.norm(before[:, None] - after[None], axis=-1)
+        rows, cols = linear_sum_assignment(cost)
+        pairs = [(int(i), int(j)) for i, j in zip(rows, cols) if cost[i, j] <= radius_m]
+    removed = np.ones(len(before), bool)
+    added = np.ones(len(after), bool)
+    for i, j in pairs:
+        removed[i], added[j] = False, False
+    return pairs, removed, added
+
+
+def modifications(before: ArmParse, after: ArmParse, *, match_m: float, move_m: float) -> dict:
+    """What changed from one parsed scene to another: cubes ``added``, ``removed`` and
+    ``moved`` (matched but displaced more than ``move_m``; a moved red target or start counts
+    as moved too), and ``added_mask [L]`` over ``after``'s cubes."""
+    pairs, removed, added = match_objects(before.cubes, after.cubes, match_m)
+    moved = sum(np.linalg.norm(before.cubes[i] - after.cubes[j]) > move_m for i, j in pairs)
+    for a, b in ((before.target, after.target), (before.start, after.start)):
+        if a is not None and b is not None and np.linalg.norm(a - b) > move_m:
+            moved += 1
+    return {"added": int(added.sum()), "removed": int(removed.sum()), "moved": int(moved),
+            "added_mask": added}
+
+
+def _stack(layouts: list[am.Layout]) -> am.Layout:
+    return jax.tree.map(lambda *a: jnp.asarray(np.stack(a)), *layouts)
+
+
+def execute_layouts(scene: am.ArmScene, key: jax.Array, layouts: list[am.Layout]) -> dict:
+    """Drive the arm through each layout's hop chain in MJX (one batched, jitted rollout).
+
+    Returns NumPy arrays: ``reached`` [N] (the simulated end effector ended at the target),
+    ``chain_reached`` [N] (the hop rule's verdict), ``next_object`` [N] (index into the
+    layout's cubes of the object the chain refused, -1 if none or the target) and
+    ``final_xy`` [N, 2].
+    """
+    if not layouts:
+        return {"reached": np.zeros(0, bool), "chain_reached": np.zeros(0, bool),
+                "next_object": np.zeros(0, np.int32), "final_xy": np.zeros((0, 2), np.float32)}
+    batch = _stack(layouts)
+    chain = am.batch_hop_chain(batch, scene.cfg.delta_m)
+    keys = jax.random.split(key, len(layouts))
+    final = am.batch_follow(scene, keys, batch, chain["waypoints"])["final_xy"]
+    sim = jax.vmap(am.simulated_outcome, in_axes=(0, 0, None))(batch, final,
+                                                               scene.cfg.reach_tol_m)
+    nxt = jax.vmap(_refused_cube)(batch, chain["n_hops"], chain["reached_target"])
+    return jax.device_get({"reached": sim["reached_target"], "chain_reached":
+                           chain["reached_target"], "next_object": nxt, "final_xy": final})
+
+
+def _refused_cube(layout: am.Layout, n_hops, reached) -> jax.Array:
+    """The index (into ``cube_xy``) of the cube the hop chain stopped at, or -1 when it stopped
+    at the target or reached it: the object after the ``n_hops`` reached ones, left to right."""
+    k = layout.cube_xy.shape[0]
+    xs = jnp.concatenate([layout.cube_xy[:, 0], layout.target_xy[None, 0]])
+    present = jnp.concatenate([layout.cube_mask, jnp.array([True])])
+    order = jnp.argsort(jnp.where(present, xs, jnp.inf), stable=True)
+    i = order[jnp.minimum(n_hops, k)]
+    return jnp.where(~reached & (i < k) & layout.cube_mask[jnp.minimum(i, k - 1)], i,
+                     -1).astype(jnp.int32)
+
+
+def verify_arm(scene: am.ArmScene, key: jax.Array, originals: np.ndarray,
+               counterfactuals: np.ndarray, *, match_m: float = 0.045,
+               move_m: float = 0.02) -> dict:
+    """Verify arm counterfactuals by execution.
+
+    Args:
+      scene: the scene the rebuilt layouts are driven in; its ``cfg.max_cubes`` is how many
+        cubes a rebuilt scene may hold (more is unrealisable).
+      originals, counterfactuals: ``[N, H, W, 3]`` images of the same scenes.
+      match_m, move_m: a cube within ``match_m`` of an original one is that cube; it moved if
+        displaced more than ``move_m`` (one pixel of the 64-pixel camera is 1.4 cm).
+
+    Returns NumPy arrays over N: ``classical_outcome`` (the classical controller on the
+    counterfactual image; 0 = target reached), ``realisable``, ``mjx_success`` (realisable and
+    the simulated end effector reached the target), ``chain_reached``, ``added``, ``removed``,
+    ``moved``, ``failed_at_added`` (the chain stopped at an added cube), and ``reasons`` (a list
+    of strings, empty where realisable).
+    """
+    cfg, k = scene.cfg, scene.cfg.max_cubes
+    if np.shape(originals) != np.shape(counterfactuals):
+        raise ValueError(f"originals {np.shape(originals)} and counterfactuals "
+                         f"{np.shape(counterfactuals)} differ in shape; pass pairs")
+    n = len(counterfactuals)
+    out = {f: np.zeros(n, np.int32) for f in ("added", "removed", "moved")}
+    out["classical_outcome"] = classical.batch_classical(counterfactuals, cfg.delta_m,
+                                                         cfg.table_half_m)["outcome"]
+    parses = [parse_arm(im, cfg, k) for im in counterfactuals]
+    added_masks = []
+    for i, (im, p) in enumerate(zip(originals, parses)):
+        mods = modifications(parse_arm(im, cfg, 10 ** 6), p, match_m=match_m, move_m=move_m)
+        for f in ("added", "removed", "moved"):
+            out[f][i] = mods[f]
+        added_masks.append(mods["added_mask"])
+    ok = np.array([p.realisable for p in parses], bool)
+    sim = execute_layouts(scene, key, [layout_from_parse(p, k) for p in parses if p.realisable])
+    out["realisable"] = ok
+    for f, fill in (("reached", False), ("chain_reached", False), ("next_object", -1)):
+        full = np.full(n, fill, sim[f].dtype)
+        full[ok] = sim[f]
+        out["mjx_success" if f == "reached" else f] = full
+    out["failed_at_added"] = np.array(
+        [ok[i] and out["next_object"][i] >= 0 and bool(added_masks[i][out["next_object"][i]])
+         for i in range(n)], bool)
+    out["reasons"] = [p.reason for p in parses]
+    del out["next_object"]
+    return out

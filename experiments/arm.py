@@ -1,0 +1,34 @@
+"""Arm counterfactual scenes (regression cGen, MJX-verified): python experiments/arm.py.
+
+Generates arm scenes, trains the classical controller's CNN surrogate and the generator (or
+reuses their checkpoints from an earlier run into the same folder), trains cGen, and verifies
+each counterfactual by rebuilding its scene in MJX and executing the hop chain. Writes
+DIR/results.json, counterfactuals.png, counterfactuals.npz and checkpoints/ (DIR: --out,
+default runs/arm_<preset>).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from cgen_jax.pipelines import regression
+from cgen_jax.pipelines.common import base_parser, main_guard
+
+
+def main(argv=None) -> int:
+    p = base_parser(__doc__.splitlines()[0], regression.PRESETS, data_dir=False)
+    for w, d in (("alpha", 0.8), ("beta", 0.1), ("gamma", 0.1)):
+        p.add_argument(f"--{w}", type=float, default=None, help=f"weight {w} (default {d})")
+    args = p.parse_args(argv)
+
+    def run():
+        cfg = regression.get_config(args.preset, alpha=args.alpha, beta=args.beta,
+                                    gamma=args.gamma)
+        regression.run(cfg, args.out or f"runs/arm_{args.preset}", seed=args.seed,
+                       progress=not args.no_progress)
+
+    return main_guard(run)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
