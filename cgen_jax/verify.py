@@ -36,15 +36,24 @@ class ArmParse:
     cubes: np.ndarray  # [K, 2]
     cube_colors: np.ndarray  # [K] int32 index into arm.PALETTE
     reason: str = ""
+    faint: int = 0  # blobs the detector saw but too small or faint to depict a cube
 
     @property
     def realisable(self) -> bool:
         return not self.reason
 
 
-def parse_arm(image: np.ndarray, cfg: am.ArmConfig, max_cubes: int) -> ArmParse:
+CUBE_AREA_PX = 18.0  # coverage-weighted area of one rendered cube at 64 px (15.9 to 18.8 seen)
+
+
+def parse_arm(image: np.ndarray, cfg: am.ArmConfig, max_cubes: int, *,
+              min_cube_area_px: float = 0.5 * CUBE_AREA_PX) -> ArmParse:
     """Parse one table image ``[H, W, 3]`` (float in [0, 1] or uint8) into objects.
 
+    A cube is a detected blob of at least ``min_cube_area_px`` coverage-weighted pixels (half
+    a rendered cube by default, for 64-pixel images; scale it with the image area): fainter or
+    smaller blobs, which the classical controller would still accept, do not depict a cube
+    that could be put on the table; they are counted in ``faint`` and left out of the scene.
     Not realisable (``reason`` set) when the start or the red target is missing, when there are
     more than ``max_cubes`` cubes, or when two objects' centres are closer than a cube's side
     (they would interpenetrate on the table).
@@ -55,7 +64,8 @@ def parse_arm(image: np.ndarray, cfg: am.ArmConfig, max_cubes: int) -> ArmParse:
     def to_table(rc):
         return classical.pixels_to_table(rc, size, cfg.table_half_m)
 
-    cubes, colors = to_table(det["cubes"]).reshape(-1, 2), det["cube_colors"]
+    big = det["cube_areas"] >= min_cube_area_px * (np.asarray(image).shape[0] / 64) ** 2
+    cubes, colors = to_table(det["cubes"][big]).reshape(-1, 2), det["cube_colors"][big]
     start = None if det["start"] is None else to_table(det["start"])
     target = None if det["target"] is None else to_table(det["target"])
     reason = ""
@@ -68,7 +78,7 @@ def parse_arm(image: np.ndarray, cfg: am.ArmConfig, max_cubes: int) -> ArmParse:
         d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + 1e9 * np.eye(len(pts))
         if d.min() < 2 * cfg.cube_half_m:
             reason = "objects overlap"
-    return ArmParse(start, target, cubes, colors, reason)
+    return ArmParse(start, target, cubes, colors, reason, int((~big).sum()))
 
 
 def layout_from_parse(parse: ArmParse, max_cubes: int) -> am.Layout:
@@ -120,28 +130,41 @@ def modifications(before: ArmParse, after: ArmParse, *, match_m: float, move_m: 
             "added_mask": added}
 
 
-def _stack(layouts: list[am.Layout]) -> am.Layout:
+def stack_layouts(layouts: list[am.Layout]) -> am.Layout:
+    """Layouts of equal slot counts stacked into one batch ``[N, ...]`` (JAX arrays)."""
     return jax.tree.map(lambda *a: jnp.asarray(np.stack(a)), *layouts)
 
 
-def execute_layouts(scene: am.ArmScene, key: jax.Array, layouts: list[am.Layout]) -> dict:
+def placeholder_layout(cfg: am.ArmConfig, max_cubes: int) -> am.Layout:
+    """A start and a target and no cubes: what fills the batch slot of a scene that could not
+    be rebuilt, so that every batch of one size shares one compilation (its result is
+    discarded)."""
+    return am.Layout(start_xy=np.array([-0.6 * cfg.table_half_m, 0.0], np.float32),
+                     target_xy=np.array([0.6 * cfg.table_half_m, 0.0], np.float32),
+                     cube_xy=np.zeros((max_cubes, 2), np.float32),
+                     cube_yaw=np.zeros((max_cubes,), np.float32),
+                     cube_color=np.zeros((max_cubes,), np.int32),
+                     cube_mask=np.zeros((max_cubes,), bool))
+
+
+def execute_layouts(scene: am.ArmScene, key: jax.Array, layouts: am.Layout) -> dict:
     """Drive the arm through each layout's hop chain in MJX (one batched, jitted rollout).
+
+    Args:
+      layouts: a batch ``[N, ...]`` with ``scene.cfg.max_cubes`` cube slots.
 
     Returns NumPy arrays: ``reached`` [N] (the simulated end effector ended at the target),
     ``chain_reached`` [N] (the hop rule's verdict), ``next_object`` [N] (index into the
-    layout's cubes of the object the chain refused, -1 if none or the target) and
-    ``final_xy`` [N, 2].
+    layout's cubes of the cube the chain refused, -1 if none: it stopped at or reached the
+    target) and ``final_xy`` [N, 2].
     """
-    if not layouts:
-        return {"reached": np.zeros(0, bool), "chain_reached": np.zeros(0, bool),
-                "next_object": np.zeros(0, np.int32), "final_xy": np.zeros((0, 2), np.float32)}
-    batch = _stack(layouts)
-    chain = am.batch_hop_chain(batch, scene.cfg.delta_m)
-    keys = jax.random.split(key, len(layouts))
-    final = am.batch_follow(scene, keys, batch, chain["waypoints"])["final_xy"]
-    sim = jax.vmap(am.simulated_outcome, in_axes=(0, 0, None))(batch, final,
+    n = len(layouts.start_xy)
+    chain = am.batch_hop_chain(layouts, scene.cfg.delta_m)
+    final = am.batch_follow(scene, jax.random.split(key, n), layouts,
+                            chain["waypoints"])["final_xy"]
+    sim = jax.vmap(am.simulated_outcome, in_axes=(0, 0, None))(layouts, final,
                                                                scene.cfg.reach_tol_m)
-    nxt = jax.vmap(_refused_cube)(batch, chain["n_hops"], chain["reached_target"])
+    nxt = jax.vmap(_refused_cube)(layouts, chain["n_hops"], chain["reached_target"])
     return jax.device_get({"reached": sim["reached_target"], "chain_reached":
                            chain["reached_target"], "next_object": nxt, "final_xy": final})
 
@@ -171,7 +194,8 @@ def verify_arm(scene: am.ArmScene, key: jax.Array, originals: np.ndarray,
         displaced more than ``move_m`` (one pixel of the 64-pixel camera is 1.4 cm).
 
     Returns NumPy arrays over N: ``classical_outcome`` (the classical controller on the
-    counterfactual image; 0 = target reached), ``realisable``, ``mjx_success`` (realisable and
+    counterfactual image; 0 = target reached: it accepts faint blobs as cubes),
+    ``realisable``, ``faint`` (blobs too faint to be cubes, left out of the rebuilt scene), ``mjx_success`` (realisable and
     the simulated end effector reached the target), ``chain_reached``, ``added``, ``removed``,
     ``moved``, ``failed_at_added`` (the chain stopped at an added cube), and ``reasons`` (a list
     of strings, empty where realisable).
@@ -181,10 +205,11 @@ def verify_arm(scene: am.ArmScene, key: jax.Array, originals: np.ndarray,
         raise ValueError(f"originals {np.shape(originals)} and counterfactuals "
                          f"{np.shape(counterfactuals)} differ in shape; pass pairs")
     n = len(counterfactuals)
-    out = {f: np.zeros(n, np.int32) for f in ("added", "removed", "moved")}
+    out = {f: np.zeros(n, np.int32) for f in ("added", "removed", "moved", "faint")}
     out["classical_outcome"] = classical.batch_classical(counterfactuals, cfg.delta_m,
                                                          cfg.table_half_m)["outcome"]
     parses = [parse_arm(im, cfg, k) for im in counterfactuals]
+    out["faint"] = np.array([p.faint for p in parses], np.int32)
     added_masks = []
     for i, (im, p) in enumerate(zip(originals, parses)):
         mods = modifications(parse_arm(im, cfg, 10 ** 6), p, match_m=match_m, move_m=move_m)
@@ -192,12 +217,13 @@ def verify_arm(scene: am.ArmScene, key: jax.Array, originals: np.ndarray,
             out[f][i] = mods[f]
         added_masks.append(mods["added_mask"])
     ok = np.array([p.realisable for p in parses], bool)
-    sim = execute_layouts(scene, key, [layout_from_parse(p, k) for p in parses if p.realisable])
+    spare = placeholder_layout(cfg, k)
+    sim = execute_layouts(scene, key, stack_layouts(
+        [layout_from_parse(p, k) if p.realisable else spare for p in parses]))
     out["realisable"] = ok
-    for f, fill in (("reached", False), ("chain_reached", False), ("next_object", -1)):
-        full = np.full(n, fill, sim[f].dtype)
-        full[ok] = sim[f]
-        out["mjx_success" if f == "reached" else f] = full
+    out["mjx_success"] = ok & sim["reached"]
+    out["chain_reached"] = ok & sim["chain_reached"]
+    out["next_object"] = np.where(ok, sim["next_object"], -1)
     out["failed_at_added"] = np.array(
         [ok[i] and out["next_object"][i] >= 0 and bool(added_masks[i][out["next_object"][i]])
          for i in range(n)], bool)

@@ -31,9 +31,10 @@ def detect_objects(image: np.ndarray, *, min_area_px: float = 3.0, colour_tol: f
     Args:
       image: [H, W, 3] float in [0, 1] (uint8 is accepted and scaled).
     Returns:
-      {"start": [2] or None, "target": [2] or None, "cubes": [K, 2], "cube_colors": [K] int32}:
-      (row, col) centroids in pixels, coverage-weighted; a cube's colour is the index into
-      ``arm.PALETTE`` of the reference colour that best explains its pixels.
+      {"start": [2] or None, "target": [2] or None, "cubes": [K, 2], "cube_colors": [K] int32,
+      "cube_areas": [K]}: (row, col) centroids in pixels, coverage-weighted; a cube's colour is
+      the index into ``arm.PALETTE`` of the reference colour that best explains its pixels, its
+      area the coverage-weighted pixel count (a rendered cube covers about 18).
     """
     raw = np.asarray(image)
     img = raw.astype(np.float32) / (255.0 if raw.dtype == np.uint8 else 1.0)
@@ -52,7 +53,7 @@ def detect_objects(image: np.ndarray, *, min_area_px: float = 3.0, colour_tol: f
     grey = img.mean(-1)
     edges = (np.hypot(ndimage.sobel(grey, 0), ndimage.sobel(grey, 1))
              + np.hypot(ndimage.sobel(from_table, 0), ndimage.sobel(from_table, 1)))
-    out = {"start": None, "target": None, "cubes": [], "cube_colors": []}
+    out = {"start": None, "target": None, "cubes": [], "cube_colors": [], "cube_areas": []}
     for k in range(len(refs)):
         mask = away & (cls == k)
         labels, n = ndimage.label(mask, structure=EIGHT)
@@ -72,8 +73,10 @@ def detect_objects(image: np.ndarray, *, min_area_px: float = 3.0, colour_tol: f
         else:
             out["cubes"].extend(cents)
             out["cube_colors"].extend([k - 2] * len(cents))
+            out["cube_areas"].extend(area[keep - 1].tolist())
     out["cubes"] = np.asarray(out["cubes"], np.float32).reshape(-1, 2)
     out["cube_colors"] = np.asarray(out["cube_colors"], np.int32)
+    out["cube_areas"] = np.asarray(out["cube_areas"], np.float32)
     return out
 
 

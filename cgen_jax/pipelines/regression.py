@@ -62,12 +62,20 @@ class Config:
     kind_c: str = "mse"  # d_c of G's critic term: "mse" (the paper), "bce", "hinge"
     critic_loss: str = "bce"  # the critic's own loss: "bce" (the paper) or "hinge"
     r1_gamma: float = 0.0
-    # G: "autoencoder" (the paper: x' = G(x)) or "masked_residual" (x' = (1-m)·x + m·y).
+    # G: "autoencoder" (the paper: x' = G(x)), "masked_residual" (x' = (1-m)·x + m·y) or
+    # "cubes" (arm.CubeInsertionGenerator: whole cubes drawn over x by the scene's renderer;
+    # nothing to pre-train or denoise).
     generator: str = "autoencoder"
+    n_slots: int = 3  # generator "cubes": the most cubes one counterfactual adds
     # P and C judge the denoised counterfactual D(G(x)) during training (D: the pre-trained
     # autoencoder, frozen), so G learns edits that survive the denoising the result goes through.
     through_denoiser: bool = False
     denoise: bool = True  # the reported counterfactual is D(G(x)), as in the paper
+    # L_p averages P over x' and its copies shifted by this many pixels left, right, up and
+    # down (0: P(x') alone): an edit must lower P wherever it sits within P's own training
+    # augmentation, which a pixel pattern tuned to one alignment does not.
+    p_shift_px: int = 0
+    p_unit_m: float = 1.0  # L_p = d_p(P(x') / p_unit_m, 0): 1.0 prices metres (the paper)
     max_train_failing: int | None = None  # cap on the failing training scenes G learns from
     verify_max_cubes: int = 8  # cubes a rebuilt scene may hold (the sampler draws at most 5)
     match_m: float = 0.045  # a parsed cube within this of an original one is that cube
@@ -79,11 +87,18 @@ class Config:
             check_weight(name, getattr(self, name))
         for f, ok in (("kind_g", ("mse", "bce", "l1+l2")), ("kind_c", ("mse", "bce", "hinge")),
                       ("critic_loss", ("bce", "hinge")),
-                      ("generator", ("autoencoder", "masked_residual"))):
+                      ("generator", ("autoencoder", "masked_residual", "cubes"))):
             if getattr(self, f) not in ok:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.generator == "cubes" and (self.denoise or self.through_denoiser):
+            raise ValueError("generator 'cubes' draws rendered cubes, there is no autoencoder "
+                             "to denoise with: set denoise=False, through_denoiser=False")
+        if not self.p_unit_m > 0:
+            raise ValueError(f"p_unit_m must be positive, got {self.p_unit_m}")
+        if self.p_shift_px < 0:
+            raise ValueError(f"p_shift_px must be >= 0, got {self.p_shift_px}")
         for f in ("n_scenes", "n_eval", "batch_size", "rounds", "verify_max_cubes"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{f} must be a positive integer, got {getattr(self, f)}")
@@ -94,10 +109,23 @@ def _surrogate(width: int, epochs: int) -> pr.PredictorConfig:
                               shift_px=2, target_scale=0.3, lr_schedule="cosine")
 
 
+# What the CPU default adds to the paper's game, each measured (docs/RESULTS.md, arm trials):
+# whole rendered cubes as the edit (the paper's autoencoder G and the masked residual fool
+# the surrogate with faint patterns that either vanish in the denoising pass or are not
+# cubes), L1 + L2 proximity, L_p over five one-pixel-shifted views and in units of 0.3 m
+# (in metres, γ·L_p is too small beside the critic term for G to add anything).
+IMPROVED = dict(generator="cubes", kind_g="l1+l2", p_shift_px=2, p_unit_m=0.3, denoise=False)
+# The paper's game as far as it is given: autoencoder G, MSE both, BCE critic from scratch,
+# (α, β, γ) = (0.8, 0.1, 0.1), one generator epoch then one critic epoch, Adam 1e-3, the
+# counterfactual passed through the pre-trained autoencoder.
+PAPER = dict(generator="autoencoder", kind_g="mse", kind_c="mse", critic_loss="bce",
+             g_lr=1e-3, c_lr=1e-3, g_epochs=1, c_epochs=1, denoise=True)
+
 PRESETS = {
-    "quick": Config(nets.rgb64_arch(8, 64), _surrogate(16, 12)),
-    "paper": Config(nets.rgb64_arch(32, 128), _surrogate(32, 30), n_scenes=40000, n_eval=1024,
-                    ae_epochs=20, rounds=10, batch_size=128),
+    "quick": Config(nets.rgb64_arch(8, 64), _surrogate(16, 12), **IMPROVED),
+    "paper": Config(nets.rgb64_arch(8, 64), _surrogate(16, 12), **PAPER),
+    "gpu": Config(nets.rgb64_arch(32, 128), _surrogate(32, 30), n_scenes=24576, n_eval=1024,
+                  rounds=8, batch_size=128, **IMPROVED),
     "tiny": Config(nets.rgb64_arch(4, 8), _surrogate(4, 1), n_scenes=256, n_eval=8,
                    batch_size=16, ae_epochs=1, rounds=1, n_figure=4),
 }
@@ -150,8 +178,11 @@ def _surrogate_report(cfg: Config, p_params, x_va, y_va, delta_m: float) -> dict
         ok.mean()), "success_threshold_m": delta_m / 2, "n_val": int(len(y_va))}
 
 
-def _generator(cfg: Config):
-    """G and the method pre-training fits as an autoencoder (also the denoiser D)."""
+def _generator(cfg: Config, arm_cfg: am.ArmConfig | None = None):
+    """G and the method pre-training fits as an autoencoder (also the denoiser D); for
+    "cubes" (nothing to pre-train) the method is None too and ``cfg.denoise`` is False."""
+    if cfg.generator == "cubes":
+        return am.CubeInsertionGenerator(cfg.arch, arm_cfg or am.ArmConfig(), cfg.n_slots), None
     if cfg.generator == "masked_residual":
         return nets.MaskedResidualGenerator(cfg.arch), "propose"
     return nets.Autoencoder(cfg.arch), None
@@ -177,6 +208,20 @@ class _Composed:
 
     def __call__(self, params, x):
         return self.outer(self.inner(params, x))
+
+
+@dataclasses.dataclass(frozen=True)
+class _ShiftAveraged:
+    """``apply(params, x)`` averaged over ``x`` and its four copies rolled by ``shift`` pixels
+    along each image axis."""
+
+    apply: object
+    shift: int
+
+    def __call__(self, params, x):
+        s = self.shift
+        views = [x] + [jnp.roll(x, d, axis=a) for a in (-3, -2) for d in (-s, s)]
+        return jnp.mean(jnp.stack([self.apply(params, v) for v in views]), axis=0)
 
 
 def _per_instance_parts(cfg: Config, g_apply, c_apply, p_apply, g_params, c_params, p_params,
@@ -207,6 +252,7 @@ def _summary(v: dict, surrogate_ok: np.ndarray) -> dict:
            "surrogate_success_rate": float(surrogate_ok.mean()),
            "realisable_rate": float(v["realisable"].mean()),
            "failed_at_added_object": int(v["failed_at_added"].sum()),
+           "faint_objects_mean": float(v["faint"].mean()),
            "unrealisable_reasons": dict(collections.Counter(r for r in v["reasons"] if r))}
     for f in ("added", "moved", "removed"):
         out[f"objects_{f}"] = {"mean": float(v[f].mean()), "histogram": {
@@ -217,6 +263,18 @@ def _summary(v: dict, surrogate_ok: np.ndarray) -> dict:
     out["modifications_of_successes"] = [
         {"added": a, "moved": m, "removed": r, "count": c} for (a, m, r), c in won.most_common(5)]
     return out
+
+
+def _edit_metrics(x, x_cf) -> dict:
+    """Proximity and the collapse measures of the classification experiments, with the
+    original itself as the reference of the edits Δ = x' - x."""
+    res = {"proximity_l1": metrics.proximity_l1(x, x_cf),
+           "residual_universality": metrics.residual_universality(x_cf, x),
+           "identity_retrieval_pixel": metrics.identity_retrieval(x, x_cf),
+           "diversity": metrics.diversity(x, x_cf)}
+    res["collapsed"] = metrics.collapsed(res["residual_universality"],
+                                         res["identity_retrieval_pixel"], res["diversity"])
+    return res
 
 
 # ----------------------------------------------------------------------------- run
@@ -255,21 +313,33 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
                                      images[va_s], label[va_s], progress))
         p_report.update(_surrogate_report(cfg, p_params, images[va_s], label[va_s],
                                           scene.cfg.delta_m))
-    G, ae_method = _generator(cfg)
-    with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(tr)} scenes"):
-        g0_params, g0_report = _cached(
-            ckpt / "generator_pretrained",
-            {"arch": cfg.arch, "generator": cfg.generator, "ae_epochs": cfg.ae_epochs,
-             "lr": cfg.lr, "batch_size": cfg.batch_size, "n_scenes": cfg.n_scenes, "seed": seed},
-            lambda: _pretrain_generator(cfg, G, ae_method, keys["g_pre"], images[tr], progress))
+    G, ae_method = _generator(cfg, scene.cfg)
+    if cfg.generator == "cubes":  # starts as the identity: no pre-training, no denoiser
+        g0_params = G.init(keys["g_pre"], as_float(images[:1]))["params"]
+        g0_report, denoise = {"pretrained": False}, (lambda x: np.asarray(x))
+    else:
+        with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(tr)} "
+                    "scenes"):
+            g0_params, g0_report = _cached(
+                ckpt / "generator_pretrained",
+                {"arch": cfg.arch, "generator": cfg.generator, "ae_epochs": cfg.ae_epochs,
+                 "lr": cfg.lr, "batch_size": cfg.batch_size, "n_scenes": cfg.n_scenes,
+                 "seed": seed},
+                lambda: _pretrain_generator(cfg, G, ae_method, keys["g_pre"], images[tr],
+                                            progress))
+        denoise = functools.partial(train.make_predict(G, method=ae_method), g0_params)
     # Failing: the hop rule and the classical controller both say the target is not reached.
     failing = seen & ~data["reached_target"] & (label > 0)
     x_orig = images[tr[failing[tr]]][: cfg.max_train_failing]
     eval_idx = va[failing[va]][: cfg.n_eval]
     x_eval = np.asarray(as_float(images[eval_idx]))
-    denoise = functools.partial(train.make_predict(G, method=ae_method), g0_params)
     g_apply, c_apply = nets.apply_fn(G), nets.apply_fn(nets.Classifier(cfg.arch, num_outputs=1))
     p_apply = pr.apply_fn(cfg.surrogate)
+    if cfg.p_unit_m != 1.0:
+        p_apply = nets.apply_fn(pr.module(cfg.surrogate), scale=cfg.surrogate.target_scale
+                                / cfg.p_unit_m)
+    if cfg.p_shift_px:
+        p_apply = _ShiftAveraged(p_apply, cfg.p_shift_px)
     judged = g_apply
     if cfg.through_denoiser:
         judged = _Composed(g_apply, functools.partial(nets.apply_fn(G, ae_method), g0_params))
@@ -297,15 +367,15 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
 
     def check(x, key):
         v = verify.verify_arm(vscene, key, x_eval, x, match_m=cfg.match_m, move_m=cfg.move_m)
-        return v, {**_summary(v, says(p_params, x)[:, 0] < thr),
-                   "proximity_l1": metrics.proximity_l1(x_eval, x)}
+        return v, {**_summary(v, says(p_params, x)[:, 0] < thr), **_edit_metrics(x_eval, x)}
 
     k_cf, k_raw, k_id, k_ae = jax.random.split(keys["verify"], 4)
     with stages("verify", "verifying in MJX: parse, match, rebuild, execute"):
         v, result = check(x_cf, k_cf)
         before = check(x_raw, k_raw)[1]
-        baselines = {"identity_baseline": check(x_eval, k_id)[1],
-                     "autoencoder_baseline": check(denoise(x_eval), k_ae)[1]}
+        baselines = {"identity_baseline": check(x_eval, k_id)[1]}
+        if cfg.generator != "cubes":
+            baselines["autoencoder_baseline"] = check(denoise(x_eval), k_ae)[1]
     results = {
         "n_failing": int(len(x_eval)), **result, "loss_parts": parts,
         "ms_per_counterfactual": ms, "before_denoising": before, **baselines,

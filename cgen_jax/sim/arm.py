@@ -19,6 +19,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import mujoco
+import flax.linen as nn
 from flax import struct
 from mujoco import mjx
 
@@ -379,3 +380,63 @@ def batch_follow(scene: ArmScene, keys: jax.Array, layouts: Layout, waypoints: j
     """`ArmScene.follow` vmapped over ``keys [B]``, layouts ``[B, ...]`` and waypoints
     ``[B, K+2, 2]``; compiled once per scene."""
     return jax.vmap(scene.follow)(keys, layouts, waypoints)
+
+
+# ----------------------------------------------------------------------------- generator
+class CubeInsertionGenerator(nn.Module):
+    """A cGen generator whose edits are cubes: ``x' = x`` with up to ``n_slots`` cubes drawn
+    over it by the scene's own renderer.
+
+    An encoder (``nets.ConvTrunk`` + an MLP) reads the image and gives each slot a table
+    position (``tanh`` of a logit times the table half size), a yaw in [0, π/2) (as the
+    sampler draws them) and a presence logit; slot ``i``
+    has the fixed colour ``PALETTE[i % 5]``. A slot is drawn or not (presence > 0.5) in the
+    forward pass, so every edit is a whole, opaque cube that could be put on the table; the
+    backward pass is the straight-through one of the soft mask ``coverage · sigmoid(logit)``,
+    so both a slot's position and its presence get gradients. Presence logits start at -2 (no
+    cube: G starts as the identity).
+    """
+
+    arch: object  # nets.ConvArch of the encoder
+    cfg: ArmConfig = ArmConfig()
+    n_slots: int = 3
+    hidden: int = 128
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        from cgen_jax import nets
+
+        feats = nets.act(nn.Dense(self.hidden)(nets.ConvTrunk(self.arch)(x)))
+        raw = nn.Dense(4 * self.n_slots, bias_init=_slot_bias(self.n_slots))(feats)
+        raw = raw.reshape((-1, self.n_slots, 4))
+        xy = jnp.tanh(raw[..., :2]) * self.cfg.table_half_m * 0.9
+        yaw = jax.nn.sigmoid(raw[..., 3]) * jnp.pi / 2
+        return jax.vmap(self.draw)(x.reshape((-1,) + x.shape[-3:]), xy, yaw,
+                                   raw[..., 2]).reshape(x.shape)
+
+    def draw(self, image: jax.Array, xy: jax.Array, yaw: jax.Array, logit: jax.Array
+             ) -> jax.Array:
+        """``image [H, W, 3]`` with the slots at ``xy [S, 2]``, turned by ``yaw [S]``, drawn
+        where ``logit [S] > 0``."""
+        cfg, h = self.cfg, image.shape[0]
+        colors = jnp.asarray(PALETTE)[jnp.arange(self.n_slots) % len(PALETTE)]
+        cam = rd.camera([0.0, 0.0], jnp.pi / 2, 2 * cfg.table_half_m)
+        cov = rd.coverage(rd.boxes(xy, cfg.cube_half_m, yaw, colors), cam, h, image.shape[1])
+        soft = cov * jax.nn.sigmoid(logit)[:, None, None]
+        hard = cov * (logit > 0)[:, None, None]
+        alpha = soft + jax.lax.stop_gradient(hard - soft)
+        for i in range(self.n_slots):
+            a = alpha[i][..., None]
+            image = image * (1.0 - a) + a * colors[i]
+        return image
+
+
+def _slot_bias(n_slots: int):
+    """Slot positions spread along the start-target line (x across the table, y = 0) and
+    presence logits of -2."""
+    def init(key, shape, dtype=jnp.float32):
+        del key
+        b = jnp.zeros((n_slots, 4), dtype)
+        b = b.at[:, 0].set(jnp.arctanh(jnp.linspace(-0.5, 0.5, n_slots)))
+        return b.at[:, 2].set(-2.0).reshape(shape)
+    return init
