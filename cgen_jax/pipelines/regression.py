@@ -113,8 +113,10 @@ def _surrogate(width: int, epochs: int) -> pr.PredictorConfig:
 # whole rendered cubes as the edit (the paper's autoencoder G and the masked residual fool
 # the surrogate with faint patterns that either vanish in the denoising pass or are not
 # cubes), L1 + L2 proximity, L_p over five one-pixel-shifted views and in units of 0.3 m
-# (in metres, γ·L_p is too small beside the critic term for G to add anything).
-IMPROVED = dict(generator="cubes", kind_g="l1+l2", p_shift_px=2, p_unit_m=0.3, denoise=False)
+# (in metres, γ·L_p is too small beside the critic term for G to add anything), and a slow
+# critic (Adam 3e-5: at 1e-3 it spots the added cubes within two rounds and G removes them).
+IMPROVED = dict(generator="cubes", kind_g="l1+l2", p_shift_px=2, p_unit_m=0.3, denoise=False,
+                c_lr=3e-5)
 # The paper's game as far as it is given: autoencoder G, MSE both, BCE critic from scratch,
 # (α, β, γ) = (0.8, 0.1, 0.1), one generator epoch then one critic epoch, Adam 1e-3, the
 # counterfactual passed through the pre-trained autoencoder.
@@ -411,5 +413,5 @@ def _write_outputs(out: Path, cfg: Config, results: dict, x_eval, x_raw, x_cf, v
         x_eval[:k], x_cf[:k], out / "counterfactuals.png", captions=caps,
         title=f"arm: failing scenes and their counterfactuals (MJX-verified success "
               f"{results['mjx_success_rate']:.2f} of {results['n_failing']}; cubes +added "
-              f"~moved -removed)")
+              f"~moved -removed)" + ("  COLLAPSED" if results["collapsed"] else ""))
     write_json(out / "results.json", results)
