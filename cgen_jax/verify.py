@@ -10,7 +10,10 @@ red target.
 The hop rule visits objects left to right (by x), whatever their distance across the table, so
 an added cube can *break* a chain: if it lies between two hops of a working chain but more than
 δ from the object before it, the rule stops there. ``verify_arm`` reports, per counterfactual,
-whether its chain stopped at an added cube (``failed_at_added``).
+whether its chain stopped at an added cube (``failed_at_added``; the originals verified are
+failing scenes, so this counts chains whose refused hop is to an added cube, not whether that
+cube cut short a chain that would otherwise have gone further). Cubes are matched by position
+only: a cube recoloured in place counts as unmodified.
 """
 
 from __future__ import annotations
@@ -108,7 +111,9 @@ def match_objects(before: np.ndarray, after: np.ndarray, radius_m: float
     pairs = []
     if len(before) and len(after):
         cost = np.linalg.norm(before[:, None] - after[None], axis=-1)
-        rows, cols = linear_sum_assignment(cost)
+        # Pairs out of reach cost more than any in reach, so that a far pair never takes a
+        # cube that had a match within the radius.
+        rows, cols = linear_sum_assignment(np.where(cost <= radius_m, cost, 1e6))
         pairs = [(int(i), int(j)) for i, j in zip(rows, cols) if cost[i, j] <= radius_m]
     removed = np.ones(len(before), bool)
     added = np.ones(len(after), bool)

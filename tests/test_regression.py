@@ -76,6 +76,23 @@ def test_modifications_count_added_moved_removed():
     assert mods["added_mask"].sum() == 2
 
 
+def test_matching_keeps_a_match_that_a_far_pair_would_take():
+    pairs, removed, added = verify.match_objects(np.array([[0.0, 0.0], [0.1, 0.0]]),
+                                                 np.array([[0.04, 0.0], [-0.5, 0.0]]), 0.045)
+    assert pairs == [(0, 0)] and removed.tolist() == [False, True]
+    assert added.tolist() == [False, True]
+
+
+@pytest.mark.slow
+def test_arm_cube_game_runs_end_to_end(tmp_path):
+    """The default's game (rendered cubes, shifted views, no denoising) on the tiny size."""
+    cfg = regression.get_config("tiny", **regression.IMPROVED)
+    res = regression.run(cfg, tmp_path / "cubes", progress=False, log=lambda *_: None)
+    assert res["config"]["generator"] == "cubes" and "autoencoder_baseline" not in res
+    assert res["before_denoising"]["mjx_success_rate"] == res["mjx_success_rate"]
+    assert np.isfinite(res["loss_parts"]["l_p"]) and res["timings_s"]["total_s"] > 0
+
+
 def test_unrealisable_scenes_are_counted_not_dropped():
     cfg = SCENE.cfg
     img = _render(_layout([(-0.2, 0.1), (0.0, -0.1)]))

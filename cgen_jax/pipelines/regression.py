@@ -21,6 +21,7 @@ import dataclasses
 import functools
 import json
 import os
+import time
 from pathlib import Path
 
 import jax
@@ -112,7 +113,7 @@ def _surrogate(width: int, epochs: int) -> pr.PredictorConfig:
 # What the CPU default adds to the paper's game, each measured (docs/RESULTS.md, arm trials):
 # whole rendered cubes as the edit (the paper's autoencoder G and the masked residual fool
 # the surrogate with faint patterns that either vanish in the denoising pass or are not
-# cubes), L1 + L2 proximity, L_p over five one-pixel-shifted views and in units of 0.3 m
+# cubes), L1 + L2 proximity, L_p over x' and four views shifted by 2 px, in units of 0.3 m
 # (in metres, γ·L_p is too small beside the critic term for G to add anything), and a slow
 # critic (Adam 3e-5: at 1e-3 it spots the added cubes within two rounds and G removes them).
 IMPROVED = dict(generator="cubes", kind_g="l1+l2", p_shift_px=2, p_unit_m=0.3, denoise=False,
@@ -294,6 +295,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
     for the baselines, the surrogate's accuracy and the alternation's history.
     """
     out = Path(out_dir)
+    t_start = time.perf_counter()
     stages = Stages("arm", log)
     scene = am.ArmScene()
     vscene = am.ArmScene(dataclasses.replace(scene.cfg, max_cubes=cfg.verify_max_cubes))
@@ -310,7 +312,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
     ckpt = out / "checkpoints"
     with stages("surrogate", f"surrogate P of the classical controller on {len(tr_s)} scenes"):
         p_params, p_report = _cached(
-            ckpt / "surrogate", {"cfg": cfg.surrogate, "n_scenes": cfg.n_scenes, "seed": seed},
+            ckpt / "surrogate", {"cfg": cfg.surrogate, "n_scenes": cfg.n_scenes, "seed": seed,
+                                 "val_fraction": cfg.val_fraction, "scene": scene.cfg},
             lambda: _train_surrogate(cfg, keys["surrogate"], images[tr_s], label[tr_s],
                                      images[va_s], label[va_s], progress))
         p_report.update(_surrogate_report(cfg, p_params, images[va_s], label[va_s],
@@ -326,7 +329,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
                 ckpt / "generator_pretrained",
                 {"arch": cfg.arch, "generator": cfg.generator, "ae_epochs": cfg.ae_epochs,
                  "lr": cfg.lr, "batch_size": cfg.batch_size, "n_scenes": cfg.n_scenes,
-                 "seed": seed},
+                 "seed": seed, "val_fraction": cfg.val_fraction, "scene": scene.cfg},
                 lambda: _pretrain_generator(cfg, G, ae_method, keys["g_pre"], images[tr],
                                             progress))
         denoise = functools.partial(train.make_predict(G, method=ae_method), g0_params)
@@ -374,7 +377,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
     k_cf, k_raw, k_id, k_ae = jax.random.split(keys["verify"], 4)
     with stages("verify", "verifying in MJX: parse, match, rebuild, execute"):
         v, result = check(x_cf, k_cf)
-        before = check(x_raw, k_raw)[1]
+        before = check(x_raw, k_raw)[1] if cfg.denoise else result  # x_raw is x_cf
         baselines = {"identity_baseline": check(x_eval, k_id)[1]}
         if cfg.generator != "cubes":
             baselines["autoencoder_baseline"] = check(denoise(x_eval), k_ae)[1]
@@ -384,7 +387,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
         "n_train_failing": int(len(x_orig)), "n_scenes": cfg.n_scenes,
         "surrogate": p_report, "generator_pretrain": g0_report, "cgen_history": hist,
         "weights": {"alpha": cfg.alpha, "beta": cfg.beta, "gamma": cfg.gamma, "t_r": 0.0},
-        "config": dataclasses.asdict(cfg), "seed": seed, "timings_s": stages.timings_s,
+        "config": dataclasses.asdict(cfg), "seed": seed,
+        "timings_s": {**stages.timings_s, "total_s": round(time.perf_counter() - t_start, 3)},
         "device": device_kind()}
     _write_outputs(out, cfg, results, x_eval, x_raw, x_cf, v,
                    {"generator": g_state.params, "critic": c_state.params})
