@@ -31,7 +31,8 @@ Apply = Callable[[object, jax.Array], jax.Array]
 
 
 class CGenSteps(NamedTuple):
-    """The two jitted steps of the alternation (built by ``make_cgen_steps``).
+    """The two jitted steps of the alternation and the loss they descend (built by
+    ``make_cgen_steps``).
 
     ``generator(g_state, batch, *, c_params, p_params, weights)``: one step of G on
     ``L_cgen`` over ``batch = {"x": [B, H, W, C]}`` (plus ``"t_r": [B, ...]`` with a
@@ -43,10 +44,14 @@ class CGenSteps(NamedTuple):
     ``len(batch["x"])`` rows of ``x_real`` drawn with ``key``. Returns
     ``(c_state, {"c_loss", "c_acc", "c_real", "c_fake"})``, the last two C's mean probability
     of "real" on real and generated images.
+
+    ``parts(g_params, batch, *, c_params, p_params, weights)``: the generator's loss parts on
+    ``batch`` without a step (e.g. on held-out inputs), the same dict as ``generator`` returns.
     """
 
     generator: Callable
     discriminator: Callable
+    parts: Callable
 
 
 def critic_loss(logits_real: jax.Array, logits_fake: jax.Array, kind: str = "bce") -> jax.Array:
@@ -131,6 +136,10 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
         return g_state.apply_gradients(grads=grads), parts._asdict()
 
     @jax.jit
+    def loss_parts(g_params, batch, *, c_params, p_params=None, weights: losses.Weights):
+        return losses.weighted(parts_of(g_params, c_params, p_params, batch), weights)._asdict()
+
+    @jax.jit
     def discriminator_step(c_state: TrainState, batch, key, *, g_params, x_real):
         x_orig = as_float(batch["x"])
         pos = jax.random.randint(key, (x_orig.shape[0],), 0, x_real.shape[0])
@@ -152,7 +161,7 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
             "c_loss": loss, "c_acc": acc, "c_real": jnp.mean(jax.nn.sigmoid(l_real)),
             "c_fake": jnp.mean(jax.nn.sigmoid(l_fake))}
 
-    return CGenSteps(generator_step, discriminator_step)
+    return CGenSteps(generator_step, discriminator_step, loss_parts)
 
 
 def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_orig, x_real,

@@ -61,13 +61,17 @@ def parse_arm(image: np.ndarray, cfg: am.ArmConfig, max_cubes: int, *,
     more than ``max_cubes`` cubes, or when two objects' centres are closer than a cube's side
     (they would interpenetrate on the table).
     """
-    det = classical.detect_objects(image)
-    size = np.asarray(image).shape[0]
+    return parse_detection(classical.detect_objects(image), np.asarray(image).shape[0], cfg,
+                           max_cubes, min_cube_area_px=min_cube_area_px)
 
+
+def parse_detection(det: dict, size: int, cfg: am.ArmConfig, max_cubes: int, *,
+                    min_cube_area_px: float = 0.5 * CUBE_AREA_PX) -> ArmParse:
+    """`parse_arm` from ``classical.detect_objects``'s output on a ``size``-pixel image."""
     def to_table(rc):
         return classical.pixels_to_table(rc, size, cfg.table_half_m)
 
-    big = det["cube_areas"] >= min_cube_area_px * (np.asarray(image).shape[0] / 64) ** 2
+    big = det["cube_areas"] >= min_cube_area_px * (size / 64) ** 2
     cubes, colors = to_table(det["cubes"][big]).reshape(-1, 2), det["cube_colors"][big]
     start = None if det["start"] is None else to_table(det["start"])
     target = None if det["target"] is None else to_table(det["target"])
@@ -200,8 +204,8 @@ def verify_arm(scene: am.ArmScene, key: jax.Array, originals: np.ndarray,
 
     Returns NumPy arrays over N: ``classical_outcome`` (the classical controller on the
     counterfactual image; 0 = target reached: it accepts faint blobs as cubes),
-    ``realisable``, ``faint`` (blobs too faint to be cubes, left out of the rebuilt scene), ``mjx_success`` (realisable and
-    the simulated end effector reached the target), ``chain_reached``, ``added``, ``removed``,
+    ``realisable``, ``faint`` (blobs too faint to be cubes, left out of the rebuilt scene),
+    ``mjx_success`` (realisable and the simulated end effector reached the target), ``chain_reached``, ``added``, ``removed``,
     ``moved``, ``failed_at_added`` (the chain stopped at an added cube), and ``reasons`` (a list
     of strings, empty where realisable).
     """
@@ -209,11 +213,13 @@ def verify_arm(scene: am.ArmScene, key: jax.Array, originals: np.ndarray,
     if np.shape(originals) != np.shape(counterfactuals):
         raise ValueError(f"originals {np.shape(originals)} and counterfactuals "
                          f"{np.shape(counterfactuals)} differ in shape; pass pairs")
-    n = len(counterfactuals)
-    out = {f: np.zeros(n, np.int32) for f in ("added", "removed", "moved", "faint")}
-    out["classical_outcome"] = classical.batch_classical(counterfactuals, cfg.delta_m,
-                                                         cfg.table_half_m)["outcome"]
-    parses = [parse_arm(im, cfg, k) for im in counterfactuals]
+    n, size = len(counterfactuals), np.shape(counterfactuals)[1]
+    out = {f: np.zeros(n, np.int32) for f in ("added", "removed", "moved")}
+    # One detection per image serves both the classical controller and the parse.
+    dets = [classical.detect_objects(im) for im in counterfactuals]
+    out["classical_outcome"] = np.asarray(
+        [classical.verdict(d, size, cfg.delta_m, cfg.table_half_m)["outcome"] for d in dets])
+    parses = [parse_detection(d, size, cfg, k) for d in dets]
     out["faint"] = np.array([p.faint for p in parses], np.int32)
     added_masks = []
     for i, (im, p) in enumerate(zip(originals, parses)):
@@ -228,10 +234,8 @@ def verify_arm(scene: am.ArmScene, key: jax.Array, originals: np.ndarray,
     out["realisable"] = ok
     out["mjx_success"] = ok & sim["reached"]
     out["chain_reached"] = ok & sim["chain_reached"]
-    out["next_object"] = np.where(ok, sim["next_object"], -1)
+    nxt = np.where(ok, sim["next_object"], -1)
     out["failed_at_added"] = np.array(
-        [ok[i] and out["next_object"][i] >= 0 and bool(added_masks[i][out["next_object"][i]])
-         for i in range(n)], bool)
+        [nxt[i] >= 0 and bool(added_masks[i][nxt[i]]) for i in range(n)], bool)
     out["reasons"] = [p.reason for p in parses]
-    del out["next_object"]
     return out

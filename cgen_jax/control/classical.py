@@ -109,8 +109,12 @@ def classical_controller(image: np.ndarray, delta_m: float, table_half_m: float)
     Returns {"outcome": metres (0: target reached; NaN if no start or target was seen),
     "n_hops": objects reached, "n_objects": cubes found}.
     """
-    det = detect_objects(image)
-    size = np.asarray(image).shape[0]
+    return verdict(detect_objects(image), np.asarray(image).shape[0], delta_m, table_half_m)
+
+
+def verdict(det: dict, size: int, delta_m: float, table_half_m: float) -> dict:
+    """`classical_controller`'s verdict from ``detect_objects``'s output on a ``size``-pixel
+    image (for callers that also use the detection)."""
     if det["start"] is None or det["target"] is None:
         return {"outcome": float("nan"), "n_hops": 0, "n_objects": len(det["cubes"])}
     pts = pixels_to_table(np.concatenate([det["cubes"], det["target"][None]], 0), size,

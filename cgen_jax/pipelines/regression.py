@@ -68,9 +68,6 @@ class Config:
     # nothing to pre-train or denoise).
     generator: str = "autoencoder"
     n_slots: int = 3  # generator "cubes": the most cubes one counterfactual adds
-    # P and C judge the denoised counterfactual D(G(x)) during training (D: the pre-trained
-    # autoencoder, frozen), so G learns edits that survive the denoising the result goes through.
-    through_denoiser: bool = False
     denoise: bool = True  # the reported counterfactual is D(G(x)), as in the paper
     # L_p averages P over x' and its copies shifted by this many pixels left, right, up and
     # down (0: P(x') alone): an edit must lower P wherever it sits within P's own training
@@ -93,9 +90,9 @@ class Config:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
-        if self.generator == "cubes" and (self.denoise or self.through_denoiser):
+        if self.generator == "cubes" and self.denoise:
             raise ValueError("generator 'cubes' draws rendered cubes, there is no autoencoder "
-                             "to denoise with: set denoise=False, through_denoiser=False")
+                             "to denoise with: set denoise=False")
         if not self.p_unit_m > 0:
             raise ValueError(f"p_unit_m must be positive, got {self.p_unit_m}")
         if self.p_shift_px < 0:
@@ -202,18 +199,6 @@ def _pretrain_generator(cfg: Config, G, ae_method, key, x, progress: bool):
 
 
 @dataclasses.dataclass(frozen=True)
-class _Composed:
-    """``outer(inner(params, x))`` with ``outer`` fixed (a frozen network closed over), so the
-    generator's output is judged after the denoiser. Hashable by identity."""
-
-    inner: object
-    outer: object
-
-    def __call__(self, params, x):
-        return self.outer(self.inner(params, x))
-
-
-@dataclasses.dataclass(frozen=True)
 class _ShiftAveraged:
     """``apply(params, x)`` averaged over ``x`` and its four copies rolled by ``shift`` pixels
     along each image axis."""
@@ -227,24 +212,17 @@ class _ShiftAveraged:
         return jnp.mean(jnp.stack([self.apply(params, v) for v in views]), axis=0)
 
 
-def _per_instance_parts(cfg: Config, g_apply, c_apply, p_apply, g_params, c_params, p_params,
-                        x) -> dict:
-    """The loss parts of counterfactuals of ``x`` under the final G and C, batch means."""
-    weights = losses.regression_weights(cfg.alpha, cfg.beta, cfg.gamma)
-
-    @jax.jit
-    def parts(x):
-        x = as_float(x)
-        x_cf = g_apply(g_params, x)
-        l_g = jax.vmap(losses.d_g, in_axes=(0, 0, None))(x, x_cf, cfg.kind_g)
-        l_c = jax.vmap(losses.d_c, in_axes=(0, None, None))(c_apply(c_params, x_cf), 1.0,
-                                                            cfg.kind_c)
-        l_p = jax.vmap(losses.d_p)(p_apply(p_params, x_cf), jnp.zeros((len(x), 1)))
-        return losses.weighted(losses.LossParts(l_g, l_c, l_p, 0 * l_g), weights)
-
-    rows = [jax.device_get(parts(x[i:i + 256])) for i in range(0, len(x), 256)]
-    return {k: float(np.mean(np.concatenate([getattr(r, k) for r in rows])))
-            for k in losses.LossParts._fields}
+def _loss_parts(steps: cgen.CGenSteps, weights, g_params, c_params, p_params, x) -> dict:
+    """The engine's loss parts of the counterfactuals of ``x`` (goal t_r = 0), means over
+    ``x`` in chunks of 256."""
+    rows, sizes = [], []
+    for i in range(0, len(x), 256):
+        chunk = x[i:i + 256]
+        rows.append(jax.device_get(steps.parts(
+            g_params, {"x": chunk, "t_r": np.zeros((len(chunk), 1), np.float32)},
+            c_params=c_params, p_params=p_params, weights=weights)))
+        sizes.append(len(chunk))
+    return {k: float(np.average([r[k] for r in rows], weights=sizes)) for k in rows[0]}
 
 
 def _summary(v: dict, surrogate_ok: np.ndarray) -> dict:
@@ -321,7 +299,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
     G, ae_method = _generator(cfg, scene.cfg)
     if cfg.generator == "cubes":  # starts as the identity: no pre-training, no denoiser
         g0_params = G.init(keys["g_pre"], as_float(images[:1]))["params"]
-        g0_report, denoise = {"pretrained": False}, (lambda x: np.asarray(x))
+        g0_report, denoise = {"pretrained": False}, None
     else:
         with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(tr)} "
                     "scenes"):
@@ -338,21 +316,17 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
     x_orig = images[tr[failing[tr]]][: cfg.max_train_failing]
     eval_idx = va[failing[va]][: cfg.n_eval]
     x_eval = np.asarray(as_float(images[eval_idx]))
-    g_apply, c_apply = nets.apply_fn(G), nets.apply_fn(nets.Classifier(cfg.arch, num_outputs=1))
-    p_apply = pr.apply_fn(cfg.surrogate)
-    if cfg.p_unit_m != 1.0:
-        p_apply = nets.apply_fn(pr.module(cfg.surrogate), scale=cfg.surrogate.target_scale
-                                / cfg.p_unit_m)
+    C = nets.Classifier(cfg.arch, num_outputs=1)
+    # P in units of p_unit_m (pr.apply_fn's scale is target_scale: metres).
+    p_apply = nets.apply_fn(pr.module(cfg.surrogate),
+                            scale=cfg.surrogate.target_scale / cfg.p_unit_m)
     if cfg.p_shift_px:
         p_apply = _ShiftAveraged(p_apply, cfg.p_shift_px)
-    judged = g_apply
-    if cfg.through_denoiser:
-        judged = _Composed(g_apply, functools.partial(nets.apply_fn(G, ae_method), g0_params))
-    steps = cgen.make_cgen_steps(judged, c_apply, p_apply, kind_g=cfg.kind_g, kind_c=cfg.kind_c,
-                                 critic=cfg.critic_loss, r1_gamma=cfg.r1_gamma)
+    steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), p_apply, kind_g=cfg.kind_g,
+                                 kind_c=cfg.kind_c, critic=cfg.critic_loss,
+                                 r1_gamma=cfg.r1_gamma)
     g_state = train.new_state(train.VariablesApply(G), g0_params, cfg.g_lr)
-    c_state = train.create_state(nets.Classifier(cfg.arch, num_outputs=1), keys["critic"],
-                                 images[:1], cfg.c_lr)
+    c_state = train.create_state(C, keys["critic"], images[:1], cfg.c_lr)
     weights = losses.regression_weights(cfg.alpha, cfg.beta, cfg.gamma)
     with stages("cgen_train", f"cGen on {len(x_orig)} failing scenes, {cfg.rounds} rounds"):
         g_state, c_state, hist = cgen.train_cgen(
@@ -361,12 +335,15 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
             c_epochs=cfg.c_epochs, p_params=p_params, t_r=np.zeros((len(x_orig), 1)),
             progress=progress, desc="arm cGen")
     with stages("counterfactuals", f"counterfactuals of {len(x_eval)} held-out failing scenes"):
-        predict = train.make_predict(G)
-        x_raw = predict(g_state.params, x_eval)
+        predict = functools.partial(train.make_predict(G), g_state.params)
+
+        def counterfactual(x):  # what is reported: G(x), denoised as cfg says
+            return denoise(predict(x)) if cfg.denoise else predict(x)
+
+        x_raw = predict(x_eval)
         x_cf = denoise(x_raw) if cfg.denoise else x_raw
-        ms = metrics.ms_per_item(lambda x: denoise(predict(g_state.params, x)), x_eval)
-        parts = _per_instance_parts(cfg, judged, c_apply, p_apply, g_state.params,
-                                    c_state.params, p_params, x_eval)
+        ms = metrics.ms_per_item(counterfactual, x_eval)
+        parts = _loss_parts(steps, weights, g_state.params, c_state.params, p_params, x_eval)
     says = pr.make_predict_fn(cfg.surrogate)
     thr = scene.cfg.delta_m / 2
 
@@ -379,7 +356,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
         v, result = check(x_cf, k_cf)
         before = check(x_raw, k_raw)[1] if cfg.denoise else result  # x_raw is x_cf
         baselines = {"identity_baseline": check(x_eval, k_id)[1]}
-        if cfg.generator != "cubes":
+        if denoise is not None:
             baselines["autoencoder_baseline"] = check(denoise(x_eval), k_ae)[1]
     results = {
         "n_failing": int(len(x_eval)), **result, "loss_parts": parts,
