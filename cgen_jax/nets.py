@@ -74,6 +74,13 @@ def rgb64_arch(width: int = 16, latent_dim: int = 64) -> ConvArch:
     )
 
 
+def rgb_arch(size: int, width: int = 16, latent_dim: int = 64) -> ConvArch:
+    """``size`` x ``size`` x 3 (size divisible by 16): features (w, 2w, 4w, 8w), strides
+    (2, 2, 2, 2), as `rgb64_arch` (which is ``rgb_arch(64, ...)``) for other image sizes."""
+    return ConvArch((size, size, 3), (width, 2 * width, 4 * width, 8 * width), (2, 2, 2, 2),
+                    latent_dim)
+
+
 def rgb64_fine_arch(width: int = 16, latent_dim: int = 64) -> ConvArch:
     """`rgb64_arch` behind one stride-1 convolution at full resolution: features
     (w, w, 2w, 4w, 8w), strides (1, 2, 2, 2, 2). Twice the compute; for predictors whose output

@@ -215,3 +215,35 @@ def counterfactual_triptych(originals: np.ndarray, counterfactuals: np.ndarray, 
     if title:
         fig.suptitle(title, fontsize=10)
     return write_figure(fig, path)
+
+
+def husky_counterfactuals(originals: np.ndarray, counterfactuals: np.ndarray, pred0, pred,
+                          goal, path, *, captions: Sequence[str] | None = None,
+                          title: str = "") -> Path:
+    """The paper's Husky figure: top row the original frames with the controller's predicted
+    next positions (yellow) and the goal (red), bottom row the counterfactuals with the
+    controller's predictions on them (yellow) and the same goal (red).
+
+    Args:
+      originals, counterfactuals: [N, H, W, 3].
+      pred0, pred, goal: [N, 5, 2] pixel (row, col) points on the originals, the
+        counterfactuals and the goal.
+    """
+    n = len(originals)
+    fig, axes = _figure(2, n, (1.9 * n, 4.3))
+    for j in range(n):
+        for i, (img, p) in enumerate(((originals[j], pred0[j]), (counterfactuals[j], pred[j]))):
+            ax = axes[i, j]
+            _show(ax, img)
+            ax.plot(goal[j][:, 1], goal[j][:, 0], "o", color="red", ms=3.5)
+            ax.plot(p[:, 1], p[:, 0], "o", color="yellow", ms=3, mec="black", mew=0.3)
+            size = np.asarray(img).shape[0]
+            ax.set_xlim(-0.5, size - 0.5)
+            ax.set_ylim(size - 0.5, -0.5)
+        if captions is not None:
+            axes[1, j].set_xlabel(captions[j], fontsize=7)
+    axes[0, 0].set_ylabel("original", fontsize=9)
+    axes[1, 0].set_ylabel("counterfactual", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return write_figure(fig, path)

@@ -57,15 +57,17 @@ def render_observation(scene: hk.HuskyScene, state: hk.State) -> jax.Array:
 
 
 def rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params, key: jax.Array,
-            layout: hk.Layout, observe: Callable = render_observation) -> dict:
-    """One closed-loop tour. ``predict(params, observe(scene, state)) -> [10]``; by default the
-    observation is the rendered egocentric image ``[H, W, 3]``.
+            layout: hk.Layout, observe: Callable = render_observation,
+            pose: jax.Array | None = None) -> dict:
+    """One closed-loop tour (``cfg.horizon_s`` long). ``predict(params, observe(scene, state))
+    -> [10]``; by default the observation is the rendered egocentric image ``[H, W, 3]``.
+    ``pose = (x, y, yaw)`` starts the robot there instead of the tour's start corner.
 
     Returns {"pose" [T+1, 3], "waypoints" [T, 10], "collided" [T], "next_corner" [T],
     "completed", "collisions", "progress"}.
     """
     steps = int(round(cfg.horizon_s / scene.cfg.control_dt_s))
-    state = scene.reset(key, layout)
+    state = scene.reset(key, layout, pose)
 
     def body(carry, _):
         state, best = carry
@@ -86,14 +88,18 @@ def rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params, key
 @functools.partial(jax.jit, static_argnames=("scene", "predict", "cfg", "observe"))
 def batch_rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params,
                   keys: jax.Array, layouts: hk.Layout,
-                  observe: Callable = render_observation) -> dict:
-    """`rollout` vmapped over worlds (``keys [B]``, ``layouts`` [B, ...]); params shared.
+                  observe: Callable = render_observation,
+                  poses: jax.Array | None = None) -> dict:
+    """`rollout` vmapped over worlds (``keys [B]``, ``layouts`` [B, ...], optional start
+    ``poses [B, 3]``); params shared.
 
     ``scene``, ``predict``, ``cfg`` and ``observe`` are static: pass the same objects (or equal
     ones, such as ``predictors.apply_fn(cfg)``), not a new lambda per call, and a second call
     with the same shapes reuses the compiled loop."""
-    return jax.vmap(functools.partial(rollout, scene, predict, cfg, params, observe=observe))(
-        keys, layouts)
+    one = functools.partial(rollout, scene, predict, cfg, params, observe=observe)
+    if poses is None:
+        return jax.vmap(one)(keys, layouts)
+    return jax.vmap(lambda k, lay, p: one(k, lay, pose=p))(keys, layouts, poses)
 
 
 def summarize(out: dict) -> dict:

@@ -5,13 +5,16 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import json
 import sys
 import time
+from pathlib import Path
 from typing import Callable, Mapping, Sequence, TypeVar
 
 import jax
 
-from cgen_jax.io import DataError
+from cgen_jax import checkpoint
+from cgen_jax.io import DataError, to_jsonable, write_json
 
 C = TypeVar("C")
 
@@ -59,6 +62,22 @@ class Stages:
             yield
         finally:
             self.timings_s[f"{key}_s"] = round(time.perf_counter() - t0, 3)
+
+
+def cached(path: Path, spec: dict, train_fn: Callable[[], tuple[object, dict]]):
+    """``train_fn() -> (params, report)``, or both restored from ``path`` when a run with the
+    same ``spec`` saved them there (``path.json`` holds the spec and the report)."""
+    path = Path(path)
+    meta = path.parent / f"{path.name}.json"
+    spec = to_jsonable(spec)
+    if path.is_dir() and meta.is_file():
+        saved = json.loads(meta.read_text())
+        if saved.get("spec") == spec:
+            return checkpoint.restore(path), {**saved["report"], "reused_checkpoint": True}
+    params, report = train_fn()
+    checkpoint.save(path, params)
+    write_json(meta, {"spec": spec, "report": report})
+    return params, report
 
 
 def base_parser(description: str, presets: Sequence[str], *, data_dir: bool = True

@@ -19,7 +19,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
-import json
 import os
 import time
 from pathlib import Path
@@ -32,9 +31,9 @@ from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train, veri
 from cgen_jax.control import classical
 from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
-from cgen_jax.io import to_jsonable, write_json, write_npz
+from cgen_jax.io import write_json, write_npz
 from cgen_jax.losses import check_weight
-from cgen_jax.pipelines.common import Stages, device_kind, pick
+from cgen_jax.pipelines.common import Stages, cached, device_kind, pick
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 
@@ -148,21 +147,6 @@ def make_scenes(key: jax.Array, n: int, scene: am.ArmScene, progress: bool = Tru
     arrays["label"] = classical.batch_classical(arrays["images"], cfg.delta_m,
                                                 cfg.table_half_m)["outcome"].astype(np.float32)
     return arrays
-
-
-def _cached(path: Path, spec: dict, train_fn):
-    """``train_fn() -> (params, report)``, or both restored from ``path`` when a run with the
-    same ``spec`` saved them there (``path.json`` holds the spec and the report)."""
-    meta = path.parent / f"{path.name}.json"
-    spec = to_jsonable(spec)
-    if path.is_dir() and meta.is_file():
-        saved = json.loads(meta.read_text())
-        if saved.get("spec") == spec:
-            return checkpoint.restore(path), {**saved["report"], "reused_checkpoint": True}
-    params, report = train_fn()
-    checkpoint.save(path, params)
-    write_json(meta, {"spec": spec, "report": report})
-    return params, report
 
 
 def _train_surrogate(cfg: Config, key, x_tr, y_tr, x_va, y_va, progress: bool):
@@ -289,7 +273,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
     images, label = data["images"], data["label"]
     ckpt = out / "checkpoints"
     with stages("surrogate", f"surrogate P of the classical controller on {len(tr_s)} scenes"):
-        p_params, p_report = _cached(
+        p_params, p_report = cached(
             ckpt / "surrogate", {"cfg": cfg.surrogate, "n_scenes": cfg.n_scenes, "seed": seed,
                                  "val_fraction": cfg.val_fraction, "scene": scene.cfg},
             lambda: _train_surrogate(cfg, keys["surrogate"], images[tr_s], label[tr_s],
@@ -303,7 +287,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
     else:
         with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(tr)} "
                     "scenes"):
-            g0_params, g0_report = _cached(
+            g0_params, g0_report = cached(
                 ckpt / "generator_pretrained",
                 {"arch": cfg.arch, "generator": cfg.generator, "ae_epochs": cfg.ae_epochs,
                  "lr": cfg.lr, "batch_size": cfg.batch_size, "n_scenes": cfg.n_scenes,

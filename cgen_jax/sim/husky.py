@@ -331,14 +331,16 @@ class HuskyScene:
         quat = jnp.stack([q_cone, q_bar], 1).reshape(-1, 4)
         return pos, quat
 
-    def reset(self, key: jax.Array, layout: Layout) -> State:
-        """The robot at the bottom-left corner facing the first side (small random offset)."""
+    def reset(self, key: jax.Array, layout: Layout, pose: jax.Array | None = None) -> State:
+        """The robot at the bottom-left corner facing the first side (small random offset), or
+        exactly at ``pose = (x, y, yaw)`` when given (the key is then unused)."""
         k_xy, k_yaw = jax.random.split(key)
         start = self.corners[0] + jax.random.uniform(k_xy, (2,), minval=-0.1, maxval=0.1)
         yaw = jnp.pi / 2 + jax.random.uniform(k_yaw, (), minval=-0.05, maxval=0.05)
+        qpos = jnp.concatenate([start, yaw[None]]) if pose is None else jnp.asarray(
+            pose, jnp.float32)
         pos, quat = self.mocap(layout)
-        data = self._data0.replace(qpos=jnp.concatenate([start, yaw[None]]),
-                                   mocap_pos=pos, mocap_quat=quat)
+        data = self._data0.replace(qpos=qpos, mocap_pos=pos, mocap_quat=quat)
         data = mjx.forward(self.mjx_model, data)
         return State(data=data, layout=layout, next_corner=jnp.int32(0),
                      collisions=jnp.int32(0), collided=jnp.bool_(False), t=jnp.int32(0))

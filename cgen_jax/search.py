@@ -1,0 +1,302 @@
+"""Latent-space counterfactual search: the paper's Husky cGen, one optimisation per instance.
+
+For one image ``x`` and one regression goal ``t_r`` the VAE latent ``z`` (started at the
+encoder's mean, ``z0``) is optimised by gradient descent (optax, ``K`` steps in one
+``lax.scan``) on
+
+    L_cgen(z) = α·L_g(x, D(z)) + β·L_c(D(z)) + γ·L_p(P(D(z)), t_r)
+
+with ``L_g = d_g`` (the distance to the original), ``L_c = d_c(critic(D(z)), 1)`` (how fake the
+critic finds the decoded image) and ``L_p = d_p`` (the frozen predictor to the goal). Every
+network enters as a plain JAX function ``(params, x) -> y`` and its params as an argument, so
+nothing is trained but ``z``.
+
+``single_search`` is written for one instance; ``batch_search`` is its ``jax.vmap`` over
+(scenario, goal) pairs, jitted once per set of functions and config, with the weights
+unbatched; ``chunk_size`` runs it as ``lax.map`` over chunks for batches that do not fit, and
+``shard=True`` spreads the batch axis over all local devices (``NamedSharding``). An instance
+whose loss or gradient turns non-finite stops moving (its last finite ``z`` is kept) and is
+flagged ``diverged``; vmapped instances share no reduction, so it cannot spoil the others.
+
+Example:
+  >>> cfg = SearchConfig(steps=200)
+  >>> out = batch_search(decode, critic, predict, params, xs, goals, keys, cfg=cfg,
+  ...                    encode=encode)          # xs [B, H, W, C], goals [B, 5, 2], keys [B]
+  >>> out.x_cf.shape, out.parts.l_p.shape       # ([B, H, W, C], [B])
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from cgen_jax import losses
+
+Apply = Callable[..., jax.Array]
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchConfig:
+    """One latent search.
+
+    Attributes:
+      steps: optimisation steps K.
+      lr: Adam's step size on z.
+      alpha, beta, gamma: weights of L_g, L_c, L_p, each in [0, 1] (the paper: 0.8, 0.1, 0.1).
+      kind_g: ``d_g``: "mse" (the paper), "l1+l2" or "bce".
+      kind_c: ``d_c`` of the critic's logit against "real": "mse" (the paper), "bce", "hinge".
+      init: "mean" (z0 = the encoder's mean; the key is unused) or "sample" (z0 = mean +
+        init_scale · σ · ε, ε drawn with the key).
+      init_scale: the spread of "sample".
+      converge_window: the search counts as converged when the loss changed by less than
+        ``converge_rtol`` (relative) over its last ``converge_window`` steps (all of them
+        when there are fewer).
+      converge_rtol: see ``converge_window``.
+      max_z_norm: a latent farther than this from the origin is flagged diverged.
+    """
+
+    steps: int = 200
+    lr: float = 0.05
+    alpha: float = 0.8
+    beta: float = 0.1
+    gamma: float = 0.1
+    kind_g: str = "mse"
+    kind_c: str = "mse"
+    init: str = "mean"
+    init_scale: float = 1.0
+    converge_window: int = 20
+    converge_rtol: float = 0.01
+    max_z_norm: float = 100.0
+
+    def __post_init__(self):
+        if self.steps < 1:
+            raise ValueError(f"steps must be >= 1, got {self.steps}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        for name in ("alpha", "beta", "gamma"):
+            losses.check_weight(name, getattr(self, name))
+        if self.kind_g not in ("mse", "l1+l2", "bce"):
+            raise ValueError(f"kind_g must be 'mse', 'l1+l2' or 'bce', got {self.kind_g!r}")
+        if self.kind_c not in ("mse", "bce", "hinge"):
+            raise ValueError(f"kind_c must be 'mse', 'bce' or 'hinge', got {self.kind_c!r}")
+        if self.init not in ("mean", "sample"):
+            raise ValueError(f"init must be 'mean' or 'sample', got {self.init!r}")
+        if self.converge_window < 1:
+            raise ValueError(f"converge_window must be >= 1, got {self.converge_window}")
+
+    @property
+    def weights(self) -> losses.Weights:
+        return losses.Weights(self.alpha, self.beta, self.gamma)
+
+
+class SearchParams(NamedTuple):
+    """The frozen networks' params: the VAE (encoder and decoder), the critic, the predictor."""
+
+    generator: object
+    critic: object
+    predictor: object
+
+
+class SearchResult(NamedTuple):
+    """What one search returns (a leading batch axis from ``batch_search``).
+
+    Attributes:
+      x_cf: the counterfactual D(z) [H, W, C] at the lowest loss seen.
+      z: that latent [L]; z0: the start [L].
+      parts: ``LossParts`` (l_g, l_c, l_p, l_cgen) at ``z``; parts0: the same at ``z0``.
+      trace: ``LossParts`` of [K] arrays, the loss parts before each step.
+      prediction: P(x_cf) [..] (the predictor's output shape); prediction0: P(x).
+      best_step: the step whose z is returned (K: the final z).
+      converged: the loss settled (see ``SearchConfig.converge_window``).
+      diverged: a loss or gradient turned non-finite, or |z| exceeded ``max_z_norm``.
+    """
+
+    x_cf: jax.Array
+    z: jax.Array
+    z0: jax.Array
+    parts: losses.LossParts
+    parts0: losses.LossParts
+    trace: losses.LossParts
+    prediction: jax.Array
+    prediction0: jax.Array
+    best_step: jax.Array
+    converged: jax.Array
+    diverged: jax.Array
+
+
+def _one(apply: Apply, params, x: jax.Array) -> jax.Array:
+    """``apply`` on one instance (a batch of one inside, so any batched network works)."""
+    return apply(params, x[None])[0]
+
+
+def loss_parts(decode: Apply, critic: Apply, predict: Apply, params: SearchParams,
+               x: jax.Array, goal: jax.Array, z: jax.Array, cfg: SearchConfig
+               ) -> tuple[losses.LossParts, jax.Array, jax.Array]:
+    """The weighted loss parts of latent ``z`` for one ``(x, goal)``; also D(z) and P(D(z))."""
+    x_cf = _one(decode, params.generator, z)
+    l_g = losses.d_g(x, x_cf, cfg.kind_g)
+    l_c = losses.d_c(_one(critic, params.critic, x_cf), 1.0, cfg.kind_c)
+    pred = _one(predict, params.predictor, x_cf)
+    l_p = losses.d_p(jnp.reshape(pred, (-1,)), goal)
+    parts = losses.weighted(losses.LossParts(l_g, l_c, l_p, l_g), cfg.weights)
+    return parts, x_cf, pred
+
+
+def single_search(decode: Apply, critic: Apply, predict: Apply, params: SearchParams,
+                  x: jax.Array, goal: jax.Array, key: jax.Array, *, cfg: SearchConfig,
+                  encode: Apply) -> SearchResult:
+    """One counterfactual search. Pure; jit and vmap it (``batch_search`` does both).
+
+    Args:
+      decode: ``(generator_params, z [1, L]) -> images [1, H, W, C]`` in [0, 1].
+      critic: ``(critic_params, images [1, H, W, C]) -> logits [1, 1]`` ("real" > 0).
+      predict: the frozen controller ``(predictor_params, images [1, ...]) -> [1, ...]``.
+      params: ``SearchParams``.
+      x: the original image [H, W, C], float in [0, 1].
+      goal: the regression goal t_r, any shape with as many elements as P's output.
+      key: PRNG key (used by ``cfg.init == "sample"``).
+      cfg: ``SearchConfig``.
+      encode: ``(generator_params, images [1, ...]) -> (mean [1, L], logvar [1, L])``.
+
+    Returns:
+      ``SearchResult``.
+    """
+    mean, logvar = jax.tree.map(lambda a: a[0], encode(params.generator, x[None]))
+    z0 = mean
+    if cfg.init == "sample":
+        z0 = mean + cfg.init_scale * jnp.exp(0.5 * logvar) * jax.random.normal(
+            key, mean.shape, mean.dtype)
+    goal = jnp.reshape(goal, (-1,)).astype(jnp.float32)
+    tx = optax.adam(cfg.lr)
+
+    def value(z):
+        parts, _, _ = loss_parts(decode, critic, predict, params, x, goal, z, cfg)
+        return parts.l_cgen, parts
+
+    grad_fn = jax.value_and_grad(value, has_aux=True)
+
+    def step(carry, i):
+        z, opt_state, best_z, best_loss, best_step, bad = carry
+        (loss, parts), g = grad_fn(z)
+        finite = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
+        better = finite & (loss < best_loss)
+        best_z = jnp.where(better, z, best_z)
+        best_loss = jnp.where(better, loss, best_loss)
+        best_step = jnp.where(better, i, best_step)
+        updates, new_opt = tx.update(jnp.where(finite, g, 0.0), opt_state, z)
+        new_z = optax.apply_updates(z, updates)
+        keep = finite & ~bad  # a diverged instance stops where it was last finite
+        z = jnp.where(keep, new_z, z)
+        opt_state = jax.tree.map(lambda n, o: jnp.where(keep, n, o), new_opt, opt_state)
+        bad = bad | ~finite | (jnp.linalg.norm(z) > cfg.max_z_norm)
+        return (z, opt_state, best_z, best_loss, best_step, bad), parts
+
+    carry0 = (z0, tx.init(z0), z0, jnp.float32(jnp.inf), jnp.int32(0), jnp.bool_(False))
+    (z_end, _, best_z, best_loss, best_step, bad), trace = jax.lax.scan(
+        step, carry0, jnp.arange(cfg.steps, dtype=jnp.int32))
+    end_parts, _, _ = loss_parts(decode, critic, predict, params, x, goal, z_end, cfg)
+    take_end = jnp.isfinite(end_parts.l_cgen) & (end_parts.l_cgen < best_loss) & ~bad
+    z = jnp.where(take_end, z_end, best_z)
+    best_step = jnp.where(take_end, cfg.steps, best_step)
+    parts, x_cf, pred = loss_parts(decode, critic, predict, params, x, goal, z, cfg)
+    parts0, _, pred0 = loss_parts(decode, critic, predict, params, x, goal, z0, cfg)
+    w = min(cfg.converge_window, cfg.steps)
+    last, before = trace.l_cgen[-1], trace.l_cgen[-w]
+    converged = ~bad & (jnp.abs(before - last) <= cfg.converge_rtol * jnp.abs(before))
+    return SearchResult(x_cf, z, z0, parts, parts0, trace, pred, pred0, best_step, converged,
+                        bad)
+
+
+@functools.partial(jax.jit, static_argnames=("decode", "critic", "predict", "encode", "cfg",
+                                             "chunk_size"))
+def _batch(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys):
+    def one(x, goal, key):
+        return single_search(decode, critic, predict, params, x, goal, key, cfg=cfg,
+                             encode=encode)
+
+    if chunk_size is None:
+        return jax.vmap(one)(xs, goals, keys)
+    return jax.lax.map(lambda a: one(*a), (xs, goals, keys), batch_size=chunk_size)
+
+
+def check_inputs(xs, goals, n_outputs: int | None = None) -> None:
+    """One-line ``ValueError`` unless ``xs`` is a finite image batch [B, H, W, C] in [0, 1] and
+    ``goals`` [B, ...] are finite (with ``n_outputs`` elements each, when given)."""
+    xs_np, goals_np = np.asarray(xs), np.asarray(goals)
+    if xs_np.ndim != 4:
+        raise ValueError(f"images must be [B, H, W, C] (NHWC), got shape {xs_np.shape}")
+    if not np.issubdtype(xs_np.dtype, np.floating):
+        raise ValueError(f"images must be float in [0, 1], got dtype {xs_np.dtype}; divide "
+                         "uint8 images by 255")
+    if not np.all(np.isfinite(xs_np)):
+        raise ValueError("images contain NaN or inf; drop or repair those inputs")
+    if xs_np.size and (xs_np.min() < 0.0 or xs_np.max() > 1.0):
+        raise ValueError(f"images must lie in [0, 1], got [{xs_np.min():.3g}, "
+                         f"{xs_np.max():.3g}]")
+    if goals_np.ndim < 1 or goals_np.shape[0] != xs_np.shape[0]:
+        raise ValueError(f"goals must be [B, ...] with B = {xs_np.shape[0]} (one per image), "
+                         f"got shape {goals_np.shape}")
+    if not np.all(np.isfinite(goals_np)):
+        raise ValueError("goals contain NaN or inf")
+    per = int(np.prod(goals_np.shape[1:]))
+    if n_outputs is not None and per != n_outputs:
+        raise ValueError(f"each goal has {per} elements, the predictor outputs {n_outputs}; "
+                         "pass goals [B, 5, 2] or [B, 10] for the Husky controllers")
+
+
+def batch_search(decode: Apply, critic: Apply, predict: Apply, params: SearchParams, xs,
+                 goals, keys: jax.Array, *, cfg: SearchConfig, encode: Apply,
+                 chunk_size: int | None = None, shard: bool = False) -> SearchResult:
+    """``single_search`` over a batch of (image, goal) pairs: ``jax.vmap``, jitted once per
+    functions / config / chunk size (the functions must be hashable, e.g. ``nets.apply_fn``;
+    pass the same objects on every call and a second call of the same shapes does not
+    recompile). Params are shared, not batched.
+
+    Args:
+      xs: images [B, H, W, C] float in [0, 1]; goals: [B, ...]; keys: [B] PRNG keys.
+      chunk_size: run as ``lax.map`` over chunks of this many instances (peak memory of one
+        chunk) instead of one vmap over all B.
+      shard: split the batch axis over all local devices (``NamedSharding``; B is padded to a
+        multiple of the device count and the padding dropped from the result).
+
+    Returns:
+      ``SearchResult`` with a leading batch axis B.
+    """
+    check_inputs(xs, goals)
+    b = len(xs)
+    if len(keys) != b:
+        raise ValueError(f"need one key per instance: {b} images, {len(keys)} keys")
+    if chunk_size is not None and chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size}")
+    xs = jnp.asarray(xs, jnp.float32)
+    goals = jnp.asarray(goals, jnp.float32)
+    if not shard:
+        return _batch(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals,
+                      keys)
+    devices = jax.local_devices()
+    pad = -b % len(devices)
+    if pad:
+        xs, goals, keys = (jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)])
+                           for a in (xs, goals, keys))
+    mesh = Mesh(np.asarray(devices), ("batch",))
+    batched = NamedSharding(mesh, PartitionSpec("batch"))
+    xs, goals, keys = jax.device_put((xs, goals, keys), batched)
+    params = jax.device_put(params, NamedSharding(mesh, PartitionSpec()))
+    out = _batch(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys)
+    return jax.tree.map(lambda a: a[:b], out) if pad else out
+
+
+def pairs(n_scenes: int, goals) -> tuple[np.ndarray, jax.Array]:
+    """Every (scenario, goal) pair, scenario-major: (scene index [S·G], goals [S·G, ...]).
+    ``goals`` is [G, ...]; instance ``s·G + g`` is scene ``s`` with goal ``g``."""
+    goals = jnp.asarray(goals)
+    g = goals.shape[0]
+    return (np.repeat(np.arange(n_scenes), g),
+            jnp.tile(goals, (n_scenes,) + (1,) * (goals.ndim - 1)))
