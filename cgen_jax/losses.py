@@ -173,10 +173,15 @@ def gaussian_kl(mean: jax.Array, logvar: jax.Array) -> jax.Array:
     return -0.5 * jnp.sum(1.0 + logvar - mean**2 - jnp.exp(logvar))
 
 
-def single_elbo_parts(x, x_recon, mean, logvar) -> tuple[jax.Array, jax.Array]:
+def single_elbo_parts(x, x_recon, mean, logvar, weight=None) -> tuple[jax.Array, jax.Array]:
     """The two terms of one instance's negative ELBO with a Bernoulli decoder:
-    (Σ_i BCE(x_i, x̂_i), KL(q(z|x) || N(0, I)))."""
-    return d_g(x, x_recon, "bce") * x.size, gaussian_kl(mean, logvar)
+    (Σ_i w_i · BCE(x_i, x̂_i), KL(q(z|x) || N(0, I))), ``weight`` w broadcastable to x
+    (None: 1 for every pixel, the plain ELBO)."""
+    if weight is None:
+        return d_g(x, x_recon, "bce") * x.size, gaussian_kl(mean, logvar)
+    p = jnp.clip(x_recon, 1e-6, 1.0 - 1e-6)
+    bce = -(x * jnp.log(p) + (1.0 - x) * jnp.log1p(-p))
+    return jnp.sum(weight * bce), gaussian_kl(mean, logvar)
 
 
 def single_elbo_loss(x, x_recon, mean, logvar, beta_kl: float = 1.0) -> jax.Array:

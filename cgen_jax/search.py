@@ -55,6 +55,15 @@ class SearchConfig:
       init: "mean" (z0 = the encoder's mean; the key is unused) or "sample" (z0 = mean +
         init_scale · σ · ε, ε drawn with the key).
       init_scale: the spread of "sample".
+      form: the counterfactual a latent stands for: "decode" (the paper: x' = D(z)) or
+        "residual" (x' = clip(x + D(z) - D(z0), 0, 1): the decoded change applied to the
+        original, so whatever the search does not change keeps the original's pixels,
+        details the VAE blurs included; x' = x at the start).
+      edit_colours: with "residual", RGB directions the edit is projected onto, pixel by
+        pixel (least squares): e.g. ``(CONE - WALKWAY, BARRIER - WALKWAY)`` lets the search
+        paint or erase obstacles but not move the deck. None: the edit is unconstrained.
+      p_unit: L_p = d_p(P(x') / p_unit, t_r / p_unit): the unit the predictor's error is
+        priced in (1: the predictor's own units, metres for the Husky controllers).
       converge_window: the search counts as converged when the loss changed by less than
         ``converge_rtol`` (relative) over its last ``converge_window`` steps (all of them
         when there are fewer).
@@ -71,6 +80,9 @@ class SearchConfig:
     kind_c: str = "mse"
     init: str = "mean"
     init_scale: float = 1.0
+    form: str = "decode"
+    edit_colours: tuple[tuple[float, float, float], ...] | None = None
+    p_unit: float = 1.0
     converge_window: int = 20
     converge_rtol: float = 0.01
     max_z_norm: float = 100.0
@@ -86,6 +98,12 @@ class SearchConfig:
             raise ValueError(f"kind_g must be 'mse', 'l1+l2' or 'bce', got {self.kind_g!r}")
         if self.kind_c not in ("mse", "bce", "hinge"):
             raise ValueError(f"kind_c must be 'mse', 'bce' or 'hinge', got {self.kind_c!r}")
+        if not self.p_unit > 0:
+            raise ValueError(f"p_unit must be > 0, got {self.p_unit}")
+        if self.form not in ("decode", "residual"):
+            raise ValueError(f"form must be 'decode' or 'residual', got {self.form!r}")
+        if self.edit_colours is not None and self.form != "residual":
+            raise ValueError("edit_colours constrains the residual edit: set form='residual'")
         if self.init not in ("mean", "sample"):
             raise ValueError(f"init must be 'mean' or 'sample', got {self.init!r}")
         if self.converge_window < 1:
@@ -112,7 +130,8 @@ class SearchResult(NamedTuple):
       z: that latent [L]; z0: the start [L].
       parts: ``LossParts`` (l_g, l_c, l_p, l_cgen) at ``z``; parts0: the same at ``z0``.
       trace: ``LossParts`` of [K] arrays, the loss parts before each step.
-      prediction: P(x_cf) [..] (the predictor's output shape); prediction0: P(x).
+      prediction: P(x_cf) [..] (the predictor's output shape); prediction0: P(x), on the
+        original (not on its reconstruction D(z0)).
       best_step: the step whose z is returned (K: the final z).
       converged: the loss settled (see ``SearchConfig.converge_window``).
       diverged: a loss or gradient turned non-finite, or |z| exceeded ``max_z_norm``.
@@ -137,14 +156,22 @@ def _one(apply: Apply, params, x: jax.Array) -> jax.Array:
 
 
 def loss_parts(decode: Apply, critic: Apply, predict: Apply, params: SearchParams,
-               x: jax.Array, goal: jax.Array, z: jax.Array, cfg: SearchConfig
+               x: jax.Array, goal: jax.Array, z: jax.Array, cfg: SearchConfig,
+               base: jax.Array | None = None
                ) -> tuple[losses.LossParts, jax.Array, jax.Array]:
-    """The weighted loss parts of latent ``z`` for one ``(x, goal)``; also D(z) and P(D(z))."""
+    """The weighted loss parts of latent ``z`` for one ``(x, goal)``; also the counterfactual
+    x' (``cfg.form``; "residual" needs ``base = D(z0)``) and P(x')."""
     x_cf = _one(decode, params.generator, z)
+    if cfg.form == "residual":
+        delta = x_cf - base
+        if cfg.edit_colours is not None:
+            basis = jnp.asarray(cfg.edit_colours, jnp.float32).T  # [C, K]
+            delta = delta @ (basis @ jnp.linalg.pinv(basis))  # projector onto their span
+        x_cf = jnp.clip(x + delta, 0.0, 1.0)
     l_g = losses.d_g(x, x_cf, cfg.kind_g)
     l_c = losses.d_c(_one(critic, params.critic, x_cf), 1.0, cfg.kind_c)
     pred = _one(predict, params.predictor, x_cf)
-    l_p = losses.d_p(jnp.reshape(pred, (-1,)), goal)
+    l_p = losses.d_p(jnp.reshape(pred, (-1,)) / cfg.p_unit, goal / cfg.p_unit)
     parts = losses.weighted(losses.LossParts(l_g, l_c, l_p, l_g), cfg.weights)
     return parts, x_cf, pred
 
@@ -175,9 +202,12 @@ def single_search(decode: Apply, critic: Apply, predict: Apply, params: SearchPa
             key, mean.shape, mean.dtype)
     goal = jnp.reshape(goal, (-1,)).astype(jnp.float32)
     tx = optax.adam(cfg.lr)
+    base = _one(decode, params.generator, z0) if cfg.form == "residual" else None
+    parts_at = functools.partial(loss_parts, decode, critic, predict, params, x, goal, cfg=cfg,
+                                 base=base)
 
     def value(z):
-        parts, _, _ = loss_parts(decode, critic, predict, params, x, goal, z, cfg)
+        parts, _, _ = parts_at(z)
         return parts.l_cgen, parts
 
     grad_fn = jax.value_and_grad(value, has_aux=True)
@@ -201,12 +231,13 @@ def single_search(decode: Apply, critic: Apply, predict: Apply, params: SearchPa
     carry0 = (z0, tx.init(z0), z0, jnp.float32(jnp.inf), jnp.int32(0), jnp.bool_(False))
     (z_end, _, best_z, best_loss, best_step, bad), trace = jax.lax.scan(
         step, carry0, jnp.arange(cfg.steps, dtype=jnp.int32))
-    end_parts, _, _ = loss_parts(decode, critic, predict, params, x, goal, z_end, cfg)
+    end_parts, _, _ = parts_at(z_end)
     take_end = jnp.isfinite(end_parts.l_cgen) & (end_parts.l_cgen < best_loss) & ~bad
     z = jnp.where(take_end, z_end, best_z)
     best_step = jnp.where(take_end, cfg.steps, best_step)
-    parts, x_cf, pred = loss_parts(decode, critic, predict, params, x, goal, z, cfg)
-    parts0, _, pred0 = loss_parts(decode, critic, predict, params, x, goal, z0, cfg)
+    parts, x_cf, pred = parts_at(z)
+    parts0, _, _ = parts_at(z0)
+    pred0 = _one(predict, params.predictor, x)  # the controller on the original
     w = min(cfg.converge_window, cfg.steps)
     last, before = trace.l_cgen[-1], trace.l_cgen[-w]
     converged = ~bad & (jnp.abs(before - last) <= cfg.converge_rtol * jnp.abs(before))

@@ -200,16 +200,19 @@ def ae_step(state: TrainState, batch: Mapping[str, jax.Array]) -> tuple[TrainSta
     return state.apply_gradients(grads=grads), {"loss": loss}
 
 
-@functools.partial(jax.jit, static_argnames="beta_kl")
+@functools.partial(jax.jit, static_argnames=("beta_kl", "pixel_weight"))
 def vae_step(state: TrainState, batch: Mapping[str, jax.Array], key: jax.Array, *,
-             beta_kl: float = 1.0) -> tuple[TrainState, dict]:
+             beta_kl: float = 1.0, pixel_weight: Callable | None = None
+             ) -> tuple[TrainState, dict]:
     """One Adam step on the mean negative ELBO (Bernoulli decoder), ``batch["x"]`` [B, H, W, C].
-    Also reports the mean reconstruction and KL terms."""
+    ``pixel_weight(x) -> [B, H, W, 1]`` (hashable) weights each pixel's reconstruction term
+    (None: the plain ELBO). Also reports the mean reconstruction and KL terms."""
     x = as_float(batch["x"])
+    w = None if pixel_weight is None else pixel_weight(x)
 
     def loss_fn(params):
         recon, mean, logvar = state.apply_fn({"params": params}, x, key)
-        rec, kl = jax.vmap(losses.single_elbo_parts)(x, recon, mean, logvar)
+        rec, kl = jax.vmap(losses.single_elbo_parts)(x, recon, mean, logvar, w)
         return jnp.mean(rec + beta_kl * kl), (jnp.mean(rec), jnp.mean(kl))
 
     (loss, (rec, kl)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
@@ -218,15 +221,16 @@ def vae_step(state: TrainState, batch: Mapping[str, jax.Array], key: jax.Array, 
 
 def train_autoencoder(state: TrainState, x: np.ndarray, key: jax.Array, *, epochs: int,
                       batch_size: int, desc: str = "autoencoder", progress: bool = True,
-                      vae: bool = False, beta_kl: float = 1.0, steps: int | None = None
-                      ) -> tuple[TrainState, list[float]]:
+                      vae: bool = False, beta_kl: float = 1.0, steps: int | None = None,
+                      pixel_weight: Callable | None = None) -> tuple[TrainState, list[float]]:
     """Train an ``Autoencoder`` (or a ``VAE`` with ``vae=True``) for ``epochs`` epochs, or for
     exactly ``steps`` optimisation steps when given.
 
     Returns:
       the trained state and the mean training loss of each epoch.
     """
-    step = functools.partial(vae_step, beta_kl=beta_kl) if vae else ae_step
+    step = (functools.partial(vae_step, beta_kl=beta_kl, pixel_weight=pixel_weight) if vae
+            else ae_step)
     if steps is not None:
         epochs = -(-steps // max(1, len(x) // min(batch_size, len(x))))
     state, hist = fit(step, state, {"x": x}, key, epochs=epochs, batch_size=batch_size,

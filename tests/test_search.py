@@ -166,3 +166,29 @@ def test_sharded_over_eight_cpu_devices_equals_one_device():
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0 and "OK" in r.stdout, r.stderr[-2000:]
+
+
+def test_residual_form_starts_at_the_original_and_colours_constrain_the_edit(setup):
+    params, xs, goals, keys = setup
+    cfg = search.SearchConfig(steps=30, form="residual")
+    out = _batch(setup, cfg)
+    first = search.batch_search(DEC, C, P, params, xs, goals, keys, encode=ENC,
+                                cfg=search.SearchConfig(steps=1, form="residual", lr=1e-9))
+    np.testing.assert_allclose(np.asarray(first.x_cf), np.asarray(xs), atol=1e-5)  # x' = x
+    assert np.all(np.asarray(out.parts.l_cgen) < np.asarray(out.parts0.l_cgen))
+    red = search.SearchConfig(steps=30, form="residual", edit_colours=((1.0, 0.0, 0.0),))
+    mid = jnp.full_like(xs, 0.5)  # away from the clip bounds
+    only_red = search.batch_search(DEC, C, P, params, mid, goals, keys, cfg=red, encode=ENC)
+    delta = np.asarray(only_red.x_cf) - 0.5
+    assert np.abs(delta[..., 0]).max() > 1e-4
+    np.testing.assert_allclose(delta[..., 1:], 0.0, atol=1e-6)  # green and blue untouched
+    with pytest.raises(ValueError, match="form='residual'"):
+        search.SearchConfig(edit_colours=((1.0, 0.0, 0.0),))
+
+
+def test_p_unit_scales_the_predictor_term(setup):
+    params, xs, goals, keys = setup
+    a = _batch(setup, search.SearchConfig(steps=1))
+    b = _batch(setup, search.SearchConfig(steps=1, p_unit=2.0))
+    np.testing.assert_allclose(np.asarray(b.parts0.l_p), np.asarray(a.parts0.l_p) / 4,
+                               rtol=1e-5)

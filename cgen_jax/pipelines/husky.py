@@ -54,6 +54,9 @@ class Config:
     val_fraction: float = 0.25  # whole demos held out: scenarios come only from these
     recovery_views: int = 1  # perturbed-pose copies of each controller training frame
     vae_beta_kl: float = 1.0
+    # Reconstruction weight of obstacle-coloured pixels is 1 + this (0: the plain ELBO);
+    # obstacles cover about 2 % of a frame and the plain ELBO's VAE drops them.
+    vae_obstacle_weight: float = 0.0
     vae_epochs: int = 10
     vae_lr: float = 1e-3
     batch_size: int = 128
@@ -181,14 +184,34 @@ def _train_controller(cfg: Config, scene, key, arrays: dict, train_mask, val_mas
     return state.params, {"history": hist, "n_train": int(sum(len(a) for a in x))}
 
 
+@dataclasses.dataclass(frozen=True)
+class ObstacleWeight:
+    """Per-pixel reconstruction weights ``1 + scale · s`` with ``s`` a pixel's share of cone
+    orange or barrier green over the walkway (``verify_husky``'s colour test, soft), for
+    ``train.vae_step(pixel_weight=...)``. Hashable: one compilation."""
+
+    scale: float
+
+    def __call__(self, x):
+        share = jnp.zeros(x.shape[:-1], x.dtype)
+        for colour in (hk.CONE, hk.BARRIER):
+            b, c = jnp.asarray(hk.WALKWAY), jnp.asarray(colour)
+            d = c - b
+            f = jnp.clip(((x - b) @ d) / (d @ d), 0.0, 1.0)
+            resid = jnp.linalg.norm(x - b - f[..., None] * d, axis=-1)
+            share = jnp.maximum(share, jnp.where(resid <= 0.15, f, 0.0))
+        return (1.0 + self.scale * share)[..., None]
+
+
 def _train_vae(cfg: Config, key, x: np.ndarray, x_val: np.ndarray, progress: bool):
     vae = nets.VAE(cfg.vae_arch)
     k_init, k_train, k_eval = jax.random.split(key, 3)
     state = train.create_autoencoder_state(vae, k_init, x, cfg.vae_lr, k_init)
+    weight = ObstacleWeight(cfg.vae_obstacle_weight) if cfg.vae_obstacle_weight else None
     state, hist = train.train_autoencoder(state, x, k_train, epochs=cfg.vae_epochs,
                                           batch_size=cfg.batch_size, vae=True,
                                           beta_kl=cfg.vae_beta_kl, desc="VAE",
-                                          progress=progress)
+                                          progress=progress, pixel_weight=weight)
     return state.params, {"loss": hist, **vae_report(vae, state.params, x_val)}
 
 
@@ -280,6 +303,7 @@ def prepare(cfg: Config, out_dir, *, seed: int = 0, progress: bool = True, log=p
     with stages("vae", f"the shared VAE on {len(x_all)} frames of all regimes"):
         vae_params, reports["vae"] = cached(
             ckpt / "vae", {**base, "arch": cfg.vae_arch, "beta_kl": cfg.vae_beta_kl,
+                           "obstacle_weight": cfg.vae_obstacle_weight,
                            "epochs": cfg.vae_epochs, "lr": cfg.vae_lr,
                            "batch_size": cfg.batch_size},
             lambda: _train_vae(cfg, keys["vae"], x_all, x_val, progress))
@@ -287,6 +311,7 @@ def prepare(cfg: Config, out_dir, *, seed: int = 0, progress: bool = True, log=p
     with stages("critic", "the critic: real frames vs decoded ones"):
         critic_params, reports["critic"] = cached(
             ckpt / "critic", {**base, "vae_arch": cfg.vae_arch, "beta_kl": cfg.vae_beta_kl,
+                              "obstacle_weight": cfg.vae_obstacle_weight,
                               "vae_epochs": cfg.vae_epochs, "arch": cfg.critic_arch,
                               "epochs": cfg.critic_epochs, "lr": cfg.critic_lr,
                               "loss": cfg.critic_loss, "r1_gamma": cfg.r1_gamma},
@@ -512,15 +537,18 @@ def _critic_means(prep: Prepared, x, x_cf) -> dict:
 
 def _figure(cfg: Config, prep: Prepared, path, sc, scene_idx, goals, th, res, v, name):
     """Originals (top, with P's next positions in yellow and the goal in red) and their
-    counterfactuals (bottom), one instance per column: the goal farthest from straight ahead
-    for each of the first scenarios of every regime."""
+    counterfactuals (bottom), one instance per column: the first scenarios of every regime in
+    turn, the goals cycling through the grid."""
     k = cfg.n_figure
-    extreme = np.abs(th) == np.abs(th).max()
+    thetas = np.unique(th)
+    regime = sc["regime"][scene_idx]
     picks = []
-    for r in hk.REGIMES:
-        idx = np.nonzero(extreme & (sc["regime"][scene_idx] == r))[0]
-        picks += list(idx[: -(-k // len(hk.REGIMES))])
-    picks = np.asarray(picks[:k])
+    for j in range(k):
+        r = hk.REGIMES[j % len(hk.REGIMES)]
+        scenes = np.unique(scene_idx[regime == r])
+        s = scenes[(j // len(hk.REGIMES)) % len(scenes)]
+        picks.append(int(np.nonzero((scene_idx == s) & (th == thetas[j % len(thetas)]))[0][0]))
+    picks = np.asarray(picks)
     size = cfg.scene.image_size
     px = lambda p: hk.robot_to_pixel(cfg.scene, np.asarray(p).reshape(-1, 5, 2), size)  # noqa
     caps = [f"θ={th[i]:+.0f}° {'improved' if v['improved'][i] else 'not improved'}"

@@ -1,0 +1,121 @@
+"""Throughput of the batched latent search against the per-instance loop, measured in one run.
+
+    python benchmarks/search.py [--preset quick|gpu] [--batch 1 16 64 256] [--loop 16]
+                                [--steps K] [--out FILE]
+
+For each batch size B: ``search.batch_search`` over B (scenario, goal) pairs (one vmapped,
+jitted call; compile excluded, best of ``--repeats``), and baseline A, the paper's per-instance
+way: a Python loop calling the jitted ``single_search`` once per instance (measured over
+``--loop`` instances, compile excluded). The networks are the preset's Husky architectures
+(VAE decoder, critic, controller) at their initial weights: the time of a search does not depend
+on the weights' values. Model FLOPs per instance-step come from XLA's cost analysis of one
+compiled step (the loss's value and gradient at z). Prints a table and writes JSON (instance-steps/s, ratio to the loop,
+achieved GFLOP/s, device, JAX version) to ``--out`` (default
+``benchmarks/results/search_<device>.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from cgen_jax import nets, search
+from cgen_jax.control import predictors as pr
+from cgen_jax.io import write_json
+from cgen_jax.pipelines import husky
+
+
+def _models(cfg: husky.Config, key):
+    size = cfg.scene.image_size
+    x1 = jnp.zeros((1, size, size, 3))
+    vae, critic = nets.VAE(cfg.vae_arch), nets.Classifier(cfg.critic_arch, num_outputs=1)
+    pred = pr.module(cfg.controller)
+    k1, k2, k3 = jax.random.split(key, 3)
+    params = search.SearchParams(vae.init(k1, x1, k1)["params"], critic.init(k2, x1)["params"],
+                                 pred.init(k3, x1)["params"])
+    fns = (nets.apply_fn(vae, "decode"), nets.apply_fn(critic), pr.apply_fn(cfg.controller))
+    return fns, nets.apply_fn(vae, "encode"), params
+
+
+def _best(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", default="quick", choices=list(husky.PRESETS))
+    p.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64, 256])
+    p.add_argument("--loop", type=int, default=16, help="instances timed in baseline A")
+    p.add_argument("--steps", type=int, default=None, help="search steps K (default: preset)")
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--out", default=None)
+    args = p.parse_args(argv)
+    cfg = husky.get_config(args.preset)
+    scfg = cfg.search if args.steps is None else dataclasses.replace(cfg.search,
+                                                                      steps=args.steps)
+    (decode, critic, predict), encode, params = _models(cfg, jax.random.key(0))
+    size = cfg.scene.image_size
+    n_max = max(max(args.batch), args.loop)
+    xs = jax.random.uniform(jax.random.key(1), (n_max, size, size, 3))
+    goals = jax.random.normal(jax.random.key(2), (n_max, 5, 2))
+    keys = jax.random.split(jax.random.key(3), n_max)
+
+    single = jax.jit(lambda x, g, k: search.single_search(decode, critic, predict, params, x, g,
+                                                          k, cfg=scfg, encode=encode))
+    # XLA counts a loop body once, so the FLOPs of one step are those of one value-and-grad
+    # of the loss at z (the search's step); a search is `steps` of them.
+    z0 = encode(params.generator, xs[:1])[0][0]
+    step = jax.jit(jax.value_and_grad(lambda z: search.loss_parts(
+        decode, critic, predict, params, xs[0], goals[0].reshape(-1), z, scfg)[0].l_cgen))
+    cost = step.lower(z0).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    flops_step = float(cost.get("flops", float("nan"))) if cost else float("nan")
+    flops = flops_step * scfg.steps
+    jax.block_until_ready(single(xs[0], goals[0], keys[0]))
+
+    def loop():
+        return [single(xs[i], goals[i], keys[i]) for i in range(args.loop)]
+
+    t_loop = _best(loop, args.repeats) / args.loop  # seconds per instance
+    rows = []
+    for b in args.batch:
+        run = lambda b=b: search.batch_search(decode, critic, predict, params, xs[:b],  # noqa
+                                              goals[:b], keys[:b], cfg=scfg, encode=encode)
+        jax.block_until_ready(run())  # compile
+        t = _best(run, args.repeats)
+        rows.append({"batch": b, "time_s": t, "instance_steps_per_s": b * scfg.steps / t,
+                     "ms_per_search": 1e3 * t / b, "ratio_to_loop": t_loop * b / t,
+                     "achieved_gflops": flops * b / t / 1e9})
+    res = {"device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
+           "host": platform.processor() or platform.machine(), "jax": jax.__version__,
+           "preset": args.preset, "image_size": size, "steps": scfg.steps,
+           "flops_per_search": flops, "flops_per_instance_step": flops_step,
+           "loop_ms_per_search": 1e3 * t_loop, "loop_instances": args.loop, "rows": rows,
+           "date": time.strftime("%Y-%m-%d")}
+    print(f"{res['device']} ({res['platform']}), JAX {res['jax']}, {size} px, K = "
+          f"{scfg.steps}; baseline A (loop over jitted single_search): "
+          f"{res['loop_ms_per_search']:.1f} ms per search")
+    print(f"{'batch':>6} {'ms/search':>10} {'inst-steps/s':>13} {'x loop':>8} {'GFLOP/s':>9}")
+    for r in rows:
+        print(f"{r['batch']:>6} {r['ms_per_search']:>10.2f} {r['instance_steps_per_s']:>13.0f} "
+              f"{r['ratio_to_loop']:>8.1f} {r['achieved_gflops']:>9.1f}")
+    out = Path(args.out or f"benchmarks/results/search_{res['platform']}.json")
+    write_json(out, res)
+    return res
+
+
+if __name__ == "__main__":
+    main()
+    print(json.dumps({"ok": True}))

@@ -1,0 +1,157 @@
+"""Husky counterfactual verification (parse, match, rebuild, drive) and the pipeline end to end."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cgen_jax import verify_husky as vh
+from cgen_jax.control import predictors as pr
+from cgen_jax.pipelines import husky
+from cgen_jax.sim import datasets as ds
+from cgen_jax.sim import husky as hk
+
+SIZE = 32
+
+
+@pytest.fixture(scope="module")
+def frames():
+    scene = hk.HuskyScene(hk.HuskyConfig(image_size=SIZE))
+    a, _ = ds.husky_demos(scene, jax.random.key(0), "cones+barriers", 4, batch_size=4,
+                          record_every=10, progress=False)
+    idx = np.arange(0, len(a["pose"]), 3)[:48]
+    layouts = ds.stored_layouts(hk.Layout, a, a["demo"][idx])
+    return scene, a["images"][idx], layouts, a["pose"][idx].astype(np.float64)
+
+
+def _one(layouts, i):
+    return jax.tree.map(lambda v: np.asarray(v[i]), layouts)
+
+
+def _render(scene, layout, pose):
+    return np.asarray(scene.render_pose(jax.tree.map(jnp.asarray, layout), jnp.asarray(
+        pose, jnp.float32)))
+
+
+def test_rendered_frames_parse_back_to_their_own_deck(frames):
+    scene, images, layouts, poses = frames
+    decks = vh.expected_decks(scene, poses)
+    clean, seen = 0, 0
+    for i in range(len(images)):
+        parse = vh.parse_husky(images[i], decks[i], scene.cfg)
+        lay, mods, reason = vh.rebuild(scene.cfg, _one(layouts, i), poses[i], parse)
+        assert reason == "" and lay is not None
+        clean += sum(mods.values()) == 0
+        seen += len(parse.cones) + len(parse.barriers)
+    assert clean >= 0.95 * len(images) and seen > 0
+
+
+def _frame_with_a_cone(frames):
+    scene, images, layouts, poses = frames
+    for i in range(len(images)):
+        lay = _one(layouts, i)
+        view = vh._in_view(scene.cfg, poses[i], lay.cone_xy) & lay.cone_mask
+        if view.any():
+            return i, lay, int(np.nonzero(view)[0][0])
+    pytest.skip("no frame with a cone in view")
+
+
+def test_a_removed_and_an_added_cone_are_counted(frames):
+    scene, _, _, poses = frames
+    i, lay, j = _frame_with_a_cone(frames)
+    deck = vh.expected_decks(scene, poses[i:i + 1])[0]
+    gone = lay.replace(cone_mask=lay.cone_mask.copy())
+    gone.cone_mask[j] = False
+    _, mods, reason = vh.rebuild(scene.cfg, lay, poses[i], vh.parse_husky(
+        _render(scene, gone, poses[i]), deck, scene.cfg))
+    assert reason == "" and mods == {"added": 0, "removed": 1, "moved": 0}
+    # a cone added 2 m ahead of the robot, on its walkway
+    free = int(np.nonzero(~lay.cone_mask)[0][0]) if (~lay.cone_mask).any() else None
+    if free is None:
+        pytest.skip("no free cone slot")
+    ahead = vh.robot_to_world(poses[i], np.array([[2.0, 0.0]]))[0]
+    more = lay.replace(cone_mask=lay.cone_mask.copy(), cone_xy=lay.cone_xy.copy())
+    more.cone_mask[free], more.cone_xy[free] = True, ahead
+    new, mods, reason = vh.rebuild(scene.cfg, lay, poses[i], vh.parse_husky(
+        _render(scene, more, poses[i]), deck, scene.cfg))
+    assert reason == "" and mods["added"] == 1 and mods["removed"] == 0
+    placed = new.cone_xy[new.cone_mask]
+    assert np.min(np.linalg.norm(placed - ahead, axis=1)) < 0.35  # about a pixel
+
+
+def test_a_moved_deck_and_a_cone_on_the_equipment_are_unrealisable(frames):
+    scene, images, layouts, poses = frames
+    i = 0
+    deck = vh.expected_decks(scene, poses[i:i + 1])[0]
+    shifted = poses[i] + np.array([0.0, 0.0, 0.6])  # the deck seen turned by 34 degrees
+    parse = vh.parse_husky(_render(scene, _one(layouts, i), shifted), deck, scene.cfg)
+    assert not parse.realisable and "deck moved" in parse.reason
+    inside = vh.HuskyParse(cones=vh.world_to_robot(poses[i], np.array([[0.0, 0.0]])),
+                           barriers=np.zeros((0, 3)), deck_mismatch=0.0)  # the deck's centre
+    lay, _, reason = vh.rebuild(scene.cfg, _one(layouts, i), poses[i], inside)
+    assert lay is None and "off the walkway" in reason
+
+
+def test_unmodified_frames_drive_as_the_original_scene(frames):
+    scene, images, layouts, poses = frames
+    cfg = pr.PredictorConfig(husky.PRESETS["quick"].controller.arch, out_dim=10,
+                             target_scale=3.0)
+    params = pr.module(cfg).init(jax.random.key(0), jnp.zeros((1, SIZE, SIZE, 3)))["params"]
+    n = 8
+    goals = np.zeros((n, 5, 2), np.float32)
+    goals[:, :, 0] = np.arange(1, 6)
+    v = vh.verify_husky(scene, pr.apply_fn(cfg), params, images[:n].astype(np.float32) / 255,
+                        jax.tree.map(lambda a: a[:n], layouts), poses[:n], goals)
+    assert v["realisable"].all() and not v["improved"].any()
+    np.testing.assert_allclose(v["error_after"], v["error_before"], atol=0.05)
+    assert v["driven_before"].shape == (n, 5, 2)
+
+
+def test_goal_errors_of_a_perfect_and_a_turned_drive():
+    g = np.zeros((2, 5, 2))
+    g[:, :, 0] = np.arange(1, 6)
+    turned = g.copy()
+    turned[1] = g[1] @ np.array([[0.0, 1.0], [-1.0, 0.0]])  # 90 degrees left
+    err, head = vh.goal_errors(turned, g)
+    assert err[0] == 0 and head[0] == 0
+    np.testing.assert_allclose(head[1], 90.0, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_pipeline_tiny_end_to_end_and_reuse(tmp_path):
+    cfg = husky.get_config("tiny")
+    res = husky.run(cfg, tmp_path, seed=0, controllers=("a",), progress=False, log=lambda m: 0)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    for key in ("goal_error_before", "goal_error_after", "l_g", "l_c", "l_p", "l_cgen",
+                "verified_improvement_rate", "unrealisable_rate", "modifications"):
+        assert key in saved and key in saved["controllers"]["a"], key
+    assert set(saved["modifications"]) == {"added", "removed", "moved"}
+    assert res["controller"] == "a" and (tmp_path / "counterfactuals_a.png").is_file()
+    with np.load(tmp_path / "counterfactuals.npz") as z:
+        assert z["a_counterfactuals"].shape == (res["n"], 16, 16, 3)
+    again = husky.run(cfg, tmp_path, seed=0, controllers=("a",), progress=False,
+                      log=lambda m: 0)
+    assert again["training"]["vae"]["reused_checkpoint"]
+    assert again["training"]["controllers"]["a"]["reused_checkpoint"]
+    assert again["goal_error_before"] == pytest.approx(res["goal_error_before"])
+
+
+def test_unknown_controller_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="unknown controller"):
+        husky.run(husky.get_config("tiny"), tmp_path, controllers=("d",))
+
+
+def test_obstacle_weight_marks_obstacle_pixels_and_unit_weights_are_the_plain_elbo():
+    from cgen_jax import losses
+    x = np.zeros((1, 4, 4, 3), np.float32) + np.asarray(hk.WALKWAY, np.float32)
+    x[0, 1, 1], x[0, 2, 2], x[0, 3, 3] = hk.CONE, hk.BARRIER, hk.SEA
+    w = np.asarray(husky.ObstacleWeight(20.0)(jnp.asarray(x)))[0, ..., 0]
+    assert w[1, 1] == pytest.approx(21.0) and w[2, 2] == pytest.approx(21.0)
+    assert w[0, 0] == pytest.approx(1.0) and w[3, 3] == pytest.approx(1.0)
+    r = np.clip(x[0] + 0.1, 0, 1)
+    m, lv = jnp.zeros(4), jnp.zeros(4)
+    plain = losses.single_elbo_parts(x[0], r, m, lv)
+    ones = losses.single_elbo_parts(x[0], r, m, lv, jnp.ones((4, 4, 1)))
+    np.testing.assert_allclose(plain[0], ones[0], rtol=1e-5)
