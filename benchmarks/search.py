@@ -37,8 +37,8 @@ def _models(cfg: husky.Config, key):
     x1 = jnp.zeros((1, size, size, 3))
     vae, critic = nets.VAE(cfg.vae_arch), nets.Classifier(cfg.critic_arch, num_outputs=1)
     pred = pr.module(cfg.controller)
-    k1, k2, k3 = jax.random.split(key, 3)
-    params = search.SearchParams(vae.init(k1, x1, k1)["params"], critic.init(k2, x1)["params"],
+    k1, k2, k3, k4 = jax.random.split(key, 4)
+    params = search.SearchParams(vae.init(k1, x1, k4)["params"], critic.init(k2, x1)["params"],
                                  pred.init(k3, x1)["params"])
     fns = (nets.apply_fn(vae, "decode"), nets.apply_fn(critic), pr.apply_fn(cfg.controller))
     return fns, nets.apply_fn(vae, "encode"), params
@@ -72,8 +72,10 @@ def main(argv=None) -> dict:
     goals = jax.random.normal(jax.random.key(2), (n_max, 5, 2))
     keys = jax.random.split(jax.random.key(3), n_max)
 
-    single = jax.jit(lambda x, g, k: search.single_search(decode, critic, predict, params, x, g,
-                                                          k, cfg=scfg, encode=encode))
+    # params are an argument here as in batch_search (not constants folded into the program)
+    single_p = jax.jit(lambda p, x, g, k: search.single_search(decode, critic, predict, p, x, g,
+                                                               k, cfg=scfg, encode=encode))
+    single = lambda x, g, k: single_p(params, x, g, k)  # noqa: E731
     # XLA counts a loop body once, so the FLOPs of one step are those of one value-and-grad
     # of the loss at z (the search's step); a search is `steps` of them.
     z0 = encode(params.generator, xs[:1])[0][0]

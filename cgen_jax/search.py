@@ -15,8 +15,9 @@ nothing is trained but ``z``.
 (scenario, goal) pairs, jitted once per set of functions and config, with the weights
 unbatched; ``chunk_size`` runs it as ``lax.map`` over chunks for batches that do not fit, and
 ``shard=True`` spreads the batch axis over all local devices (``NamedSharding``). An instance
-whose loss or gradient turns non-finite stops moving (its last finite ``z`` is kept) and is
-flagged ``diverged``; vmapped instances share no reduction, so it cannot spoil the others.
+whose loss or gradient turns non-finite (or whose z leaves ``max_z_norm``) stops moving and is
+flagged ``diverged``; it returns the best z seen while it was finite; vmapped instances share
+no reduction, so it cannot spoil the others.
 
 Example:
   >>> cfg = SearchConfig(steps=200)
@@ -216,7 +217,7 @@ def single_search(decode: Apply, critic: Apply, predict: Apply, params: SearchPa
         z, opt_state, best_z, best_loss, best_step, bad = carry
         (loss, parts), g = grad_fn(z)
         finite = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
-        better = finite & (loss < best_loss)
+        better = finite & ~bad & (loss < best_loss)
         best_z = jnp.where(better, z, best_z)
         best_loss = jnp.where(better, loss, best_loss)
         best_step = jnp.where(better, i, best_step)
@@ -300,7 +301,9 @@ def batch_search(decode: Apply, critic: Apply, predict: Apply, params: SearchPar
     Returns:
       ``SearchResult`` with a leading batch axis B.
     """
-    check_inputs(xs, goals)
+    n_out = jax.eval_shape(predict, params.predictor, jax.ShapeDtypeStruct(
+        (1, *np.shape(xs)[1:]), jnp.float32)) if np.ndim(xs) == 4 else None
+    check_inputs(xs, goals, None if n_out is None else int(np.prod(n_out.shape[1:])))
     b = len(xs)
     if len(keys) != b:
         raise ValueError(f"need one key per instance: {b} images, {len(keys)} keys")

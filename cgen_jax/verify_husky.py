@@ -20,6 +20,7 @@ original scene.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -74,6 +75,8 @@ class HuskyParse:
     deck_mismatch: float  # share of deck pixels whose class differs from the expected deck
     faint: int = 0
     reason: str = ""
+    cone_at_border: np.ndarray | None = None  # [K] bool: the blob touches the image border
+    barrier_at_border: np.ndarray | None = None  # [M] bool
 
     @property
     def realisable(self) -> bool:
@@ -152,6 +155,7 @@ def parse_husky(image: np.ndarray, expected_deck: np.ndarray, scene_cfg: hk.Husk
     kinds = {"cone": (hk.CONE, np.pi * scene_cfg.cone_radius_m ** 2 / px ** 2),
              "barrier": (hk.BARRIER, 4 * np.prod(scene_cfg.barrier_half_m) / px ** 2)}
     found = {"cone": [], "barrier": []}
+    border = {"cone": [], "barrier": []}
     faint, reason = 0, ""
     taken = np.zeros(img.shape[:2], bool)
     for kind, (colour, nominal) in kinds.items():
@@ -170,6 +174,8 @@ def parse_husky(image: np.ndarray, expected_deck: np.ndarray, scene_cfg: hk.Husk
                 reason = reason or f"a {kind} blob of {mass:.1f} {kind}s' area"
                 continue
             r, c = np.nonzero(sel)
+            border[kind].append(bool(min(r.min(), c.min()) == 0 or max(r.max(), c.max()) ==
+                                     size - 1))
             ww = w[r, c] / w[r, c].sum()
             p = pixel_to_robot(scene_cfg, r, c, size)
             centre = ww @ p
@@ -188,14 +194,19 @@ def parse_husky(image: np.ndarray, expected_deck: np.ndarray, scene_cfg: hk.Husk
         reason = f"the deck moved ({100 * mismatch:.0f} % of deck pixels differ)"
     return HuskyParse(np.asarray(found["cone"], np.float64).reshape(-1, 2),
                       np.asarray(found["barrier"], np.float64).reshape(-1, 3), mismatch,
-                      faint, reason)
+                      faint, reason, np.asarray(border["cone"], bool),
+                      np.asarray(border["barrier"], bool))
+
+
+@functools.lru_cache(maxsize=8)
+def _deck_renderer(scene: hk.HuskyScene):
+    empty = hk.empty_layout(scene.cfg)
+    return jax.jit(jax.vmap(lambda p: scene.render_pose(empty, p)))
 
 
 def expected_decks(scene: hk.HuskyScene, poses: np.ndarray) -> np.ndarray:
     """``deck_classes`` of the obstacle-free deck seen from each pose ``[N, 3]``: [N, H, W]."""
-    empty = hk.empty_layout(scene.cfg)
-    images = np.asarray(jax.jit(jax.vmap(lambda p: scene.render_pose(empty, p)))(
-        jnp.asarray(poses, jnp.float32)))
+    images = np.asarray(_deck_renderer(scene)(jnp.asarray(poses, jnp.float32)))
     robot = _robot_mask(scene.cfg, images.shape[1])
     return np.stack([deck_classes(im, ignore=robot) for im in images])
 
@@ -210,9 +221,10 @@ def _on_walkway(cfg: hk.HuskyConfig, xy: np.ndarray, margin: float) -> np.ndarra
     return in_deck & off_equipment
 
 
-def _in_view(cfg: hk.HuskyConfig, pose, xy: np.ndarray) -> np.ndarray:
+def _in_view(cfg: hk.HuskyConfig, pose, xy: np.ndarray, reach: float = 0.0) -> np.ndarray:
+    """Whether points lie in the egocentric view (or within ``reach`` of it)."""
     p = world_to_robot(pose, xy)
-    return np.all(np.abs(p) <= cfg.view_m / 2, axis=-1)
+    return np.all(np.abs(p) <= cfg.view_m / 2 + reach, axis=-1)
 
 
 def rebuild(scene_cfg: hk.HuskyConfig, original: hk.Layout, pose: np.ndarray, parse: HuskyParse,
@@ -232,17 +244,30 @@ def rebuild(scene_cfg: hk.HuskyConfig, original: hk.Layout, pose: np.ndarray, pa
             ("cone", lay.cone_xy, lay.cone_mask, parse.cones),
             ("barrier", lay.barrier_xy, lay.barrier_mask, parse.barriers)):
         orig_idx = np.nonzero(mask_o)[0]
-        seen = orig_idx[_in_view(scene_cfg, pose, xy_o[orig_idx])] if orig_idx.size else orig_idx
+        # Originals whose footprint reaches into the view can be seen (partly, at the border);
+        # of those, only ones whose centre is in view count as removed when nothing matches.
+        reach = scene_cfg.cone_radius_m if kind == "cone" else scene_cfg.barrier_half_m[0]
+        near = orig_idx[_in_view(scene_cfg, pose, xy_o[orig_idx], reach)]
+        inside = _in_view(scene_cfg, pose, xy_o[near]) if len(near) else np.zeros(0, bool)
         world = robot_to_world(pose, parsed[:, :2]) if len(parsed) else np.zeros((0, 2))
-        pairs, removed, added = match_objects(xy_o[seen], world, cfg.match_m)
-        mods["removed"] += int(removed.sum())
+        at_border = getattr(parse, f"{kind}_at_border")
+        at_border = np.zeros(len(world), bool) if at_border is None else at_border
+        pairs, _, added = match_objects(xy_o[near], world, cfg.match_m)
+        matched = {i for i, _ in pairs}
+        mods["removed"] += int(sum(inside[i] for i in range(len(near)) if i not in matched))
         mods["added"] += int(added.sum())
-        mods["moved"] += int(sum(np.linalg.norm(world[j] - xy_o[seen[i]]) > cfg.move_m
-                                 for i, j in pairs))
+        # A blob cut by the image border has its centroid pulled inwards: it stands for the
+        # original it matches, in place, and is not a move.
+        mods["moved"] += int(sum(np.linalg.norm(world[j] - xy_o[near[i]]) > cfg.move_m
+                                 for i, j in pairs if not at_border[j]))
         yaw_o = lay.barrier_yaw if kind == "barrier" else np.zeros(n)
-        items = [(xy_o[i], yaw_o[i]) for i in orig_idx if i not in set(seen)]
+        gone = {int(near[i]) for i in range(len(near)) if i not in matched and inside[i]}
+        replaced = {int(near[i]): j for i, j in pairs}
+        items = [(xy_o[i], yaw_o[i]) for i in orig_idx
+                 if int(i) not in gone and (int(i) not in replaced or at_border[replaced[int(i)]])]
         items += [(world[j], parsed[j, 2] + pose[2] if kind == "barrier" else 0.0)
-                  for j in range(len(world))]
+                  for j in range(len(world))
+                  if not (at_border[j] and j in {jj for _, jj in pairs})]
         out[kind] = items
         if len(items) > n:
             reason = reason or f"{len(items)} {kind}s, the scene has {n} slots"
@@ -271,12 +296,15 @@ def rebuild(scene_cfg: hk.HuskyConfig, original: hk.Layout, pose: np.ndarray, pa
 
 # ----------------------------------------------------------------------------- execute
 def drive(scene: hk.HuskyScene, predict, params, layouts: hk.Layout, poses: np.ndarray,
-          horizon_s: float = 5.0) -> dict:
+          horizon_s: float = 5.0, key: jax.Array | None = None) -> dict:
     """The MPC loop from each pose for ``horizon_s`` in one batched rollout. Returns
-    {"points" [N, 5, 2]: positions at +1..+5 s in the starting robot frame, "collided" [N]}."""
+    {"points" [N, 5, 2]: positions at +1..+5 s in the starting robot frame, "collided" [N]}.
+    The loop draws nothing at random from a given pose (``key`` only feeds ``reset``, which
+    ignores it then); it defaults to ``key(0)``."""
     n = len(poses)
+    key = jax.random.key(0) if key is None else key
     out = mpc.batch_rollout(scene, predict, mpc.MPCConfig(horizon_s=horizon_s), params,
-                            jax.random.split(jax.random.key(0), n),
+                            jax.random.split(key, n),
                             jax.tree.map(jnp.asarray, layouts), poses=jnp.asarray(
                                 poses, jnp.float32))
     pose_t = np.asarray(out["pose"])
@@ -297,7 +325,8 @@ def goal_errors(points: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.n
 
 def verify_husky(scene: hk.HuskyScene, predict, params, counterfactuals: np.ndarray,
                  layouts: hk.Layout, poses: np.ndarray, goals: np.ndarray,
-                 cfg: HuskyVerifyConfig = HuskyVerifyConfig()) -> dict:
+                 cfg: HuskyVerifyConfig = HuskyVerifyConfig(), *,
+                 key: jax.Array | None = None) -> dict:
     """Check Husky counterfactuals by execution (never by the predictor's output on them).
 
     Args:
@@ -331,7 +360,8 @@ def verify_husky(scene: hk.HuskyScene, predict, params, counterfactuals: np.ndar
     ok = np.asarray(rows["realisable"])
     stacked = jax.tree.map(lambda *a: np.stack(a), *rebuilt)
     both = jax.tree.map(lambda a, b: np.concatenate([a, b]), layouts, stacked)
-    driven = drive(scene, predict, params, both, np.concatenate([poses, poses]), cfg.horizon_s)
+    driven = drive(scene, predict, params, both, np.concatenate([poses, poses]), cfg.horizon_s,
+                   key)
     err, head = goal_errors(driven["points"], np.concatenate([goals, goals]))
     res = {k: np.asarray(v) for k, v in rows.items() if k != "reason"}
     res["reason"] = rows["reason"]

@@ -116,6 +116,7 @@ def test_a_diverging_instance_is_flagged_and_spoils_no_other(setup):
     (lambda xs, g: ((xs * 255).astype(jnp.uint8), g), "float"),
     (lambda xs, g: (xs, g[:3]), "one per image"),
     (lambda xs, g: (xs, g.at[1, 0, 0].set(jnp.inf)), "goals contain"),
+    (lambda xs, g: (xs, g[:, :3]), "predictor outputs 10"),
 ])
 def test_bad_inputs_are_refused_in_one_line(setup, bad, match):
     params, xs, goals, keys = setup

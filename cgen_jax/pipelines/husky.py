@@ -205,8 +205,8 @@ class ObstacleWeight:
 
 def _train_vae(cfg: Config, key, x: np.ndarray, x_val: np.ndarray, progress: bool):
     vae = nets.VAE(cfg.vae_arch)
-    k_init, k_train, k_eval = jax.random.split(key, 3)
-    state = train.create_autoencoder_state(vae, k_init, x, cfg.vae_lr, k_init)
+    k_init, k_sample, k_train = jax.random.split(key, 3)
+    state = train.create_autoencoder_state(vae, k_init, x, cfg.vae_lr, k_sample)
     weight = ObstacleWeight(cfg.vae_obstacle_weight) if cfg.vae_obstacle_weight else None
     state, hist = train.train_autoencoder(state, x, k_train, epochs=cfg.vae_epochs,
                                           batch_size=cfg.batch_size, vae=True,
@@ -276,7 +276,7 @@ def prepare(cfg: Config, out_dir, *, seed: int = 0, progress: bool = True, log=p
     stages = stages or Stages("husky", log)
     scene = hk.HuskyScene(cfg.scene)
     keys = dict(zip(("data", "split", "controllers", "vae", "critic"),
-                    jax.random.split(jax.random.key(seed), 5)))
+                    jax.random.split(key_of(seed, "prepare"), 5)))
     with stages("data", f"{cfg.demos} demos per regime in MJX ({cfg.scene.image_size} px)"):
         data = _demos(cfg, scene, keys["data"], out, seed, progress, log)
     held = _held_out(cfg, keys["split"], data)
@@ -395,14 +395,17 @@ def summarise(res: dict, v: dict, goals, thetas) -> dict:
         if r:
             key = r.split(" (")[0].split(" of ")[0]
             reasons[key] = reasons.get(key, 0) + 1
+    ok = np.asarray(v["realisable"], bool)
     per_goal = []
     for th in np.unique(thetas):
         sel = thetas == th
-        per_goal.append({"theta_deg": float(th), "goal_error_before": _mean(before[sel]),
+        per_goal.append({"theta_deg": float(th), "n": int(sel.sum()),
+                         "goal_error_before": _mean(before[sel]),
                          "goal_error_after": _mean(after[sel]),
                          "verified_improvement_rate": float(v["improved"][sel].mean()),
+                         "unrealisable_rate": float(1.0 - ok[sel].mean()),
                          "closed_loop_error_before": _mean(v["error_before"][sel]),
-                         "closed_loop_error_after": _mean(v["error_after"][sel])})
+                         "realisable": _paired(_select(v, sel), ok[sel])})
     return {
         "n": int(len(before)),
         "goal_error_before": _mean(before), "goal_error_after": _mean(after),
@@ -419,14 +422,32 @@ def summarise(res: dict, v: dict, goals, thetas) -> dict:
         "modifications": {k: _mean(v[k]) for k in ("added", "removed", "moved")},
         "faint_blobs_mean": _mean(v["faint"]),
         "closed_loop_error_before": _mean(v["error_before"]),
-        "closed_loop_error_after": _mean(v["error_after"]),
-        "closed_loop_error_before_realisable": _mean(
-            np.where(v["realisable"], v["error_before"], np.nan)),
         "heading_error_before_deg": _mean(v["heading_error_before"]),
-        "heading_error_after_deg": _mean(v["heading_error_after"]),
         "collided_before": float(np.mean(v["collided_before"])),
-        "collided_after": float(np.mean(v["collided_after"])),
+        # The rebuilt decks exist only for realisable counterfactuals: before / after paired
+        # on those pairs alone.
+        "realisable": _paired(v, ok),
         "per_goal": per_goal}
+
+
+def _paired(v: dict, ok) -> dict:
+    """Closed-loop numbers before / after on the realisable pairs only (``ok``)."""
+    ok = np.asarray(ok, bool)
+    pick_ = lambda k: np.asarray(v[k], np.float64)[ok]  # noqa: E731
+    return {"n": int(ok.sum()),
+            "closed_loop_error_before": _mean(pick_("error_before")),
+            "closed_loop_error_after": _mean(pick_("error_after")),
+            "heading_error_before_deg": _mean(pick_("heading_error_before")),
+            "heading_error_after_deg": _mean(pick_("heading_error_after")),
+            "collided_before": _mean(pick_("collided_before")),
+            "collided_after": _mean(pick_("collided_after")),
+            "modifications": {k: _mean(pick_(k)) for k in ("added", "removed", "moved")}}
+
+
+def key_of(seed: int, stage: str) -> jax.Array:
+    """The root key of one part of a run: ``prepare`` and ``search`` draw from separate
+    streams of the seed (``jax.random.fold_in`` with a fixed number per part)."""
+    return jax.random.fold_in(jax.random.key(seed), {"prepare": 0, "search": 1}[stage])
 
 
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
@@ -455,7 +476,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     xs = sc["images"][scene_idx]
     lay = jax.tree.map(lambda a: a[scene_idx], sc["layout"])
     poses = sc["pose"][scene_idx]
-    k_search = jax.random.fold_in(jax.random.key(seed), 7)
+    k_search, k_verify = jax.random.split(key_of(seed, "search"))
     results = {"preset": preset, "seed": seed, "device": device_kind(),
                "n_scenarios": int(len(sc["images"])), "n_goals": cfg.n_goals,
                "goals_deg": [float(t) for t in np.asarray(thetas)],
@@ -468,17 +489,19 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         with stages(f"search_{name}", f"controller {name}: {len(xs)} latent searches "
                     f"({len(sc['images'])} scenarios x {cfg.n_goals} goals, "
                     f"{cfg.search.steps} steps)"):
-            res, t_call = run_searches(cfg, prep, name, xs, goals, jax.random.fold_in(
-                k_search, ord(name)))
+            k_search, k_s = jax.random.split(k_search)
+            res, t_call = run_searches(cfg, prep, name, xs, goals, k_s)
         with stages(f"verify_{name}", f"controller {name}: rebuilding {len(xs)} decks in MJX "
                     "and driving them"):
+            k_verify, k_v, k_r = jax.random.split(k_verify, 3)
             v = vh.verify_husky(prep.scene, prep.predict, prep.controllers[name], res["x_cf"],
-                                lay, poses, goals, cfg.verify)
+                                lay, poses, goals, cfg.verify, key=k_v)
             recon = vh.verify_husky(prep.scene, prep.predict, prep.controllers[name],
                                     _reconstructions(prep, sc["images"])[scene_idx], lay,
-                                    poses, goals, cfg.verify)
+                                    poses, goals, cfg.verify, key=k_r)
         row = summarise(res, v, goals, th)
-        row["search_s"] = round(t_call, 3)
+        row["search_s"] = round(t_call, 3)  # the first controller's includes compilation
+        row["search_includes_compile"] = name == controllers[0]
         row["ms_per_search"] = 1e3 * t_call / len(xs)
         row["critic_real_prob"] = _critic_means(prep, sc["images"], res["x_cf"])
         row["by_regime"] = {r: summarise(_select(res, sc["regime"][scene_idx] == r),
@@ -491,7 +514,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         row["reconstruction_baseline"] = {
             "verified_improvement_rate": float(np.mean(recon["improved"])),
             "unrealisable_rate": float(1.0 - np.mean(recon["realisable"])),
-            "modifications": {k: _mean(recon[k]) for k in ("added", "removed", "moved")}}
+            "modifications": {k: _mean(recon[k]) for k in ("added", "removed", "moved")},
+            "verified_improvement_by_goal": {
+                f"{t:g}": float(np.mean(recon["improved"][th == t])) for t in np.unique(th)}}
         results["controllers"][name] = row
         arrays.update({f"{name}_counterfactuals": res["x_cf"], f"{name}_z": res["z"],
                        f"{name}_prediction": res["prediction"],
