@@ -247,3 +247,66 @@ def husky_counterfactuals(originals: np.ndarray, counterfactuals: np.ndarray, pr
     if title:
         fig.suptitle(title, fontsize=9)
     return write_figure(fig, path)
+
+
+def noise_baseline(eta_star: dict, delta: dict, etas, epsilon: float, path, *,
+                   title: str = "") -> Path:
+    """The noise baseline per controller: left, the distribution of the critical gain η*
+    (over scenarios × draws; never exceeded on the grid counted apart); right, the mean
+    prediction change Δ(η) with ε marked."""
+    fig, axes = _figure(1, 2, (10, 3.6))
+    ax0, ax1 = axes[0]
+    names = list(eta_star)
+    finite = [np.asarray(eta_star[n])[np.isfinite(eta_star[n])].ravel() for n in names]
+    ax0.boxplot([f if f.size else [np.nan] for f in finite], showmeans=True)
+    ax0.set_xticks(range(1, len(names) + 1),
+                   [f"{n}\n({np.mean(~np.isfinite(eta_star[n])) * 100:.0f} % never)"
+                    for n in names])
+    ax0.set_ylabel("critical gain η*")
+    for k, n in enumerate(names):
+        d = np.asarray(delta[n]).reshape(-1, len(etas))
+        ax1.plot(etas[1:], d.mean(0)[1:], color=_SERIES_COLOURS[(k + 1) % len(_SERIES_COLOURS)],
+                 label=f"controller {n}")
+    ax1.axhline(epsilon, color="black", lw=0.8, ls="--", label=f"ε = {epsilon:g}")
+    ax1.set_xlabel("noise gain η")
+    ax1.set_ylabel("mean ‖P(x) − P(x + ημ)‖²")
+    ax1.set_yscale("log")
+    ax1.legend(fontsize=8)
+    fig.suptitle(title or "noise baseline", fontsize=10)
+    return write_figure(fig, path)
+
+
+def heatmap(values: np.ndarray, row_labels, col_labels, path, *, title: str = "") -> Path:
+    """``values [rows, cols]`` as a red heatmap (stronger red = higher), each cell annotated."""
+    values = np.asarray(values, np.float64)
+    fig, axes = _figure(1, 1, (1.2 * values.shape[1] + 2.5, 0.45 * values.shape[0] + 1.5))
+    ax = axes[0, 0]
+    im = ax.imshow(values, cmap="Reds", aspect="auto")
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            ax.text(j, i, f"{values[i, j]:.3f}", ha="center", va="center", fontsize=7)
+    ax.set_xticks(range(values.shape[1]), [f"controller {c}" for c in col_labels])
+    ax.set_yticks(range(values.shape[0]), row_labels, fontsize=8)
+    fig.colorbar(im, ax=ax)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return write_figure(fig, path)
+
+
+def counterfactual_rows(originals: np.ndarray, rows: dict, path, *, title: str = "",
+                        col_titles: Sequence[str] | None = None) -> Path:
+    """Originals (top row) and, one row per entry of ``rows``, their counterfactuals."""
+    n = len(originals)
+    fig, axes = _figure(1 + len(rows), n, (1.5 * n, 1.6 * (1 + len(rows)) + 0.6))
+    for j in range(n):
+        _show(axes[0, j], originals[j])
+        if col_titles is not None:
+            axes[0, j].set_title(col_titles[j], fontsize=7)
+        for i, imgs in enumerate(rows.values(), start=1):
+            _show(axes[i, j], imgs[j])
+    axes[0, 0].set_ylabel("original", fontsize=8)
+    for i, name in enumerate(rows, start=1):
+        axes[i, 0].set_ylabel(name, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return write_figure(fig, path)

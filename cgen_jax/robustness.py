@@ -100,3 +100,48 @@ def noise_baseline(predict: Callable, params, xs, key: jax.Array,
     keys = jax.random.split(key, (len(xs), cfg.draws))
     eta, delta = _noise(predict, cfg, params, jnp.asarray(xs, jnp.float32), keys)
     return NoiseResult(eta, delta)
+
+
+# ----------------------------------------------------------------------------- counterfactual
+class SweepResult(NamedTuple):
+    """A counterfactual sweep of one controller over scenarios × goals, every field [S, G, ...]:
+    the loss parts at the end of each search (``l_cgen`` weighted, the parts raw), the
+    counterfactuals, the controller's output on them and on the originals, and the flags."""
+
+    l_cgen: jax.Array
+    l_g: jax.Array
+    l_c: jax.Array
+    l_p: jax.Array
+    x_cf: jax.Array
+    prediction: jax.Array
+    prediction0: jax.Array
+    converged: jax.Array
+    diverged: jax.Array
+
+
+def cf_sweep(decode: Callable, critic: Callable, predict: Callable, params, xs, goals,
+             key: jax.Array, *, cfg, encode: Callable, chunk_size: int | None = None,
+             shard: bool = False) -> SweepResult:
+    """The counterfactual robustness measure of one controller: a latent search for every
+    (scenario, goal) pair in one ``search.batch_search`` call (vmapped; ``chunk_size`` /
+    ``shard`` as there).
+
+    Args:
+      params: ``search.SearchParams`` (the shared VAE and critic, this controller's params).
+      xs: scenarios [S, H, W, C] float in [0, 1]; goals: [G, 5, 2]; cfg: ``SearchConfig``.
+    Returns:
+      ``SweepResult`` with leading axes [S, G]; the paper's per-controller number is the mean
+      of ``l_cgen``.
+    """
+    from cgen_jax import search  # the search module imports nothing from here
+
+    s, g = len(xs), len(goals)
+    idx, pair_goals = search.pairs(s, goals)
+    keys = jax.random.split(key, s * g)
+    out = search.batch_search(decode, critic, predict, params, np.asarray(xs)[idx],
+                              pair_goals, keys, cfg=cfg, encode=encode, chunk_size=chunk_size,
+                              shard=shard)
+    grid = lambda a: jnp.reshape(a, (s, g) + a.shape[1:])  # noqa: E731
+    return SweepResult(grid(out.parts.l_cgen), grid(out.parts.l_g), grid(out.parts.l_c),
+                       grid(out.parts.l_p), grid(out.x_cf), grid(out.prediction),
+                       grid(out.prediction0), grid(out.converged), grid(out.diverged))

@@ -47,3 +47,52 @@ def test_bad_inputs_and_configs_are_refused():
                           jax.random.key(0))
     with pytest.raises(ValueError, match="reduce"):
         rb.NoiseConfig(reduce="max")
+
+
+def test_cf_sweep_is_the_batched_search_on_the_scenario_goal_grid():
+    from cgen_jax import nets, search
+    arch = nets.ConvArch((16, 16, 3), (4, 8, 8, 8), (2, 2, 1, 1), 8)
+    vae, cr, pr = nets.VAE(arch), nets.Classifier(arch), nets.Predictor(arch, 10, (16,))
+    k = jax.random.key(0)
+    x1 = jnp.zeros((1, 16, 16, 3))
+    params = search.SearchParams(vae.init(k, x1, jax.random.key(9))["params"],
+                                 cr.init(jax.random.key(1), x1)["params"],
+                                 pr.init(jax.random.key(2), x1)["params"])
+    fns = (nets.apply_fn(vae, "decode"), nets.apply_fn(cr), nets.apply_fn(pr))
+    xs = jax.random.uniform(jax.random.key(3), (3, 16, 16, 3))
+    goals = jax.random.normal(jax.random.key(4), (2, 5, 2))
+    cfg = search.SearchConfig(steps=5)
+    enc = nets.apply_fn(vae, "encode")
+    res = rb.cf_sweep(*fns, params, xs, goals, jax.random.key(5), cfg=cfg, encode=enc)
+    assert res.l_cgen.shape == (3, 2) and res.x_cf.shape == (3, 2, 16, 16, 3)
+    idx, g = search.pairs(3, goals)
+    flat = search.batch_search(*fns, params, xs[idx], g, jax.random.split(jax.random.key(5), 6),
+                               cfg=cfg, encode=enc)
+    np.testing.assert_allclose(np.asarray(res.l_cgen).ravel(), np.asarray(flat.parts.l_cgen),
+                               rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(res.x_cf[1, 0]), np.asarray(flat.x_cf[2]), atol=1e-6)
+
+
+@pytest.mark.slow
+def test_robustness_tiny_end_to_end_and_reuse(tmp_path):
+    import json
+
+    from cgen_jax.pipelines import robustness
+    cfg = robustness.get_config("tiny")
+    res = robustness.run(cfg, tmp_path, seed=0, progress=False, log=lambda m: 0)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["scenario_groups"][0] == "none" and saved["scenario_groups"].count(
+        "barriers") >= 2
+    for name in "abc":
+        row = saved["controllers"][name]
+        for key in ("noise_eta_star_mean", "noise_eta_star_std", "cf_loss", "cf_loss_g",
+                    "cf_loss_p", "cf_loss_c", "modifications_mean",
+                    "verified_improvement_rate", "per_scenario"):
+            assert key in row, key
+        assert len(row["per_scenario"]) == res["n_scenarios"]
+    for f in ("noise.png", "cf_heatmap.png", "counterfactuals.png", "counterfactuals.npz"):
+        assert (tmp_path / f).is_file(), f
+    assert "peak_rss_gb" in saved["memory"] and "total_s" in saved["timings_s"]
+    again = robustness.run(cfg, tmp_path, seed=0, progress=False, log=lambda m: 0)
+    assert again["training"]["vae"]["reused_checkpoint"]
+    assert again["controllers"]["a"]["cf_loss"] == pytest.approx(res["controllers"]["a"]["cf_loss"])

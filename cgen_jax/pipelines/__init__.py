@@ -9,4 +9,7 @@ modules never import a pipeline.
 - ``make_data``: the simulated datasets (Husky demonstrations, arm scenes) and galleries.
 - ``controllers``: the arm's classical controller and surrogate, the Husky MPC predictors and
   their closed loop.
+- ``regression``: the arm regression cGen, verified in MJX.
+- ``husky``: the Husky latent search (``prepare`` builds what it needs), verified in closed loop.
+- ``robustness``: the paper's robustness analysis (noise baseline, counterfactual loss sweep).
 """

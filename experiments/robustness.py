@@ -1,0 +1,35 @@
+"""The paper's robustness analysis end to end: python experiments/robustness.py.
+
+Generates the demonstrations of the three regimes in MJX, trains the controllers a / b / c,
+the shared VAE and the critic (or reuses them from an earlier run into the same folder, unless
+--fresh), then compares the controllers by the noise baseline (the critical gain η*) and by
+the counterfactual loss they need to reach goals (a latent search per scenario × goal), each
+counterfactual verified by rebuilding its deck in MJX and driving the controller. Writes
+DIR/results.json, noise.png, cf_heatmap.png, counterfactuals.png, counterfactuals.npz, data/
+and checkpoints/ (DIR: --out, default runs/robustness_<preset>).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from cgen_jax.pipelines import robustness
+from cgen_jax.pipelines.common import base_parser, main_guard
+
+
+def main(argv=None) -> int:
+    p = base_parser(__doc__.splitlines()[0], robustness.PRESETS, data_dir=False)
+    p.add_argument("--fresh", action="store_true",
+                   help="retrain everything instead of reusing the checkpoints in --out")
+    args = p.parse_args(argv)
+
+    def run():
+        cfg = robustness.get_config(args.preset)
+        robustness.run(cfg, args.out or f"runs/robustness_{args.preset}", seed=args.seed,
+                       fresh=args.fresh, progress=not args.no_progress, preset=args.preset)
+
+    return main_guard(run)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
