@@ -74,7 +74,7 @@ def test_cf_sweep_is_the_batched_search_on_the_scenario_goal_grid():
 
 
 @pytest.mark.slow
-def test_robustness_tiny_end_to_end_and_reuse(tmp_path):
+def test_robustness_tiny_end_to_end(tmp_path):
     import json
 
     from cgen_jax.pipelines import robustness
@@ -93,6 +93,4 @@ def test_robustness_tiny_end_to_end_and_reuse(tmp_path):
     for f in ("noise.png", "cf_heatmap.png", "counterfactuals.png", "counterfactuals.npz"):
         assert (tmp_path / f).is_file(), f
     assert "peak_rss_gb" in saved["memory"] and "total_s" in saved["timings_s"]
-    again = robustness.run(cfg, tmp_path, seed=0, progress=False, log=lambda m: 0)
-    assert again["training"]["vae"]["reused_checkpoint"]
-    assert again["controllers"]["a"]["cf_loss"] == pytest.approx(res["controllers"]["a"]["cf_loss"])
+    # (reuse of the checkpoints by a rerun: tests/test_husky.py, the same `husky.prepare`)
