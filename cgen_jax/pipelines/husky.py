@@ -215,14 +215,32 @@ def _train_vae(cfg: Config, key, x: np.ndarray, x_val: np.ndarray, progress: boo
     return state.params, {"loss": hist, **vae_report(vae, state.params, x_val)}
 
 
+def _chunked(fn, x: np.ndarray, size: int = 512) -> np.ndarray:
+    """``fn`` over ``x`` in chunks of ``size`` rows (the last one padded: one compilation),
+    concatenated on the host: held-out sets need not fit the device at once."""
+    out = []
+    for i in range(0, len(x), size):
+        part = x[i:i + size]
+        pad = size - len(part) if len(x) > size else 0
+        if pad:
+            part = np.concatenate([part, np.repeat(part[-1:], pad, 0)])
+        out.append(np.asarray(fn(part))[: size - pad])
+    return np.concatenate(out)
+
+
 def vae_report(vae: nets.VAE, params, x_val: np.ndarray) -> dict:
     """Held-out reconstruction (of the posterior mean) and KL per frame."""
-    x = as_float(jnp.asarray(x_val))
-    mean, logvar = jax.jit(lambda p, x: vae.apply({"params": p}, x, method="encode"))(params, x)
-    recon = jax.jit(lambda p, z: vae.apply({"params": p}, z, method="decode"))(params, mean)
-    kl = jax.vmap(lambda m, lv: 0.5 * jnp.sum(jnp.exp(lv) + m ** 2 - 1.0 - lv))(mean, logvar)
-    return {"val_recon_mse": float(jnp.mean((recon - x) ** 2)),
-            "val_kl_per_frame": float(jnp.mean(kl)), "n_val": int(len(x_val))}
+    @jax.jit
+    def per_frame(x):
+        x = as_float(x)
+        mean, logvar = vae.apply({"params": params}, x, method="encode")
+        recon = vae.apply({"params": params}, mean, method="decode")
+        kl = 0.5 * jnp.sum(jnp.exp(logvar) + mean ** 2 - 1.0 - logvar, -1)
+        return jnp.stack([jnp.mean((recon - x) ** 2, axis=(1, 2, 3)), kl], -1)
+
+    r = _chunked(per_frame, np.asarray(x_val))
+    return {"val_recon_mse": float(r[:, 0].mean()), "val_kl_per_frame": float(r[:, 1].mean()),
+            "n_val": int(len(x_val))}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,14 +276,20 @@ def _train_critic(cfg: Config, key, vae: nets.VAE, vae_params, x: np.ndarray,
 
 
 def critic_report(C, c_params, vae, vae_params, x_val) -> dict:
-    """The critic on held-out frames: accuracy real vs decoded and its mean P(real) on each."""
-    x = as_float(jnp.asarray(x_val))
-    fake = DecodedFrames(vae)(vae_params, x)
-    lr = C.apply({"params": c_params}, x)[:, 0]
-    lf = C.apply({"params": c_params}, fake)[:, 0]
-    return {"val_acc": float(0.5 * (jnp.mean(lr > 0) + jnp.mean(lf <= 0))),
-            "val_real": float(jnp.mean(jax.nn.sigmoid(lr))),
-            "val_fake": float(jnp.mean(jax.nn.sigmoid(lf)))}
+    """The critic on held-out frames: accuracy real vs decoded and its mean P(real) on each
+    (fakes made per chunk of 512 frames, as in training: half reconstructions, half moved)."""
+    @jax.jit
+    def logits(x):
+        x = as_float(x)
+        fake = DecodedFrames(vae)(vae_params, x)
+        return jnp.stack([C.apply({"params": c_params}, x)[:, 0],
+                          C.apply({"params": c_params}, fake)[:, 0]], -1)
+
+    lg = _chunked(logits, np.asarray(x_val))
+    lr, lf = lg[:, 0], lg[:, 1]
+    sig = lambda a: 1.0 / (1.0 + np.exp(-a))  # noqa: E731
+    return {"val_acc": float(0.5 * (np.mean(lr > 0) + np.mean(lf <= 0))),
+            "val_real": float(np.mean(sig(lr))), "val_fake": float(np.mean(sig(lf)))}
 
 
 def prepare(cfg: Config, out_dir, *, seed: int = 0, progress: bool = True, log=print,
