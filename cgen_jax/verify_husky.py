@@ -106,13 +106,14 @@ def world_to_robot(pose, pts) -> np.ndarray:
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
 
 
-def _share(image: np.ndarray, colour) -> tuple[np.ndarray, np.ndarray]:
+def colour_share(image, colour, xp=np):
     """Each pixel's share of ``colour`` mixed over the walkway grey, and its RGB distance from
-    that mixing line. [H, W] each."""
-    b, c = np.asarray(hk.WALKWAY), np.asarray(colour)
+    that mixing line: ([...], [...]) for an image [..., 3]. ``xp`` is ``numpy`` (the parse) or
+    ``jax.numpy`` (inside a jitted loss, e.g. ``pipelines.husky.ObstacleWeight``)."""
+    b, c = xp.asarray(hk.WALKWAY), xp.asarray(colour)
     d = c - b
-    f = np.clip(((image - b) @ d) / (d @ d), 0.0, 1.0)
-    resid = np.linalg.norm(image - b - f[..., None] * d, axis=-1)
+    f = xp.clip(((image - b) @ d) / (d @ d), 0.0, 1.0)
+    resid = xp.linalg.norm(image - b - f[..., None] * d, axis=-1)
     return f, resid
 
 
@@ -159,7 +160,7 @@ def parse_husky(image: np.ndarray, expected_deck: np.ndarray, scene_cfg: hk.Husk
     faint, reason = 0, ""
     taken = np.zeros(img.shape[:2], bool)
     for kind, (colour, nominal) in kinds.items():
-        f, resid = _share(img, colour)
+        f, resid = colour_share(img, colour)
         mask = (f >= cfg.min_share) & (resid <= cfg.max_residual) & ~robot
         taken |= mask
         labels, n = ndimage.label(mask, structure=np.ones((3, 3)))

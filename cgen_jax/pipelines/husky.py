@@ -191,15 +191,13 @@ class ObstacleWeight:
     ``train.vae_step(pixel_weight=...)``. Hashable: one compilation."""
 
     scale: float
+    max_residual: float = vh.HuskyVerifyConfig.max_residual
 
     def __call__(self, x):
         share = jnp.zeros(x.shape[:-1], x.dtype)
         for colour in (hk.CONE, hk.BARRIER):
-            b, c = jnp.asarray(hk.WALKWAY), jnp.asarray(colour)
-            d = c - b
-            f = jnp.clip(((x - b) @ d) / (d @ d), 0.0, 1.0)
-            resid = jnp.linalg.norm(x - b - f[..., None] * d, axis=-1)
-            share = jnp.maximum(share, jnp.where(resid <= 0.15, f, 0.0))
+            f, resid = vh.colour_share(x, colour, jnp)
+            share = jnp.maximum(share, jnp.where(resid <= self.max_residual, f, 0.0))
         return (1.0 + self.scale * share)[..., None]
 
 
@@ -355,25 +353,33 @@ def scenarios(cfg: Config, prep: Prepared) -> dict:
     Returns {"images" [S, H, W, 3] float32, "pose" [S, 3], "layout" (a Layout batch),
     "regime" [S] str, "index" [S] frame index in its regime's dataset}.
     """
-    corners = hk.corners(cfg.scene)
-    rows = {"images": [], "pose": [], "layout": [], "regime": [], "index": []}
-    for regime in hk.REGIMES:
-        a = prep.data[regime]
-        far = np.linalg.norm(a["pose"][:, None, :2] - corners[None], axis=-1).min(1) >= (
-            cfg.corner_clear_m)
-        idx = np.nonzero(prep.held_out[regime] & far)[0]
-        if len(idx) < cfg.scenes_per_regime:
-            raise ValueError(f"{regime}: {len(idx)} held-out frames away from the corners, "
-                             f"{cfg.scenes_per_regime} wanted; raise demos or val_fraction")
-        pick_ = idx[np.linspace(0, len(idx) - 1, cfg.scenes_per_regime).round().astype(int)]
-        rows["images"].append(np.asarray(as_float(a["images"][pick_])))
-        rows["pose"].append(a["pose"][pick_])
-        rows["layout"].append(ds.stored_layouts(hk.Layout, a, a["demo"][pick_]))
-        rows["regime"] += [regime] * len(pick_)
-        rows["index"].append(pick_)
-    return {"images": np.concatenate(rows["images"]), "pose": np.concatenate(rows["pose"]),
-            "layout": jax.tree.map(lambda *v: np.concatenate(v), *rows["layout"]),
-            "regime": np.asarray(rows["regime"]), "index": np.concatenate(rows["index"])}
+    return stack_frames([held_out_frames(cfg, prep, r, cfg.scenes_per_regime)
+                         for r in hk.REGIMES])
+
+
+def held_out_frames(cfg: Config, prep: Prepared, regime: str, n: int, want=None,
+                    what: str | None = None) -> dict:
+    """``n`` held-out frames of ``regime`` at least ``corner_clear_m`` from every corner (and
+    where the bool mask ``want`` [N] holds), evenly spaced in recording order; one-line error
+    when fewer qualify (``what`` names the group in it). Rows for ``stack_frames``."""
+    a = prep.data[regime]
+    far = np.linalg.norm(a["pose"][:, None, :2] - hk.corners(cfg.scene)[None], axis=-1).min(
+        1) >= cfg.corner_clear_m
+    idx = np.nonzero(prep.held_out[regime] & far & (True if want is None else want))[0]
+    if len(idx) < n:
+        raise ValueError(f"{what or regime}: {len(idx)} held-out frames qualify (away from the "
+                         f"corners), {n} wanted; raise demos or val_fraction")
+    pick_ = idx[np.linspace(0, len(idx) - 1, n).round().astype(int)]
+    return {"images": np.asarray(as_float(a["images"][pick_])), "pose": a["pose"][pick_],
+            "layout": ds.stored_layouts(hk.Layout, a, a["demo"][pick_]),
+            "regime": np.asarray([regime] * n), "index": pick_}
+
+
+def stack_frames(groups: list[dict]) -> dict:
+    """Concatenate ``held_out_frames`` rows (layouts field by field)."""
+    out = {k: np.concatenate([g[k] for g in groups]) for k in groups[0] if k != "layout"}
+    out["layout"] = jax.tree.map(lambda *v: np.concatenate(v), *[g["layout"] for g in groups])
+    return out
 
 
 # ----------------------------------------------------------------------------- search
@@ -509,6 +515,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
                "controllers": {}, "training": prep.reports}
     arrays = {"originals": sc["images"], "scenario_regime": sc["regime"], "scene_index":
               scene_idx, "theta_deg": th, "goals": goals}
+    pair_regime = sc["regime"][scene_idx]
+    recon_x = _reconstructions(prep, sc["images"])  # the same for every controller
     for name in controllers:
         with stages(f"search_{name}", f"controller {name}: {len(xs)} latent searches "
                     f"({len(sc['images'])} scenarios x {cfg.n_goals} goals, "
@@ -521,17 +529,16 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
             v = vh.verify_husky(prep.scene, prep.predict, prep.controllers[name], res["x_cf"],
                                 lay, poses, goals, cfg.verify, key=k_v)
             recon = vh.verify_husky(prep.scene, prep.predict, prep.controllers[name],
-                                    _reconstructions(prep, sc["images"])[scene_idx], lay,
-                                    poses, goals, cfg.verify, key=k_r)
+                                    recon_x[scene_idx], lay, poses, goals, cfg.verify,
+                                    key=k_r)
         row = summarise(res, v, goals, th)
         row["search_s"] = round(t_call, 3)  # the first controller's includes compilation
         row["search_includes_compile"] = name == controllers[0]
         row["ms_per_search"] = 1e3 * t_call / len(xs)
-        row["critic_real_prob"] = _critic_means(prep, sc["images"], res["x_cf"])
-        row["by_regime"] = {r: summarise(_select(res, sc["regime"][scene_idx] == r),
-                                         _select(v, sc["regime"][scene_idx] == r),
-                                         goals[sc["regime"][scene_idx] == r],
-                                         th[sc["regime"][scene_idx] == r])
+        row["critic_real_prob"] = _critic_means(prep, sc["images"], recon_x, res["x_cf"])
+        row["by_regime"] = {r: summarise(_select(res, pair_regime == r),
+                                         _select(v, pair_regime == r), goals[pair_regime == r],
+                                         th[pair_regime == r])
                             for r in hk.REGIMES}
         for r in row["by_regime"].values():
             r.pop("per_goal")
@@ -577,8 +584,7 @@ def _reconstructions(prep: Prepared, x):
     return np.asarray(prep.vae.apply({"params": prep.vae_params}, mean, method="decode"))
 
 
-def _critic_means(prep: Prepared, x, x_cf) -> dict:
-    rec = _reconstructions(prep, x)
+def _critic_means(prep: Prepared, x, rec, x_cf) -> dict:
     p = lambda a: float(jnp.mean(jax.nn.sigmoid(prep.critic(prep.critic_params,  # noqa: E731
                                                              jnp.asarray(a)))))
     return {"originals": p(x), "reconstructions": p(rec), "counterfactuals": p(x_cf)}

@@ -30,7 +30,6 @@ from cgen_jax import plots
 from cgen_jax import robustness as rb
 from cgen_jax import verify_husky as vh
 from cgen_jax.control import goals as gl
-from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.pipelines import husky
 from cgen_jax.pipelines.common import Stages, device_kind, pick
@@ -78,39 +77,23 @@ def scenarios(cfg: Config, prep: husky.Prepared) -> dict:
 
     Returns the same dict as ``husky.scenarios`` plus ``"group"`` [S] (none / cones /
     barriers)."""
-    corners = hk.corners(cfg.husky.scene)
-    rows = {"images": [], "pose": [], "layout": [], "regime": [], "index": [], "group": []}
+    groups = []
     for regime, group, n, kind in (("none", "none", cfg.n_none, None),
                                    ("cones", "cones", cfg.n_cones, "cone"),
                                    ("cones+barriers", "barriers", cfg.n_barriers, "barrier")):
         if n == 0:
             continue
-        a = prep.data[regime]
-        far = np.linalg.norm(a["pose"][:, None, :2] - corners[None], axis=-1).min(1) >= (
-            cfg.husky.corner_clear_m)
-        ok = prep.held_out[regime] & far
+        want = None
         if kind is not None:
+            a = prep.data[regime]
             lay = ds.stored_layouts(hk.Layout, a, a["demo"])
             xy, mask = ((lay.cone_xy, lay.cone_mask) if kind == "cone"
                         else (lay.barrier_xy, lay.barrier_mask))
-            seen = np.array([np.any(vh._in_view(cfg.husky.scene, a["pose"][i], xy[i])
+            want = np.array([np.any(vh._in_view(cfg.husky.scene, a["pose"][i], xy[i])
                                     & mask[i]) for i in range(len(a["pose"]))])
-            ok &= seen
-        idx = np.nonzero(ok)[0]
-        if len(idx) < n:
-            raise ValueError(f"{group}: {len(idx)} qualifying held-out frames, {n} wanted; raise "
-                             "demos or val_fraction")
-        pick_ = idx[np.linspace(0, len(idx) - 1, n).round().astype(int)]
-        rows["images"].append(np.asarray(as_float(a["images"][pick_])))
-        rows["pose"].append(a["pose"][pick_])
-        rows["layout"].append(ds.stored_layouts(hk.Layout, a, a["demo"][pick_]))
-        rows["regime"] += [regime] * n
-        rows["group"] += [group] * n
-        rows["index"].append(pick_)
-    return {"images": np.concatenate(rows["images"]), "pose": np.concatenate(rows["pose"]),
-            "layout": jax.tree.map(lambda *v: np.concatenate(v), *rows["layout"]),
-            "regime": np.asarray(rows["regime"]), "group": np.asarray(rows["group"]),
-            "index": np.concatenate(rows["index"])}
+        rows = husky.held_out_frames(cfg.husky, prep, regime, n, want, what=group)
+        groups.append({**rows, "group": np.asarray([group] * n)})
+    return husky.stack_frames(groups)
 
 
 def _peak_rss_gb() -> float:
