@@ -158,3 +158,14 @@ def im2_per_image(x_cf, recon_target, recon_all, eps: float = 1e-8) -> np.ndarra
     """Per-image IM2 values [N] (``im2`` is their mean)."""
     num = np.sum((_flat(recon_target) - _flat(recon_all)) ** 2, axis=1)
     return num / (np.sum(np.abs(_flat(x_cf)), axis=1) + eps)
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval (95 % by default) of a rate ``successes / n``: how far one
+    tour more or less moves a completion rate over ``n`` layouts."""
+    if n < 1:
+        raise ValueError("n must be positive")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))

@@ -310,3 +310,45 @@ def counterfactual_rows(originals: np.ndarray, rows: dict, path, *, title: str =
     if title:
         fig.suptitle(title, fontsize=9)
     return write_figure(fig, path)
+
+
+def augmentation(models: dict, path, *, title: str = "") -> Path:
+    """Tour completion (with its 95 % interval) and mean counterfactual loss per model:
+    ``models`` name -> {"completion_rate", "completion_ci", "cf_loss" (or None)}."""
+    names = list(models)
+    fig, axes = _figure(1, 2, (3.2 + 1.1 * len(names), 3.2))
+    ax = axes[0, 0]
+    rate = np.array([models[n]["completion_rate"] for n in names])
+    ci = np.array([models[n]["completion_ci"] for n in names])
+    ax.bar(range(len(names)), rate, color="tab:blue", alpha=0.8)
+    ax.errorbar(range(len(names)), rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], fmt="none",
+                ecolor="k", capsize=3)
+    ax.set_xticks(range(len(names)), names, fontsize=8)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("tours completed (held-out layouts)", fontsize=8)
+    ax = axes[0, 1]
+    with_cf = [n for n in names if models[n].get("cf_loss") is not None]
+    ax.bar(range(len(with_cf)), [models[n]["cf_loss"] for n in with_cf], color="tab:red",
+           alpha=0.8)
+    ax.set_xticks(range(len(with_cf)), with_cf, fontsize=8)
+    ax.set_ylabel("mean counterfactual loss L_cgen", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return write_figure(fig, path)
+
+
+def seed_summary(summary: dict, path, *, title: str = "",
+                 keys=("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p")) -> Path:
+    """Per controller, mean ± std over seeds of each number in ``keys``
+    (``pipelines.robustness.summarise_seeds``)."""
+    names = list(summary["controllers"])
+    fig, axes = _figure(1, len(keys), (2.6 * len(keys), 2.8))
+    for ax, k in zip(axes[0], keys):
+        m = [summary["controllers"][n][k]["mean"] or 0.0 for n in names]
+        e = [summary["controllers"][n][k]["std"] or 0.0 for n in names]
+        ax.bar(range(len(names)), m, yerr=e, capsize=3, color="tab:red", alpha=0.75)
+        ax.set_xticks(range(len(names)), names)
+        ax.set_title(k, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return write_figure(fig, path)

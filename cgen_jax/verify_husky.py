@@ -339,7 +339,9 @@ def verify_husky(scene: hk.HuskyScene, predict, params, counterfactuals: np.ndar
     ``removed``, ``moved``, ``faint``, ``deck_mismatch``, ``error_before`` / ``error_after``
     (closed-loop mean waypoint error to the goal in the original / rebuilt scene, NaN where
     unrealisable), ``heading_error_before`` / ``_after``, ``collided_before`` / ``_after``,
-    ``improved`` (realisable and the error fell by more than ``cfg.improve_m``).
+    ``improved`` (realisable and the error fell by more than ``cfg.improve_m``),
+    ``layouts_after`` (the rebuilt decks as a ``Layout`` batch; the original where
+    unrealisable).
     """
     poses = np.asarray(poses, np.float64)
     n = len(poses)
@@ -373,4 +375,5 @@ def verify_husky(scene: hk.HuskyScene, predict, params, counterfactuals: np.ndar
     res["collided_after"] = driven["collided"][n:] & ok
     res["improved"] = ok & (err[n:] < err[:n] - cfg.improve_m)
     res["driven_before"], res["driven_after"] = driven["points"][:n], driven["points"][n:]
+    res["layouts_after"] = stacked
     return res

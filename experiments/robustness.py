@@ -6,7 +6,9 @@ the shared VAE and the critic (or reuses them from an earlier run into the same 
 the counterfactual loss they need to reach goals (a latent search per scenario × goal), each
 counterfactual verified by rebuilding its deck in MJX and driving the controller. Writes
 DIR/results.json, noise.png, cf_heatmap.png, counterfactuals.png, counterfactuals.npz, data/
-and checkpoints/ (DIR: --out, default runs/robustness_<preset>).
+and checkpoints/ (DIR: --out, default runs/robustness_<preset>). --augment adds the
+counterfactual data augmentation of controller b (or c): augment.png, augment_decks.png and
+results.json's "augment" block.
 """
 
 from __future__ import annotations
@@ -21,12 +23,26 @@ def main(argv=None) -> int:
     p = base_parser(__doc__.splitlines()[0], robustness.PRESETS, data_dir=False)
     p.add_argument("--fresh", action="store_true",
                    help="retrain everything instead of reusing the checkpoints in --out")
+    p.add_argument("--augment", nargs="?", const="b", choices=["b", "c"], default=None,
+                   help="also run the counterfactual data augmentation of controller b (or "
+                        "the one named): retrain it on demos of its counterfactual decks and "
+                        "compare tours on held-out cones+barriers layouts")
+    p.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="run once per seed into DIR/seed_<s> and summarise them in "
+                        "DIR/seeds.json and seeds.png (overrides --seed)")
     args = p.parse_args(argv)
 
     def run():
         cfg = robustness.get_config(args.preset)
-        robustness.run(cfg, args.out or f"runs/robustness_{args.preset}", seed=args.seed,
-                       fresh=args.fresh, progress=not args.no_progress, preset=args.preset)
+        out = args.out or f"runs/robustness_{args.preset}"
+        kw = dict(fresh=args.fresh, progress=not args.no_progress, preset=args.preset,
+                  augment=args.augment)
+        if args.seeds:
+            summary = robustness.run_seeds(cfg, out, args.seeds, **kw)
+            for f, r in summary["findings"].items():
+                print(f"{f:24s} holds in {r['holds_in']} of {r['of']} seeds")
+        else:
+            robustness.run(cfg, out, seed=args.seed, **kw)
 
     return main_guard(run)
 

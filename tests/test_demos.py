@@ -128,3 +128,27 @@ def test_perturbed_views_keep_label_meaning(tiny_data):
     assert ds._views._cache_size() == n_compiled + 1  # new ranges once, then reused
     gaps = lambda w: np.linalg.norm(np.diff(w.reshape(len(w), 5, 2), axis=1), axis=-1)  # noqa: E731
     np.testing.assert_allclose(gaps(lb2), gaps(lb), atol=1e-4)
+
+
+@pytest.mark.slow
+def test_demos_on_given_layouts_and_joined_datasets(tiny_data):
+    data_dir, _ = tiny_data
+    arrays, _ = ds.load_dataset(data_dir / ds.regime_filename("cones+barriers"))
+    scene = hk.HuskyScene()
+    given = ds.stored_layouts(hk.Layout, arrays)
+    new, meta = ds.husky_demos_on(scene, jax.random.key(5), given, regime="counterfactual",
+                                  batch_size=2, record_every=10, progress=False)
+    assert meta["regime"] == "counterfactual" and meta["n_demos"] == 2
+    for f in ("cone_xy", "cone_mask", "barrier_xy", "barrier_yaw", "barrier_mask"):
+        np.testing.assert_array_equal(new[f"layout_{f}"], arrays[f"layout_{f}"])
+    assert new["demo_completed"].all() and len(new["images"]) > 0
+    joined = ds.concat_demos([arrays, new])
+    n0 = len(arrays["images"])
+    assert len(joined["images"]) == n0 + len(new["images"])
+    # Each frame still points at the deck it was recorded on.
+    np.testing.assert_array_equal(joined["layout_cone_xy"][joined["demo"][n0:]],
+                                  new["layout_cone_xy"][new["demo"]])
+    np.testing.assert_array_equal(joined["layout_cone_xy"][joined["demo"][:n0]],
+                                  arrays["layout_cone_xy"][arrays["demo"]])
+    with pytest.raises(ValueError, match="differ in their arrays"):
+        ds.concat_demos([arrays, {k: v for k, v in new.items() if k != "t"}])

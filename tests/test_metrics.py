@@ -81,3 +81,12 @@ def test_identity_retrieval_against_a_loop():
                     for i in range(12)])
     assert metrics.identity_retrieval(x, x_cf) == pytest.approx(loop)
     assert metrics.identity_retrieval(x, x + 1e-3) == 1.0
+
+
+def test_wilson_interval():
+    lo, hi = metrics.wilson_interval(0, 64)
+    assert lo == 0.0 and hi == pytest.approx(0.0564, abs=1e-3)
+    lo, hi = metrics.wilson_interval(32, 64)
+    assert lo + hi == pytest.approx(1.0) and hi - lo == pytest.approx(0.24, abs=0.01)
+    with pytest.raises(ValueError, match="positive"):
+        metrics.wilson_interval(0, 0)

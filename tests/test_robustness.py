@@ -1,4 +1,7 @@
-"""The noise baseline: η* against its definition, batched vs per instance, bad input."""
+"""The noise baseline: η* against its definition, batched vs per instance, bad input; the
+whole analysis and its augmentation on the tiny preset."""
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -73,13 +76,21 @@ def test_cf_sweep_is_the_batched_search_on_the_scenario_goal_grid():
     np.testing.assert_allclose(np.asarray(res.x_cf[1, 0]), np.asarray(flat.x_cf[2]), atol=1e-6)
 
 
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """The whole analysis on the tiny preset with --augment b, once for this module."""
+    from cgen_jax.pipelines import robustness
+    out = tmp_path_factory.mktemp("robustness_tiny")
+    cfg = robustness.get_config("tiny")
+    res = robustness.run(cfg, out, seed=0, progress=False, log=lambda m: 0, augment="b")
+    return cfg, out, res
+
+
 @pytest.mark.slow
-def test_robustness_tiny_end_to_end(tmp_path):
+def test_robustness_tiny_end_to_end(tiny_run):
     import json
 
-    from cgen_jax.pipelines import robustness
-    cfg = robustness.get_config("tiny")
-    res = robustness.run(cfg, tmp_path, seed=0, progress=False, log=lambda m: 0)
+    _, tmp_path, res = tiny_run
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["scenario_groups"][0] == "none" and saved["scenario_groups"].count(
         "barriers") >= 2
@@ -93,4 +104,57 @@ def test_robustness_tiny_end_to_end(tmp_path):
     for f in ("noise.png", "cf_heatmap.png", "counterfactuals.png", "counterfactuals.npz"):
         assert (tmp_path / f).is_file(), f
     assert "peak_rss_gb" in saved["memory"] and "total_s" in saved["timings_s"]
+    # The tiny VAE draws no realisable deck: the augmentation says so and retrains nothing.
+    aug = saved["augment"]
+    assert aug["controller"] == "b" and aug["pool"]["searches"] == 4
+    assert aug["selected"] + sum(aug["not_selected"].values()) == 4
+    if aug["selected"] == 0:
+        assert "nothing retrained" in aug["result"]
     # (reuse of the checkpoints by a rerun: tests/test_husky.py, the same `husky.prepare`)
+
+
+@pytest.mark.slow
+def test_augmentation_retrains_on_demos_of_the_counterfactual_decks(tiny_run, monkeypatch):
+    """The augmentation's plumbing with every deck made realisable (one cone taken away):
+    demos on both deck sets, two retrained controllers, every model toured and swept."""
+    from cgen_jax.control import goals as gl
+    from cgen_jax.pipelines import husky, robustness
+    from cgen_jax.pipelines.common import Stages
+
+    cfg, out, res = tiny_run
+    real = robustness.vh.verify_husky
+
+    def realisable(*args, **kw):
+        v = real(*args, **kw)
+        lay = args[4]
+        v["realisable"] = np.ones_like(v["realisable"])
+        v["layouts_after"] = dataclasses.replace(
+            lay, cone_mask=np.asarray(lay.cone_mask).copy() & (np.arange(
+                lay.cone_mask.shape[1]) > 0))
+        return v
+
+    monkeypatch.setattr(robustness.vh, "verify_husky", realisable)
+    prep = husky.prepare(cfg.husky, out, seed=0, progress=False, log=lambda m: 0)
+    sc = robustness.scenarios(cfg, prep)
+    goals = np.asarray(gl.goal_grid(cfg.n_goals, prep.speed)[1])
+    keys = tuple(jax.random.split(jax.random.key(3)))
+    block = robustness.augment_controller(
+        cfg, prep, out / "aug", seed=0, name="b", sc=sc, goals=goals,
+        fns=husky.search_fns(prep), search_keys=keys, before=res["controllers"]["b"],
+        stages=Stages("t", lambda m: 0), log=lambda m: 0, progress=False)
+    assert block["selected"] == 4
+    assert set(block["models"]) == {"b", "b+cf", "b+source", "a"}
+    for m, row in block["models"].items():
+        t = row["tours"]
+        assert t["n_layouts"] == 2 and t["completion_ci"][0] <= t["completion_rate"] <= t[
+            "completion_ci"][1]
+        assert (row["cf_loss"] is None) == (m == "a")
+    assert block["demos"]["cf"]["decks"] == block["demos"]["source"]["decks"] == 4
+    for f in ("augment.png", "augment_decks.png"):
+        assert (out / "aug" / f).is_file(), f
+    # Retrained with the same key on more data: different weights from b's.
+    from cgen_jax import checkpoint
+    retrained = checkpoint.restore(out / "aug" / "checkpoints" / "controller_b_cf")
+    diff = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
+                        retrained, prep.controllers["b"])
+    assert max(jax.tree.leaves(diff)) > 0

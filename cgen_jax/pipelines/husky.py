@@ -167,8 +167,11 @@ def _held_out(cfg: Config, key, data: dict) -> dict:
     return masks
 
 
-def _train_controller(cfg: Config, scene, key, arrays: dict, train_mask, val_mask, name,
-                      progress: bool):
+def train_controller(cfg: Config, scene, key, arrays: dict, train_mask, val_mask, name: str,
+                     progress: bool = True):
+    """A controller on ``arrays[train_mask]`` (a demonstrations dataset, with
+    ``recovery_views`` perturbed copies of each frame), validated on ``arrays[val_mask]``.
+    Returns (params, report)."""
     k_views, k_train = jax.random.split(key)
     per_sample = ("images", "waypoints", "pose", "demo", "t")
     tr = {k: (v[train_mask] if k in per_sample else v) for k, v in arrays.items()}
@@ -290,6 +293,29 @@ def critic_report(C, c_params, vae, vae_params, x_val) -> dict:
             "val_real": float(np.mean(sig(lr))), "val_fake": float(np.mean(sig(lf)))}
 
 
+def _prepare_keys(seed: int) -> dict:
+    return dict(zip(("data", "split", "controllers", "vae", "critic"),
+                    jax.random.split(key_of(seed, "prepare"), 5)))
+
+
+def controller_key(seed: int, name: str) -> jax.Array:
+    """The key controller ``name`` is trained with (a retrained variant reuses it, so that
+    only its data differ)."""
+    keys = jax.random.split(_prepare_keys(seed)["controllers"], len(CONTROLLERS))
+    return keys[list(CONTROLLERS).index(name)]
+
+
+def _base_spec(cfg: Config, seed: int) -> dict:
+    return {"scene": cfg.scene, "demos": cfg.demos, "record_every": cfg.record_every,
+            "val_fraction": cfg.val_fraction, "seed": seed}
+
+
+def controller_spec(cfg: Config, seed: int, name: str) -> dict:
+    """The settings controller ``name``'s checkpoint is keyed by."""
+    return {**_base_spec(cfg, seed), "controller": cfg.controller,
+            "recovery_views": cfg.recovery_views, "name": name}
+
+
 def prepare(cfg: Config, out_dir, *, seed: int = 0, progress: bool = True, log=print,
             stages: Stages | None = None, controllers=tuple(CONTROLLERS)) -> Prepared:
     """Demonstrations, controllers, the shared VAE and the critic: trained, or restored from
@@ -297,26 +323,22 @@ def prepare(cfg: Config, out_dir, *, seed: int = 0, progress: bool = True, log=p
     out = Path(out_dir)
     stages = stages or Stages("husky", log)
     scene = hk.HuskyScene(cfg.scene)
-    keys = dict(zip(("data", "split", "controllers", "vae", "critic"),
-                    jax.random.split(key_of(seed, "prepare"), 5)))
+    keys = _prepare_keys(seed)
     with stages("data", f"{cfg.demos} demos per regime in MJX ({cfg.scene.image_size} px)"):
         data = _demos(cfg, scene, keys["data"], out, seed, progress, log)
     held = _held_out(cfg, keys["split"], data)
     speed = gl.demonstrated_speed(np.concatenate([a["waypoints"] for a in data.values()]))
     ckpt = out / "checkpoints"
-    base = {"scene": cfg.scene, "demos": cfg.demos, "record_every": cfg.record_every,
-            "val_fraction": cfg.val_fraction, "seed": seed}
+    base = _base_spec(cfg, seed)
     params, reports = {}, {"controllers": {}}
-    for name, k in zip(CONTROLLERS, jax.random.split(keys["controllers"], len(CONTROLLERS))):
+    for name in CONTROLLERS:
         if name not in controllers:
             continue
-        regime = CONTROLLERS[name]
+        regime, k = CONTROLLERS[name], controller_key(seed, name)
         with stages(f"controller_{name}", f"controller {name} on {regime} demos"):
             params[name], reports["controllers"][name] = cached(
-                ckpt / f"controller_{name}",
-                {**base, "controller": cfg.controller, "recovery_views": cfg.recovery_views,
-                 "name": name},
-                lambda regime=regime, k=k, name=name: _train_controller(
+                ckpt / f"controller_{name}", controller_spec(cfg, seed, name),
+                lambda regime=regime, k=k, name=name: train_controller(
                     cfg, scene, k, data[regime], ~held[regime], held[regime], name, progress))
             reports["controllers"][name]["trained_on"] = regime
     x_all = np.concatenate([data[r]["images"][~held[r]] for r in hk.REGIMES])
@@ -358,17 +380,20 @@ def scenarios(cfg: Config, prep: Prepared) -> dict:
 
 
 def held_out_frames(cfg: Config, prep: Prepared, regime: str, n: int, want=None,
-                    what: str | None = None) -> dict:
+                    what: str | None = None, held: bool = True) -> dict:
     """``n`` held-out frames of ``regime`` at least ``corner_clear_m`` from every corner (and
     where the bool mask ``want`` [N] holds), evenly spaced in recording order; one-line error
-    when fewer qualify (``what`` names the group in it). Rows for ``stack_frames``."""
+    when fewer qualify (``what`` names the group in it). Rows for ``stack_frames``.
+    ``held=False`` picks from the training demos instead."""
     a = prep.data[regime]
     far = np.linalg.norm(a["pose"][:, None, :2] - hk.corners(cfg.scene)[None], axis=-1).min(
         1) >= cfg.corner_clear_m
-    idx = np.nonzero(prep.held_out[regime] & far & (True if want is None else want))[0]
+    split = prep.held_out[regime] if held else ~prep.held_out[regime]
+    idx = np.nonzero(split & far & (True if want is None else want))[0]
     if len(idx) < n:
-        raise ValueError(f"{what or regime}: {len(idx)} held-out frames qualify (away from the "
-                         f"corners), {n} wanted; raise demos or val_fraction")
+        raise ValueError(f"{what or regime}: {len(idx)} {'held-out' if held else 'training'} "
+                         f"frames qualify (away from the corners), {n} wanted; raise demos"
+                         + (" or val_fraction" if held else ""))
     pick_ = idx[np.linspace(0, len(idx) - 1, n).round().astype(int)]
     return {"images": np.asarray(as_float(a["images"][pick_])), "pose": a["pose"][pick_],
             "layout": ds.stored_layouts(hk.Layout, a, a["demo"][pick_]),
@@ -475,9 +500,10 @@ def _paired(v: dict, ok) -> dict:
 
 
 def key_of(seed: int, stage: str) -> jax.Array:
-    """The root key of one part of a run: ``prepare`` and ``search`` draw from separate
-    streams of the seed (``jax.random.fold_in`` with a fixed number per part)."""
-    return jax.random.fold_in(jax.random.key(seed), {"prepare": 0, "search": 1}[stage])
+    """The root key of one part of a run: ``prepare``, ``search`` and ``augment`` draw from
+    separate streams of the seed (``jax.random.fold_in`` with a fixed number per part)."""
+    parts = {"prepare": 0, "search": 1, "augment": 2}
+    return jax.random.fold_in(jax.random.key(seed), parts[stage])
 
 
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
@@ -574,8 +600,13 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
 
 
 def _select(d: dict, mask) -> dict:
-    return {k: (np.asarray(v)[mask] if not isinstance(v, dict) else _select(v, mask))
-            for k, v in d.items()}
+    def one(v):
+        if isinstance(v, dict):
+            return _select(v, mask)
+        if dataclasses.is_dataclass(v):  # a Layout batch
+            return jax.tree.map(lambda a: np.asarray(a)[mask], v)
+        return np.asarray(v)[mask]
+    return {k: one(v) for k, v in d.items()}
 
 
 def _reconstructions(prep: Prepared, x):

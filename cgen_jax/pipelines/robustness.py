@@ -26,15 +26,44 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from cgen_jax import plots
+from cgen_jax import metrics, plots, search
 from cgen_jax import robustness as rb
 from cgen_jax import verify_husky as vh
 from cgen_jax.control import goals as gl
+from cgen_jax.control import mpc
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.pipelines import husky
-from cgen_jax.pipelines.common import Stages, device_kind, pick
+from cgen_jax.pipelines.common import Stages, cached, device_kind, pick
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
+
+
+@dataclasses.dataclass(frozen=True)
+class AugmentConfig:
+    """Counterfactual data augmentation (``run(augment=...)``; the paper proposes it, never
+    shows it; every choice here is ours).
+
+    The counterfactuals are searched on training-side cones + barriers frames with a barrier
+    in view (``pool_frames`` of them × ``pool_goals`` goal rays), never on the scenarios or
+    tour layouts that measure the result. A counterfactual deck enters the training set when
+    it is realisable, differs from the original by at least ``min_modifications`` obstacles,
+    and the controller fails the goal on the original deck (closed-loop waypoint error above
+    ``fail_m``). The demonstrator drives a tour on each such deck; the controller is retrained
+    with the same key on its demos plus those. The control retrains it on as many demos on the
+    unmodified source decks. All three are measured on ``tour_layouts`` fresh cones + barriers
+    layouts and on the analysis's scenarios."""
+
+    pool_frames: int = 24
+    pool_goals: int = 5
+    fail_m: float = 0.5
+    min_modifications: int = 1
+    tour_layouts: int = 64
+
+    def __post_init__(self):
+        if min(self.pool_frames, self.pool_goals, self.tour_layouts) < 1:
+            raise ValueError("pool_frames, pool_goals and tour_layouts must be positive")
+        if self.fail_m < 0 or self.min_modifications < 0:
+            raise ValueError("fail_m and min_modifications must be >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +72,7 @@ class Config:
 
     husky: husky.Config  # what is trained and how each counterfactual is searched
     noise: rb.NoiseConfig = rb.NoiseConfig()
+    augment: AugmentConfig = AugmentConfig()
     n_none: int = 2  # scenarios by regime (the rule in `scenarios`)
     n_cones: int = 4
     n_barriers: int = 4
@@ -59,8 +89,11 @@ class Config:
 
 PRESETS = {
     "quick": Config(husky.PRESETS["quick"]),
-    "gpu": Config(husky.PRESETS["gpu"], rb.NoiseConfig(draws=32)),
-    "tiny": Config(husky.PRESETS["tiny"], rb.NoiseConfig(draws=2, n_etas=11), 1, 1, 2, 3),
+    "gpu": Config(husky.PRESETS["gpu"], rb.NoiseConfig(draws=32),
+                  AugmentConfig(pool_frames=96, pool_goals=9, tour_layouts=128)),
+    "tiny": Config(husky.PRESETS["tiny"], rb.NoiseConfig(draws=2, n_etas=11),
+                   AugmentConfig(pool_frames=2, pool_goals=2, fail_m=0.0, min_modifications=0,
+                                 tour_layouts=2), 1, 1, 2, 3),
 }
 
 
@@ -83,31 +116,58 @@ def scenarios(cfg: Config, prep: husky.Prepared) -> dict:
                                    ("cones+barriers", "barriers", cfg.n_barriers, "barrier")):
         if n == 0:
             continue
-        want = None
-        if kind is not None:
-            a = prep.data[regime]
-            lay = ds.stored_layouts(hk.Layout, a, a["demo"])
-            xy, mask = ((lay.cone_xy, lay.cone_mask) if kind == "cone"
-                        else (lay.barrier_xy, lay.barrier_mask))
-            want = np.array([np.any(vh._in_view(cfg.husky.scene, a["pose"][i], xy[i])
-                                    & mask[i]) for i in range(len(a["pose"]))])
+        want = None if kind is None else _in_view(cfg, prep.data[regime], kind)
         rows = husky.held_out_frames(cfg.husky, prep, regime, n, want, what=group)
         groups.append({**rows, "group": np.asarray([group] * n)})
     return husky.stack_frames(groups)
+
+
+def _in_view(cfg: Config, a: dict, kind: str) -> np.ndarray:
+    """bool [N]: whether a ``kind`` ("cone" / "barrier") is in view in each frame of ``a``."""
+    lay = ds.stored_layouts(hk.Layout, a, a["demo"])
+    xy, mask = ((lay.cone_xy, lay.cone_mask) if kind == "cone"
+                else (lay.barrier_xy, lay.barrier_mask))
+    return np.array([np.any(vh._in_view(cfg.husky.scene, a["pose"][i], xy[i]) & mask[i])
+                     for i in range(len(a["pose"]))])
 
 
 def _peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
 
 
+def sweep_and_verify(cfg: Config, prep: husky.Prepared, fns: dict, params, sc: dict, goals,
+                     k_search, k_verify, stages: Stages, name: str) -> tuple:
+    """The counterfactual sweep of one controller (``params``) over the scenarios ``sc`` ×
+    ``goals`` [G, 5, 2], each counterfactual verified in MJX. Returns (``SweepResult`` as
+    NumPy, ``verify_husky``'s result over the S·G pairs, scenario-major)."""
+    n_s, n_g = len(sc["images"]), len(goals)
+    with stages(f"cf_{name}", f"controller {name}: {n_s * n_g} latent searches"):
+        sp = search.SearchParams(prep.vae_params, prep.critic_params, params)
+        sw = jax.device_get(rb.cf_sweep(fns["decode"], fns["critic"], prep.predict, sp,
+                                        sc["images"], goals, k_search, cfg=cfg.husky.search,
+                                        encode=fns["encode"], chunk_size=cfg.husky.chunk_size))
+    with stages(f"verify_{name}", f"controller {name}: verifying {n_s * n_g} decks in MJX"):
+        x_cf = np.asarray(sw.x_cf).reshape(n_s * n_g, *sc["images"].shape[1:])
+        v = vh.verify_husky(prep.scene, prep.predict, params, x_cf,
+                            jax.tree.map(lambda a: np.repeat(a, n_g, 0), sc["layout"]),
+                            np.repeat(sc["pose"], n_g, 0), np.tile(goals, (n_s, 1, 1)),
+                            cfg.husky.verify, key=k_verify)
+    return sw, v
+
+
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool = False,
-        progress: bool = True, log=print, preset: str | None = None) -> dict:
+        progress: bool = True, log=print, preset: str | None = None,
+        augment: str | None = None) -> dict:
     """The whole analysis; writes ``out_dir/results.json`` (last) and returns it.
 
     Args:
       fresh: retrain everything (the checkpoints and demonstrations under ``out_dir`` are
         removed first); otherwise what a run of the same settings left there is reused.
+      augment: "b" or "c": also run the counterfactual data augmentation of that controller
+        (``augment``; results under ``"augment"``, figure ``augment.png``).
     """
+    if augment is not None and augment not in ("b", "c"):
+        raise ValueError(f"augment is for controller b or c, got {augment!r}")
     out = Path(out_dir)
     if fresh:
         for sub in ("checkpoints", "data"):
@@ -133,28 +193,17 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                                      cfg.husky.controller.noise_std},
                "controllers": {}, "training": prep.reports}
     arrays = {"originals": sc["images"], "goals": goals, "theta_deg": np.asarray(thetas)}
-    noise_rows, heat, cf_examples = {}, [], {}
-    lay = jax.tree.map(lambda a: np.repeat(a, n_g, 0), sc["layout"])
-    poses = np.repeat(sc["pose"], n_g, 0)
-    flat_goals = np.tile(goals, (n_s, 1, 1))
+    noise_rows, heat, cf_examples, search_keys = {}, [], {}, {}
     for name in husky.CONTROLLERS:
         params = prep.controllers[name]
         with stages(f"noise_{name}", f"controller {name}: noise baseline, {n_s} scenarios x "
                     f"{cfg.noise.draws} draws x {cfg.noise.n_etas} gains"):
             noise = rb.noise_baseline(prep.predict, params, sc["images"], k_noise, cfg.noise)
             eta = np.asarray(noise.eta_star)
-        with stages(f"cf_{name}", f"controller {name}: {n_s * n_g} latent searches"):
-            k_search, k = jax.random.split(k_search)
-            sw = jax.device_get(rb.cf_sweep(fns["decode"], fns["critic"], prep.predict,
-                                            husky.search_params(prep, name), sc["images"],
-                                            goals, k, cfg=cfg.husky.search,
-                                            encode=fns["encode"],
-                                            chunk_size=cfg.husky.chunk_size))
-        with stages(f"verify_{name}", f"controller {name}: verifying {n_s * n_g} decks in MJX"):
-            k_verify, k = jax.random.split(k_verify)
-            x_cf = np.asarray(sw.x_cf).reshape(n_s * n_g, *sc["images"].shape[1:])
-            v = vh.verify_husky(prep.scene, prep.predict, params, x_cf, lay, poses, flat_goals,
-                                cfg.husky.verify, key=k)
+        k_search, k_s = jax.random.split(k_search)
+        k_verify, k_v = jax.random.split(k_verify)
+        search_keys[name] = (k_s, k_v)
+        sw, v = sweep_and_verify(cfg, prep, fns, params, sc, goals, k_s, k_v, stages, name)
         mods = (v["added"] + v["removed"] + v["moved"]).reshape(n_s, n_g)
         improved = v["improved"].reshape(n_s, n_g)
         realisable = v["realisable"].reshape(n_s, n_g)
@@ -193,6 +242,12 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
             f"{row['cf_loss']:.4f} (L_g {row['cf_loss_g']:.4f}, L_p {row['cf_loss_p']:.4f}), "
             f"verified {row['verified_improvement_rate']:.2f}, unrealisable "
             f"{row['unrealisable_rate']:.2f}")
+    results["findings"] = findings(results)
+    if augment is not None:
+        results["augment"] = augment_controller(
+            cfg, prep, out, seed=seed, name=augment, sc=sc, goals=goals, fns=fns,
+            search_keys=search_keys[augment], before=results["controllers"][augment],
+            stages=stages, log=log, progress=progress)
     memory["peak_rss_gb"] = _peak_rss_gb()
     results["timings_s"] = {**stages.timings_s,
                             "total_s": round(time.perf_counter() - t_start, 3)}
@@ -213,3 +268,212 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     write_npz(out / "counterfactuals.npz", **arrays)
     write_json(out / "results.json", results)
     return results
+
+
+# ----------------------------------------------------------------------------- augmentation
+def _tours(cfg: Config, prep: husky.Prepared, params: dict, key) -> dict:
+    """Every model in ``params`` (name -> predictor params) on the same ``tour_layouts`` fresh
+    cones + barriers layouts (never used for training): completion with its 95 % interval."""
+    n = cfg.augment.tour_layouts
+    k_lay, k_run = jax.random.split(key)
+    layouts = hk.sample_layouts(prep.scene, jax.random.split(k_lay, n), "cones+barriers")
+    keys = jax.random.split(k_run, n)
+    out = {}
+    for name, p in params.items():
+        r = jax.device_get(mpc.batch_rollout(prep.scene, prep.predict, mpc.MPCConfig(), p, keys,
+                                             layouts))
+        done = int(np.sum(r["completed"]))
+        out[name] = mpc.summarize(r) | {"completed": done, "n_layouts": n,
+                                        "completion_ci": metrics.wilson_interval(done, n)}
+    return out
+
+
+def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, name: str,
+                       sc: dict, goals, fns: dict, search_keys: tuple, before: dict,
+                       stages: Stages, log=print, progress: bool = True) -> dict:
+    """Counterfactual data augmentation of controller ``name`` (``AugmentConfig`` says how).
+
+    Returns the ``"augment"`` block of ``results.json``: the pool, what was selected and why
+    the rest was not, the added demos, and per model (``name``, ``name+cf``, ``name+source``
+    and ``a`` for reference) the tour completion on held-out cones + barriers layouts and, but
+    for ``a``, the counterfactual loss on the analysis's scenarios; writes ``augment.png`` and
+    ``augment_decks.png``."""
+    acfg, hcfg = cfg.augment, cfg.husky
+    regime = "cones+barriers"
+    k_search, k_verify, k_demo, k_tours = jax.random.split(husky.key_of(seed, "augment"), 4)
+    pool = husky.held_out_frames(hcfg, prep, regime, acfg.pool_frames,
+                                 _in_view(cfg, prep.data[regime], "barrier"),
+                                 what="the augmentation pool", held=False)
+    _, pool_goals = gl.goal_grid(acfg.pool_goals, prep.speed)
+    pool_goals = np.asarray(pool_goals)
+    params = prep.controllers[name]
+    sw, v = sweep_and_verify(cfg, prep, fns, params, pool, pool_goals, k_search, k_verify,
+                             stages, f"{name}_pool")
+    mods = v["added"] + v["removed"] + v["moved"]
+    fails = v["error_before"] > acfg.fail_m
+    pick_ = v["realisable"] & (mods >= acfg.min_modifications) & fails
+    block = {
+        "controller": name, "config": dataclasses.asdict(acfg),
+        "pool": {"frames": acfg.pool_frames, "goals": acfg.pool_goals,
+                 "searches": int(len(mods)), "from": f"training demos of {regime}, a barrier "
+                                                     "in view, away from the corners"},
+        "selected": int(pick_.sum()),
+        "not_selected": {"unrealisable": int((~v["realisable"]).sum()),
+                         "unmodified": int((v["realisable"] & (mods < acfg.min_modifications))
+                                           .sum()),
+                         "goal_already_met": int((v["realisable"]
+                                                  & (mods >= acfg.min_modifications)
+                                                  & ~fails).sum())},
+        "selected_modifications": {k: float(np.mean(v[k][pick_])) if pick_.any() else None
+                                   for k in ("added", "removed", "moved")},
+    }
+    log(f"[robustness] augment {name}: {block['selected']} of {len(mods)} counterfactual decks "
+        f"selected ({block['not_selected']})")
+    if not pick_.any():
+        block["result"] = "no counterfactual deck qualified: nothing to add, nothing retrained"
+        return block
+    n_g = len(pool_goals)
+    src = jax.tree.map(lambda a: np.repeat(a, n_g, 0)[pick_], pool["layout"])
+    cf = jax.tree.map(lambda a: np.asarray(a)[pick_], v["layouts_after"])
+    demo_kw = dict(batch_size=hcfg.demo_batch, record_every=hcfg.record_every,
+                   progress=progress)
+    with stages(f"augment_demos_{name}", f"the demonstrator on {int(pick_.sum())} "
+                f"counterfactual decks and on their {int(pick_.sum())} source decks"):
+        # The same key for both: the same planning draws, only the decks differ.
+        extra = {"cf": ds.husky_demos_on(prep.scene, k_demo, cf, regime="counterfactual",
+                                         **demo_kw)[0],
+                 "source": ds.husky_demos_on(prep.scene, k_demo, src, regime="source",
+                                             **demo_kw)[0]}
+    block["demos"] = {k: {"decks": int(len(e["demo_completed"])),
+                          "completed_without_collision": int(
+                              np.sum(e["demo_completed"] & (e["demo_collisions"] == 0))),
+                          "frames": int(len(e["images"]))} for k, e in extra.items()}
+    own = prep.data[husky.CONTROLLERS[name]]
+    held = prep.held_out[husky.CONTROLLERS[name]]
+    models = {name: params}
+    for kind, e in extra.items():
+        if len(e["images"]) == 0:
+            log(f"[robustness] augment {name}+{kind}: no demo completed; not retrained")
+            continue
+        joined = ds.concat_demos([own, e])
+        tr = np.concatenate([~held, np.ones(len(e["images"]), bool)])
+        va = np.concatenate([held, np.zeros(len(e["images"]), bool)])
+        # Keyed by everything upstream: the decks come from the VAE, critic and search.
+        spec = {**husky.controller_spec(hcfg, seed, name), "augment": kind,
+                "augment_config": acfg, "husky": hcfg}
+        with stages(f"retrain_{name}_{kind}", f"controller {name} + {len(e['images'])} "
+                    f"{kind} frames"):
+            models[f"{name}+{kind}"], _ = cached(
+                out / "checkpoints" / f"controller_{name}_{kind}", spec,
+                lambda joined=joined, tr=tr, va=va, kind=kind: husky.train_controller(
+                    hcfg, prep.scene, husky.controller_key(seed, name), joined, tr, va,
+                    f"{name}+{kind}", progress))
+    rows = {}
+    for m, p in models.items():
+        if m == name:
+            rows[m] = {k: before[k] for k in ("cf_loss", "cf_loss_g", "cf_loss_p", "cf_loss_c",
+                                              "verified_improvement_rate")}
+            continue
+        sw_m, v_m = sweep_and_verify(cfg, prep, fns, p, sc, goals, *search_keys, stages,
+                                     m.replace("+", "_"))
+        rows[m] = {"cf_loss": float(np.mean(sw_m.l_cgen)), "cf_loss_g": float(np.mean(sw_m.l_g)),
+                   "cf_loss_p": float(np.mean(sw_m.l_p)), "cf_loss_c": float(np.mean(sw_m.l_c)),
+                   "verified_improvement_rate": float(np.mean(v_m["improved"]))}
+    with stages(f"tours_{name}", f"{len(models) + 1} models x {acfg.tour_layouts} held-out "
+                f"cones+barriers tours"):
+        tours = _tours(cfg, prep, {**models, "a": prep.controllers["a"]}, k_tours)
+    block["models"] = {m: {**rows.get(m, {"cf_loss": None}), "tours": t}
+                       for m, t in tours.items()}
+    block["held_out_layouts"] = acfg.tour_layouts
+    plots.augmentation({m: {"completion_rate": r["tours"]["completion_rate"],
+                            "completion_ci": r["tours"]["completion_ci"],
+                            "cf_loss": r["cf_loss"]} for m, r in block["models"].items()},
+                       out / "augment.png",
+                       title=f"counterfactual data augmentation of controller {name} "
+                             f"({block['selected']} decks; ± 95 % interval over "
+                             f"{acfg.tour_layouts} held-out layouts)")
+    k = min(6, int(pick_.sum()))
+    over = jax.vmap(lambda lay, pose: prep.scene.render_overview(lay, pose))
+    poses = np.repeat(pool["pose"], n_g, 0)[pick_][:k]
+    take = lambda t: jax.tree.map(lambda a: jax.numpy.asarray(a[:k]), t)  # noqa: E731
+    plots.counterfactual_rows(np.asarray(over(take(src), poses)),
+                              {"counterfactual deck": np.asarray(over(take(cf), poses))},
+                              out / "augment_decks.png",
+                              title="source decks (top) and the counterfactual decks the "
+                                    "demonstrator was run on")
+    for m, r in block["models"].items():
+        log(f"[robustness] augment {m}: tours {r['tours']['completion_rate']:.2f} "
+            f"{r['tours']['completion_ci']}, cf loss {r['cf_loss']}")
+    return block
+
+
+# ----------------------------------------------------------------------------- the paper's claims
+def findings(results: dict) -> dict:
+    """The paper's robustness findings, each tested on one run's numbers (our criteria, since
+    the paper states them in words):
+
+    - ``noise_similar``: the controllers' mean η* differ by less than their mean spread
+      (max − min of the means < the mean of the stds);
+    - ``cf_loss_a_lt_b_lt_c``; ``b_worse_l_g_than_a``; ``b_similar_l_p_to_a`` (within 20 % of
+      a's); ``b_worse_on_barriers`` (b's mean loss on the barrier scenarios above a's);
+    - ``c_removes_obstacles``: c's counterfactuals remove more obstacles than they add, and
+      at least as many as a's.
+    """
+    c = results["controllers"]
+    eta = [c[n]["noise_eta_star_mean"] for n in "abc"]
+    std = [c[n]["noise_eta_star_std"] for n in "abc"]
+    barrier = {n: [r["cf_loss"] for r in c[n]["per_scenario"] if r["group"] == "barriers"]
+               for n in "ab"}
+    out = {
+        "noise_similar": (None if None in eta + std else
+                          bool(max(eta) - min(eta) < float(np.mean(std)))),
+        "cf_loss_a_lt_b_lt_c": bool(c["a"]["cf_loss"] < c["b"]["cf_loss"] < c["c"]["cf_loss"]),
+        "b_worse_l_g_than_a": bool(c["b"]["cf_loss_g"] > c["a"]["cf_loss_g"]),
+        "b_similar_l_p_to_a": bool(abs(c["b"]["cf_loss_p"] - c["a"]["cf_loss_p"])
+                                   <= 0.2 * c["a"]["cf_loss_p"]),
+        "b_worse_on_barriers": bool(np.mean(barrier["b"]) > np.mean(barrier["a"])),
+        "c_removes_obstacles": bool(
+            c["c"]["modifications"]["removed"] > c["c"]["modifications"]["added"]
+            and c["c"]["modifications"]["removed"] >= c["a"]["modifications"]["removed"]),
+    }
+    return out
+
+
+SEED_KEYS = ("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p", "cf_loss_c",
+             "modifications_mean", "verified_improvement_rate", "unrealisable_rate")
+
+
+def summarise_seeds(runs: list[dict]) -> dict:
+    """Mean, std and per-seed values of each controller's numbers over runs of several seeds,
+    and for each of the paper's findings the number of seeds where it holds."""
+    out = {"seeds": [r["seed"] for r in runs], "controllers": {}, "findings": {}}
+    for n in husky.CONTROLLERS:
+        out["controllers"][n] = {}
+        for k in SEED_KEYS:
+            vals = [r["controllers"][n][k] for r in runs]
+            ok = [v for v in vals if v is not None]
+            out["controllers"][n][k] = {"mean": float(np.mean(ok)) if ok else None,
+                                        "std": float(np.std(ok)) if ok else None,
+                                        "per_seed": vals}
+    tested = [findings(r) for r in runs]
+    for f in tested[0]:
+        held = [t[f] for t in tested]
+        out["findings"][f] = {"holds_in": int(sum(bool(h) for h in held)),
+                              "of": len(held), "per_seed": held}
+    return out
+
+
+def run_seeds(cfg: Config, out_dir, seeds, *, log=print, **kw) -> dict:
+    """``run`` once per seed into ``out_dir/seed_<s>``, then ``out_dir/seeds.json`` (the
+    ``summarise_seeds`` of them) and ``seeds.png``."""
+    out = Path(out_dir)
+    runs = []
+    for s_ in seeds:
+        log(f"[robustness] seed {s_} ({len(runs) + 1} of {len(seeds)})")
+        runs.append(run(cfg, out / f"seed_{s_}", seed=s_, log=log, **kw))
+    summary = summarise_seeds(runs)
+    summary["preset"] = kw.get("preset")
+    plots.seed_summary(summary, out / "seeds.png",
+                       title=f"over seeds {', '.join(map(str, summary['seeds']))} (mean ± std)")
+    write_json(out / "seeds.json", summary)
+    return summary

@@ -64,20 +64,57 @@ def husky_demos(scene: hk.HuskyScene, key: jax.Array, regime: str, n_demos: int,
         raise ValueError("n_demos, batch_size and record_every must be positive")
     if regime not in hk.REGIMES:
         raise ValueError(f"unknown regime {regime!r}; choose one of {', '.join(hk.REGIMES)}")
+
+    def batches():
+        nonlocal key
+        for b in range(-(-n_demos // batch_size)):
+            key, k_layout, k_demo = jax.random.split(key, 3)
+            layout = hk.sample_layouts(scene, jax.random.split(k_layout, batch_size), regime)
+            yield k_demo, layout, min(batch_size, n_demos - b * batch_size)
+
+    return _record(scene, batches(), n_demos, batch_size, regime, demo_cfg, record_every,
+                   progress)
+
+
+def husky_demos_on(scene: hk.HuskyScene, key: jax.Array, layouts: hk.Layout, *,
+                   regime: str = "given", demo_cfg: dm.DemoConfig = dm.DemoConfig(),
+                   batch_size: int = 32, record_every: int = 2, progress: bool = True
+                   ) -> tuple[dict, dict]:
+    """`husky_demos` on given layouts (a ``husky.Layout`` batch [N, ...]): the demonstrator
+    labels scenes that no regime sampled, such as counterfactual decks rebuilt in MJX.
+    ``regime`` only names them in the metadata."""
+    n = len(np.asarray(layouts.cone_mask))
+    if n < 1 or batch_size < 1 or record_every < 1:
+        raise ValueError("need at least one layout; batch_size and record_every must be positive")
+    layouts = jax.tree.map(np.asarray, layouts)
+
+    def batches():
+        for b, k in zip(range(0, n, batch_size),
+                        jax.random.split(key, -(-n // batch_size))):
+            idx = np.minimum(np.arange(b, b + batch_size), n - 1)  # one static batch shape
+            yield k, jax.tree.map(lambda a: jnp.asarray(a[idx]), layouts), min(batch_size, n - b)
+
+    return _record(scene, batches(), n, batch_size, regime, demo_cfg, record_every, progress)
+
+
+def _record(scene: hk.HuskyScene, batches, n_demos: int, batch_size: int, regime: str,
+            demo_cfg: dm.DemoConfig, record_every: int, progress: bool) -> tuple[dict, dict]:
+    """Run the demonstrator on each (key, layouts [batch_size], n valid) batch and keep the
+    samples of the tours completed without a collision (`husky_demos`'s arrays and meta)."""
     fn, ts = _demo_batch(scene, demo_cfg, record_every)
     out = {k: [] for k in ("images", "waypoints", "pose", "demo", "t")}
     per_demo = {k: [] for k in ("demo_completed", "demo_collisions", "demo_done_s",
                                 "demo_path_error_m")}
     layouts = []
     n_batches = -(-n_demos // batch_size)
-    for b in tqdm(range(n_batches), desc=f"husky demos [{regime}]", disable=not progress):
-        key, k_layout, k_demo = jax.random.split(key, 3)
-        layout = hk.sample_layouts(scene, jax.random.split(k_layout, batch_size), regime)
+    for b, (k_demo, layout, n_valid) in enumerate(
+            tqdm(batches, total=n_batches, desc=f"husky demos [{regime}]",
+                 disable=not progress)):
         r, images, labels, poses = fn(jax.random.split(k_demo, batch_size), layout)
         r, images, labels, poses = jax.device_get((r, images, labels, poses))
         # Distance of the driven positions to the planned path: how closely the operator drove.
         err = np.linalg.norm(r.pose[:, :, None, :2] - r.path[:, None], axis=-1).min(-1).max(-1)
-        for i in range(min(batch_size, n_demos - b * batch_size)):
+        for i in range(n_valid):
             idx = b * batch_size + i
             good = bool(r.completed[i]) and int(r.collisions[i]) == 0
             keep = np.nonzero(ts <= r.done_t[i])[0] if good else np.zeros((0,), int)
@@ -111,6 +148,19 @@ def husky_demos(scene: hk.HuskyScene, key: jax.Array, regime: str, n_demos: int,
         "scene": dataclasses.asdict(scene.cfg), "demo": dataclasses.asdict(demo_cfg),
     }
     return arrays, meta
+
+
+def concat_demos(parts: list[dict]) -> dict:
+    """Demonstration datasets joined into one: per-sample arrays concatenated, per-demo arrays
+    and layouts appended, ``demo`` indices renumbered to point at the joined layouts."""
+    out, offset = {k: [] for k in parts[0]}, 0
+    for p in parts:
+        if set(p) != set(out):
+            raise ValueError(f"datasets differ in their arrays: {sorted(set(p) ^ set(out))}")
+        for k, v in p.items():
+            out[k].append(v + offset if k == "demo" else v)
+        offset += len(p["demo_completed"])
+    return {k: np.concatenate(v, 0) for k, v in out.items()}
 
 
 # ----------------------------------------------------------------------------- arm scenes
