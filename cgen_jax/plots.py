@@ -313,10 +313,11 @@ def counterfactual_rows(originals: np.ndarray, rows: dict, path, *, title: str =
 
 
 def augmentation(models: dict, path, *, title: str = "") -> Path:
-    """Tour completion (with its 95 % interval) and mean counterfactual loss per model:
-    ``models`` name -> {"completion_rate", "completion_ci", "cf_loss" (or None)}."""
+    """Tour completion (with its 95 % interval), mean tour progress and mean counterfactual
+    loss per model: ``models`` name -> {"completion_rate", "completion_ci", "mean_progress",
+    "cf_loss" (or None)}."""
     names = list(models)
-    fig, axes = _figure(1, 2, (3.2 + 1.1 * len(names), 3.2))
+    fig, axes = _figure(1, 3, (4.0 + 1.6 * len(names), 3.2))
     ax = axes[0, 0]
     rate = np.array([models[n]["completion_rate"] for n in names])
     ci = np.array([models[n]["completion_ci"] for n in names])
@@ -325,8 +326,14 @@ def augmentation(models: dict, path, *, title: str = "") -> Path:
                 ecolor="k", capsize=3)
     ax.set_xticks(range(len(names)), names, fontsize=8)
     ax.set_ylim(0, 1)
-    ax.set_ylabel("tours completed (held-out layouts)", fontsize=8)
+    ax.set_ylabel("tours completed", fontsize=8)
     ax = axes[0, 1]
+    ax.bar(range(len(names)), [models[n]["mean_progress"] for n in names], color="tab:green",
+           alpha=0.8)
+    ax.set_xticks(range(len(names)), names, fontsize=8)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("mean tour progress", fontsize=8)
+    ax = axes[0, 2]
     with_cf = [n for n in names if models[n].get("cf_loss") is not None]
     ax.bar(range(len(with_cf)), [models[n]["cf_loss"] for n in with_cf], color="tab:red",
            alpha=0.8)

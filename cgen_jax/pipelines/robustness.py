@@ -387,6 +387,7 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
     block["held_out_layouts"] = acfg.tour_layouts
     plots.augmentation({m: {"completion_rate": r["tours"]["completion_rate"],
                             "completion_ci": r["tours"]["completion_ci"],
+                            "mean_progress": r["tours"]["mean_progress"],
                             "cf_loss": r["cf_loss"]} for m, r in block["models"].items()},
                        out / "augment.png",
                        title=f"counterfactual data augmentation of controller {name} "
