@@ -1,17 +1,21 @@
 """Throughput of the batched latent search against the per-instance loop, measured in one run.
 
     python benchmarks/search.py [--preset quick|gpu] [--batch 1 16 64 256] [--loop 16]
-                                [--steps K] [--out FILE]
+                                [--loops scan host] [--steps K] [--chunk-size N] [--out FILE]
 
-For each batch size B: ``search.batch_search`` over B (scenario, goal) pairs (one vmapped,
-jitted call; compile excluded, best of ``--repeats``), and baseline A, the paper's per-instance
-way: a Python loop calling the jitted ``single_search`` once per instance (measured over
-``--loop`` instances, compile excluded). The networks are the preset's Husky architectures
-(VAE decoder, critic, controller) at their initial weights: the time of a search does not depend
-on the weights' values. Model FLOPs per instance-step come from XLA's cost analysis of one
-compiled step (the loss's value and gradient at z). Prints a table and writes JSON (instance-steps/s, ratio to the loop,
-achieved GFLOP/s, device, JAX version) to ``--out`` (default
-``benchmarks/results/search_<device>.json``).
+For each way of running the steps (``SearchConfig.loop``: one ``lax.scan``, or a Python loop
+over one jitted vmapped step) and each batch size B: ``search.batch_search`` over B (scenario,
+goal) pairs (compile excluded, best of ``--repeats``), against baseline A, the paper's
+per-instance way: a Python loop calling the jitted ``single_search`` (one scan) once per
+instance (measured over ``--loop`` instances, compile excluded). The networks are the preset's
+Husky architectures (VAE decoder, critic, controller) at their initial weights: the time of a
+search does not depend on the weights' values. Model FLOPs per instance-step come from XLA's
+cost analysis of one compiled step (the loss's value and gradient at z); the matmul peak is
+measured on the same device in the same run (float32 at JAX's default precision, which is TF32
+on recent NVIDIA cards; bfloat16 on a GPU). Prints a table row by row and writes JSON
+(instance-steps/s, ratio to baseline A, achieved GFLOP/s and fraction of the peak, peak device
+memory, device, JAX version) to ``--out`` (default ``benchmarks/results/search_<device>.json``)
+after every row.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import argparse
 import dataclasses
 import json
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -60,8 +65,16 @@ def main(argv=None) -> dict:
     p.add_argument("--loop", type=int, default=16, help="instances timed in baseline A")
     p.add_argument("--steps", type=int, default=None, help="search steps K (default: preset)")
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--loops", nargs="+", default=["scan", "host"], choices=["scan", "host"],
+                   help="how batch_search runs its steps (SearchConfig.loop), each measured")
+    p.add_argument("--chunk-size", type=int, default=None, help="batch_search chunk_size")
+    p.add_argument("--peak", nargs="*", default=None,
+                   help="dtypes whose matmul peak is measured (default: float32, and "
+                        "bfloat16 on a GPU)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
+    if args.peak is None:
+        args.peak = ["float32"] + (["bfloat16"] if jax.default_backend() == "gpu" else [])
     cfg = husky.get_config(args.preset)
     scfg = cfg.search if args.steps is None else dataclasses.replace(cfg.search,
                                                                       steps=args.steps)
@@ -91,31 +104,61 @@ def main(argv=None) -> dict:
         return [single(xs[i], goals[i], keys[i]) for i in range(args.loop)]
 
     t_loop = _best(loop, args.repeats) / args.loop  # seconds per instance
-    rows = []
-    for b in args.batch:
-        run = lambda b=b: search.batch_search(decode, critic, predict, params, xs[:b],  # noqa
-                                              goals[:b], keys[:b], cfg=scfg, encode=encode)
-        jax.block_until_ready(run())  # compile
-        t = _best(run, args.repeats)
-        rows.append({"batch": b, "time_s": t, "instance_steps_per_s": b * scfg.steps / t,
-                     "ms_per_search": 1e3 * t / b, "ratio_to_loop": t_loop * b / t,
-                     "achieved_gflops": flops * b / t / 1e9})
+    peak = {d: _matmul_tflops(d) for d in args.peak}
     res = {"device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
            "host": platform.processor() or platform.machine(), "jax": jax.__version__,
            "preset": args.preset, "image_size": size, "steps": scfg.steps,
            "flops_per_search": flops, "flops_per_instance_step": flops_step,
-           "loop_ms_per_search": 1e3 * t_loop, "loop_instances": args.loop, "rows": rows,
-           "date": time.strftime("%Y-%m-%d")}
+           "loop_ms_per_search": 1e3 * t_loop, "loop_instances": args.loop,
+           "matmul_peak_tflops": peak, "rows": [], "date": time.strftime("%Y-%m-%d"),
+           "command": "python benchmarks/search.py " + " ".join(argv or sys.argv[1:])}
     print(f"{res['device']} ({res['platform']}), JAX {res['jax']}, {size} px, K = "
           f"{scfg.steps}; baseline A (loop over jitted single_search): "
-          f"{res['loop_ms_per_search']:.1f} ms per search")
-    print(f"{'batch':>6} {'ms/search':>10} {'inst-steps/s':>13} {'x loop':>8} {'GFLOP/s':>9}")
-    for r in rows:
-        print(f"{r['batch']:>6} {r['ms_per_search']:>10.2f} {r['instance_steps_per_s']:>13.0f} "
-              f"{r['ratio_to_loop']:>8.1f} {r['achieved_gflops']:>9.1f}")
+          f"{res['loop_ms_per_search']:.1f} ms per search; matmul peak (TFLOP/s): {peak}")
+    print(f"{'loop':>5} {'batch':>6} {'ms/search':>10} {'inst-steps/s':>13} {'x A':>7} "
+          f"{'GFLOP/s':>9} {'of f32 peak':>11} {'peak MiB':>9}", flush=True)
     out = Path(args.out or f"benchmarks/results/search_{res['platform']}.json")
-    write_json(out, res)
+    for lp in args.loops:
+        cfg_l = dataclasses.replace(scfg, loop=lp)
+        for b in args.batch:
+            run = lambda b=b, c=cfg_l: search.batch_search(  # noqa: E731
+                decode, critic, predict, params, xs[:b], goals[:b], keys[:b], cfg=c,
+                encode=encode, chunk_size=args.chunk_size)
+            jax.block_until_ready(run())  # compile
+            t = _best(run, args.repeats)
+            gflops = flops * b / t / 1e9
+            f32 = peak.get("float32")
+            r = {"loop": lp, "batch": b, "time_s": t, "instance_steps_per_s": b * scfg.steps / t,
+                 "ms_per_search": 1e3 * t / b, "ratio_to_loop": t_loop * b / t,
+                 "achieved_gflops": gflops,
+                 "fraction_of_f32_matmul_peak": gflops / 1e3 / f32 if f32 else None,
+                 "peak_device_mib": _peak_mib()}
+            res["rows"].append(r)
+            print(f"{lp:>5} {b:>6} {r['ms_per_search']:>10.2f} {r['instance_steps_per_s']:>13.0f}"
+                  f" {r['ratio_to_loop']:>7.1f} {gflops:>9.1f} "
+                  f"{r['fraction_of_f32_matmul_peak'] or float('nan'):>11.3f} "
+                  f"{r['peak_device_mib'] or float('nan'):>9.0f}", flush=True)
+            write_json(out, res)  # after every row: a run cut short keeps what it measured
     return res
+
+
+def _matmul_tflops(dtype: str, n: int | None = None) -> float:
+    """The matmul throughput of this device (TFLOP/s), measured: an n x n product in
+    ``dtype`` at JAX's default precision (TF32 for float32 on recent NVIDIA cards)."""
+    n = n or (8192 if jax.default_backend() == "gpu" else 1024)
+    a = jax.random.normal(jax.random.key(0), (n, n), dtype)
+    f = jax.jit(lambda a: a @ a)
+    jax.block_until_ready(f(a))
+    reps = 20 if jax.default_backend() == "gpu" else 3
+    t = _best(lambda: [f(a) for _ in range(reps)][-1], 3) / reps
+    return 2 * n ** 3 / t / 1e12
+
+
+def _peak_mib() -> float | None:
+    """Peak device memory so far (MiB), where the backend reports it (GPUs do)."""
+    stats = jax.devices()[0].memory_stats() or {}
+    v = stats.get("peak_bytes_in_use")
+    return None if v is None else v / 2 ** 20
 
 
 if __name__ == "__main__":

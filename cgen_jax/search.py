@@ -13,7 +13,9 @@ nothing is trained but ``z``.
 
 ``single_search`` is written for one instance; ``batch_search`` is its ``jax.vmap`` over
 (scenario, goal) pairs, jitted once per set of functions and config, with the weights
-unbatched; ``chunk_size`` runs it as ``lax.map`` over chunks for batches that do not fit, and
+unbatched (its K steps in one ``lax.scan``, or on the CPU one jitted vmapped step per Python
+iteration: ``SearchConfig.loop``); ``chunk_size`` runs it over chunks for batches that do
+not fit, and
 ``shard=True`` spreads the batch axis over all local devices (``NamedSharding``). An instance
 whose loss or gradient turns non-finite (or whose z leaves ``max_z_norm``) stops moving and is
 flagged ``diverged``; it returns the best z seen while it was finite; vmapped instances share
@@ -70,6 +72,10 @@ class SearchConfig:
         when there are fewer).
       converge_rtol: see ``converge_window``.
       max_z_norm: a latent farther than this from the origin is flagged diverged.
+      loop: how ``batch_search`` runs the K steps: "scan" (one ``lax.scan`` in one jitted
+        call), "host" (a Python loop over one jitted, vmapped step; XLA:CPU runs the
+        convolutions' input gradients about 2.5x slower inside a loop) or "auto" (host on
+        the CPU, scan elsewhere). Same numbers either way.
     """
 
     steps: int = 200
@@ -87,6 +93,7 @@ class SearchConfig:
     converge_window: int = 20
     converge_rtol: float = 0.01
     max_z_norm: float = 100.0
+    loop: str = "auto"
 
     def __post_init__(self):
         if self.steps < 1:
@@ -109,6 +116,14 @@ class SearchConfig:
             raise ValueError(f"init must be 'mean' or 'sample', got {self.init!r}")
         if self.converge_window < 1:
             raise ValueError(f"converge_window must be >= 1, got {self.converge_window}")
+        if self.loop not in ("auto", "scan", "host"):
+            raise ValueError(f"loop must be 'auto', 'scan' or 'host', got {self.loop!r}")
+
+    def resolved_loop(self, backend: str | None = None) -> str:
+        """"scan" or "host": ``loop`` with "auto" resolved for ``backend`` (default: JAX's)."""
+        if self.loop != "auto":
+            return self.loop
+        return "host" if (backend or jax.default_backend()) == "cpu" else "scan"
 
     @property
     def weights(self) -> losses.Weights:
@@ -190,48 +205,63 @@ def single_search(decode: Apply, critic: Apply, predict: Apply, params: SearchPa
       x: the original image [H, W, C], float in [0, 1].
       goal: the regression goal t_r, any shape with as many elements as P's output.
       key: PRNG key (used by ``cfg.init == "sample"``).
-      cfg: ``SearchConfig``.
+      cfg: ``SearchConfig`` (its ``loop`` applies to ``batch_search``; this is one scan).
       encode: ``(generator_params, images [1, ...]) -> (mean [1, L], logvar [1, L])``.
 
     Returns:
       ``SearchResult``.
     """
+    z0, goal, base = _start(decode, params, x, goal, key, cfg, encode)
+    step = functools.partial(_step, decode, critic, predict, params, cfg, x, goal, base)
+    carry, trace = jax.lax.scan(step, _carry0(cfg, z0), jnp.arange(cfg.steps, dtype=jnp.int32))
+    return _finish(decode, critic, predict, params, cfg, x, goal, base, z0, carry, trace)
+
+
+# The search in three pure parts, so that ``batch_search`` can also drive the steps from the
+# host (``SearchConfig.loop``): start (z0), one Adam step, the result.
+def _start(decode, params, x, goal, key, cfg: SearchConfig, encode):
     mean, logvar = jax.tree.map(lambda a: a[0], encode(params.generator, x[None]))
     z0 = mean
     if cfg.init == "sample":
         z0 = mean + cfg.init_scale * jnp.exp(0.5 * logvar) * jax.random.normal(
             key, mean.shape, mean.dtype)
     goal = jnp.reshape(goal, (-1,)).astype(jnp.float32)
-    tx = optax.adam(cfg.lr)
     base = _one(decode, params.generator, z0) if cfg.form == "residual" else None
-    parts_at = functools.partial(loss_parts, decode, critic, predict, params, x, goal, cfg=cfg,
-                                 base=base)
+    return z0, goal, base
 
+
+def _carry0(cfg: SearchConfig, z0):
+    """(z, Adam state, best z, best loss, best step, diverged)."""
+    return (z0, optax.adam(cfg.lr).init(z0), z0, jnp.float32(jnp.inf), jnp.int32(0),
+            jnp.bool_(False))
+
+
+def _step(decode, critic, predict, params, cfg: SearchConfig, x, goal, base, carry, i):
     def value(z):
-        parts, _, _ = parts_at(z)
+        parts, _, _ = loss_parts(decode, critic, predict, params, x, goal, z, cfg, base)
         return parts.l_cgen, parts
 
-    grad_fn = jax.value_and_grad(value, has_aux=True)
+    z, opt_state, best_z, best_loss, best_step, bad = carry
+    (loss, parts), g = jax.value_and_grad(value, has_aux=True)(z)
+    finite = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
+    better = finite & ~bad & (loss < best_loss)
+    best_z = jnp.where(better, z, best_z)
+    best_loss = jnp.where(better, loss, best_loss)
+    best_step = jnp.where(better, i, best_step)
+    updates, new_opt = optax.adam(cfg.lr).update(jnp.where(finite, g, 0.0), opt_state, z)
+    new_z = optax.apply_updates(z, updates)
+    keep = finite & ~bad  # a diverged instance stops where it was last finite
+    z = jnp.where(keep, new_z, z)
+    opt_state = jax.tree.map(lambda n, o: jnp.where(keep, n, o), new_opt, opt_state)
+    bad = bad | ~finite | (jnp.linalg.norm(z) > cfg.max_z_norm)
+    return (z, opt_state, best_z, best_loss, best_step, bad), parts
 
-    def step(carry, i):
-        z, opt_state, best_z, best_loss, best_step, bad = carry
-        (loss, parts), g = grad_fn(z)
-        finite = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
-        better = finite & ~bad & (loss < best_loss)
-        best_z = jnp.where(better, z, best_z)
-        best_loss = jnp.where(better, loss, best_loss)
-        best_step = jnp.where(better, i, best_step)
-        updates, new_opt = tx.update(jnp.where(finite, g, 0.0), opt_state, z)
-        new_z = optax.apply_updates(z, updates)
-        keep = finite & ~bad  # a diverged instance stops where it was last finite
-        z = jnp.where(keep, new_z, z)
-        opt_state = jax.tree.map(lambda n, o: jnp.where(keep, n, o), new_opt, opt_state)
-        bad = bad | ~finite | (jnp.linalg.norm(z) > cfg.max_z_norm)
-        return (z, opt_state, best_z, best_loss, best_step, bad), parts
 
-    carry0 = (z0, tx.init(z0), z0, jnp.float32(jnp.inf), jnp.int32(0), jnp.bool_(False))
-    (z_end, _, best_z, best_loss, best_step, bad), trace = jax.lax.scan(
-        step, carry0, jnp.arange(cfg.steps, dtype=jnp.int32))
+def _finish(decode, critic, predict, params, cfg: SearchConfig, x, goal, base, z0, carry,
+            trace) -> SearchResult:
+    parts_at = functools.partial(loss_parts, decode, critic, predict, params, x, goal, cfg=cfg,
+                                 base=base)
+    z_end, _, best_z, best_loss, best_step, bad = carry
     end_parts, _, _ = parts_at(z_end)
     take_end = jnp.isfinite(end_parts.l_cgen) & (end_parts.l_cgen < best_loss) & ~bad
     z = jnp.where(take_end, z_end, best_z)
@@ -244,6 +274,43 @@ def single_search(decode: Apply, critic: Apply, predict: Apply, params: SearchPa
     converged = ~bad & (jnp.abs(before - last) <= cfg.converge_rtol * jnp.abs(before))
     return SearchResult(x_cf, z, z0, parts, parts0, trace, pred, pred0, best_step, converged,
                         bad)
+
+
+_FNS = ("decode", "critic", "predict", "encode", "cfg")
+
+
+@functools.partial(jax.jit, static_argnames=_FNS)
+def _host_start(decode, critic, predict, encode, cfg, params, xs, goals, keys):
+    z0, goals, base = jax.vmap(lambda x, g, k: _start(decode, params, x, g, k, cfg, encode))(
+        xs, goals, keys)
+    return z0, goals, base, jax.vmap(functools.partial(_carry0, cfg))(z0)
+
+
+@functools.partial(jax.jit, static_argnames=_FNS)
+def _host_step(decode, critic, predict, encode, cfg, params, xs, goals, base, carry, i):
+    return jax.vmap(lambda x, g, b, c: _step(decode, critic, predict, params, cfg, x, g, b, c,
+                                             i))(xs, goals, base, carry)
+
+
+@functools.partial(jax.jit, static_argnames=_FNS)
+def _host_finish(decode, critic, predict, encode, cfg, params, xs, goals, base, z0, carry,
+                 trace):
+    return jax.vmap(lambda *a: _finish(decode, critic, predict, params, cfg, *a))(
+        xs, goals, base, z0, carry, trace)
+
+
+def _host_batch(decode, critic, predict, encode, cfg, params, xs, goals, keys):
+    """The vmapped search with its steps driven from Python: one jitted call per step.
+    XLA:CPU runs the input-gradient convolutions inside a while loop (``lax.scan``) about
+    2.5x slower than the same step outside one (measured, benchmarks/RESULTS.md)."""
+    fns = (decode, critic, predict, encode, cfg)
+    z0, goals_flat, base, carry = _host_start(*fns, params, xs, goals, keys)
+    trace = []
+    for i in range(cfg.steps):
+        carry, parts = _host_step(*fns, params, xs, goals_flat, base, carry, jnp.int32(i))
+        trace.append(parts)
+    trace = jax.tree.map(lambda *a: jnp.stack(a, 1), *trace)
+    return _host_finish(*fns, params, xs, goals_flat, base, z0, carry, trace)
 
 
 @functools.partial(jax.jit, static_argnames=("decode", "critic", "predict", "encode", "cfg",
@@ -312,8 +379,7 @@ def batch_search(decode: Apply, critic: Apply, predict: Apply, params: SearchPar
     xs = jnp.asarray(xs, jnp.float32)
     goals = jnp.asarray(goals, jnp.float32)
     if not shard:
-        return _batch(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals,
-                      keys)
+        return _run(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys)
     devices = jax.local_devices()
     pad = -b % len(devices)
     if pad:
@@ -323,8 +389,25 @@ def batch_search(decode: Apply, critic: Apply, predict: Apply, params: SearchPar
     batched = NamedSharding(mesh, PartitionSpec("batch"))
     xs, goals, keys = jax.device_put((xs, goals, keys), batched)
     params = jax.device_put(params, NamedSharding(mesh, PartitionSpec()))
-    out = _batch(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys)
+    out = _run(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys)
     return jax.tree.map(lambda a: a[:b], out) if pad else out
+
+
+def _run(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys):
+    if cfg.resolved_loop() == "scan":
+        return _batch(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals,
+                      keys)
+    fns = (decode, critic, predict, encode, cfg)
+    b = len(xs)
+    if chunk_size is None or chunk_size >= b:
+        return _host_batch(*fns, params, xs, goals, keys)
+    pad = -b % chunk_size  # one chunk shape: one compilation
+    if pad:
+        xs, goals, keys = (jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)])
+                           for a in (xs, goals, keys))
+    outs = [_host_batch(*fns, params, xs[i:i + chunk_size], goals[i:i + chunk_size],
+                        keys[i:i + chunk_size]) for i in range(0, b + pad, chunk_size)]
+    return jax.tree.map(lambda *a: jnp.concatenate(a)[:b], *outs)
 
 
 def pairs(n_scenes: int, goals) -> tuple[np.ndarray, jax.Array]:

@@ -41,9 +41,10 @@ def _batch(setup, cfg=CFG, **kw):
     return search.batch_search(DEC, C, P, params, xs, goals, keys, cfg=cfg, encode=ENC, **kw)
 
 
-def test_batch_equals_loop_of_single_searches(setup):
+@pytest.mark.parametrize("loop", ["scan", "host"])
+def test_batch_equals_loop_of_single_searches(setup, loop):
     params, xs, goals, keys = setup
-    out = _batch(setup)
+    out = _batch(setup, search.SearchConfig(steps=40, lr=0.05, loop=loop))
     assert out.x_cf.shape == (B, 16, 16, 3) and out.z.shape == (B, 8)
     assert out.trace.l_cgen.shape == (B, CFG.steps) and out.parts.l_p.shape == (B,)
     single = jax.jit(lambda x, g, k: search.single_search(DEC, C, P, params, x, g, k, cfg=CFG,
@@ -77,19 +78,34 @@ def test_deterministic_for_a_key_and_keys_matter_with_sampled_starts(setup):
         ENC(setup[0].generator, setup[1])[0]), atol=1e-6)
 
 
-def test_no_recompilation_on_a_second_call(setup):
-    _batch(setup)
-    n = search._batch._cache_size()
+@pytest.mark.parametrize("loop", ["scan", "host"])
+def test_no_recompilation_on_a_second_call(setup, loop):
+    jitted = ((search._batch,) if loop == "scan" else
+              (search._host_start, search._host_step, search._host_finish))
+    _batch(setup, search.SearchConfig(steps=40, lr=0.05, loop=loop))
+    n = [f._cache_size() for f in jitted]
     params, xs, goals, keys = setup
     search.batch_search(nets.apply_fn(VAE, "decode"), nets.apply_fn(CRITIC), nets.apply_fn(PRED),
                         params, xs + 0.0, goals * 2.0, jax.random.split(jax.random.key(5), B),
-                        cfg=search.SearchConfig(steps=40, lr=0.05),  # equal, not the same
+                        cfg=search.SearchConfig(steps=40, lr=0.05, loop=loop),  # equal
                         encode=nets.apply_fn(VAE, "encode"))
-    assert search._batch._cache_size() == n
+    assert [f._cache_size() for f in jitted] == n
 
 
-def test_chunked_equals_vmapped(setup):
-    full, chunked = _batch(setup), _batch(setup, chunk_size=4)
+def test_host_loop_equals_scan_and_auto_picks_host_on_the_cpu(setup):
+    scan = _batch(setup, search.SearchConfig(steps=40, lr=0.05, loop="scan"))
+    host = _batch(setup, search.SearchConfig(steps=40, lr=0.05, loop="host"))
+    for a, b in zip(jax.tree.leaves(scan), jax.tree.leaves(host)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    cfg = search.SearchConfig()
+    assert cfg.resolved_loop("cpu") == "host" and cfg.resolved_loop("gpu") == "scan"
+    assert search.SearchConfig(loop="scan").resolved_loop("cpu") == "scan"
+
+
+@pytest.mark.parametrize("loop", ["scan", "host"])
+def test_chunked_equals_vmapped(setup, loop):
+    cfg = search.SearchConfig(steps=40, lr=0.05, loop=loop)
+    full, chunked = _batch(setup, cfg), _batch(setup, cfg, chunk_size=4)
     np.testing.assert_allclose(np.asarray(chunked.x_cf), np.asarray(full.x_cf), atol=1e-6)
     np.testing.assert_allclose(np.asarray(chunked.parts.l_cgen), np.asarray(full.parts.l_cgen),
                                rtol=1e-6)
@@ -126,6 +142,7 @@ def test_bad_inputs_are_refused_in_one_line(setup, bad, match):
 
 
 @pytest.mark.parametrize("kw, match", [({"alpha": -0.1}, "alpha"), ({"steps": 0}, "steps"),
+                                       ({"loop": "gpu"}, "loop"),
                                        ({"init": "zero"}, "init"), ({"kind_c": "l2"}, "kind_c")])
 def test_bad_configs_are_refused(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -152,14 +169,16 @@ def test_sharded_over_eight_cpu_devices_equals_one_device():
         goals = jax.random.normal(jax.random.key(2), (13, 5, 2))
         keys = jax.random.split(jax.random.key(3), 13)
         fns = (nets.apply_fn(vae, "decode"), nets.apply_fn(cr), nets.apply_fn(pr))
-        cfg = search.SearchConfig(steps=15)
-        kw = dict(cfg=cfg, encode=nets.apply_fn(vae, "encode"))
-        one = search.batch_search(*fns, params, xs, goals, keys, **kw)
-        sh = search.batch_search(*fns, params, xs, goals, keys, shard=True, **kw)
-        assert sh.x_cf.shape == (13, 16, 16, 3)
-        np.testing.assert_allclose(np.asarray(sh.x_cf), np.asarray(one.x_cf), atol=1e-5)
-        np.testing.assert_allclose(np.asarray(sh.parts.l_cgen), np.asarray(one.parts.l_cgen),
-                                   rtol=1e-5)
+        for loop in ("scan", "host"):
+            cfg = search.SearchConfig(steps=15, loop=loop)
+            kw = dict(cfg=cfg, encode=nets.apply_fn(vae, "encode"))
+            one = search.batch_search(*fns, params, xs, goals, keys, **kw)
+            sh = search.batch_search(*fns, params, xs, goals, keys, shard=True, **kw)
+            assert sh.x_cf.shape == (13, 16, 16, 3)
+            assert len(sh.x_cf.sharding.device_set) == 8, sh.x_cf.sharding
+            np.testing.assert_allclose(np.asarray(sh.x_cf), np.asarray(one.x_cf), atol=1e-5)
+            np.testing.assert_allclose(np.asarray(sh.parts.l_cgen),
+                                       np.asarray(one.parts.l_cgen), rtol=1e-5)
         print("OK")
     """)
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=8",
