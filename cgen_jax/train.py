@@ -12,8 +12,12 @@ network's step, so freezing is structural (``cgen.make_cgen_steps``).
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import functools
+import os
+from pathlib import Path
 from typing import Callable, Iterator, Mapping
 
 import chex
@@ -25,8 +29,9 @@ import optax
 from flax.training.train_state import TrainState
 from tqdm.auto import tqdm
 
-from cgen_jax import losses
+from cgen_jax import checkpoint, losses
 from cgen_jax.data.common import as_float
+from cgen_jax.io import to_jsonable
 
 # A step: (state, batch) -> (state, metrics) or, with a key, (state, batch, key) -> same.
 Step = Callable[..., tuple[TrainState, Mapping[str, jax.Array]]]
@@ -128,7 +133,7 @@ def _epoch_means(metrics: list[Mapping[str, jax.Array]]) -> dict[str, float]:
 def fit(step: Step, state, data: Mapping[str, np.ndarray], key: jax.Array, *, epochs: int,
         batch_size: int, step_key: bool = False, on_epoch: Callable | None = None,
         max_steps: int | None = None, desc: str = "train", progress: bool = True,
-        leave: bool = False) -> tuple:
+        leave: bool = False, resume_dir: str | os.PathLike | None = None) -> tuple:
     """Train ``state`` for ``epochs`` epochs of ``step`` over ``data``; the one training loop.
 
     Each epoch: ``key, perm_key = split(key)``, the examples are shuffled with ``perm_key`` and
@@ -148,6 +153,10 @@ def fit(step: Step, state, data: Mapping[str, np.ndarray], key: jax.Array, *, ep
         averages the steps it ran), e.g. to give models on datasets of different sizes the same
         number of optimisation steps.
       desc, progress, leave: the progress bar.
+      resume_dir: an orbax ``CheckpointManager`` folder (``checkpoint.Resumable``): the state,
+        the loop's key and the history are saved there after every epoch, and a run that finds
+        a checkpoint there goes on from it; the result is the same, bit for bit on the CPU, as
+        a run never stopped. Default: a folder under ``resume_scope``'s, when one is open.
 
     Returns:
       ``(state, history)``, history one dict per epoch: ``epoch`` (1-based), the step metrics'
@@ -159,8 +168,15 @@ def fit(step: Step, state, data: Mapping[str, np.ndarray], key: jax.Array, *, ep
     if len(n) != 1:
         raise ValueError(f"fit: data arrays differ in length {sorted(n)}; pass aligned arrays")
     n = n.pop()
-    history, done = [], 0
-    for epoch in tqdm(range(epochs), desc=desc, disable=not progress, leave=leave):
+    history, done, start = [], 0, 0
+    if resume_dir is None:
+        resume_dir = _scoped_resume_dir()
+    saver = None if resume_dir is None else checkpoint.Resumable(resume_dir)
+    if saver is not None and saver.latest() is not None:
+        state, key, record = saver.restore(state, key)
+        history, done, start = record["history"], record["done"], record["epochs_done"]
+    for epoch in tqdm(range(start, epochs), desc=desc, disable=not progress, leave=leave,
+                      initial=start, total=epochs):
         if max_steps is not None and done >= max_steps:
             break
         key, perm_key = jax.random.split(key)
@@ -180,7 +196,34 @@ def fit(step: Step, state, data: Mapping[str, np.ndarray], key: jax.Array, *, ep
         if on_epoch is not None:
             row.update(on_epoch(epoch + 1, state))
         history.append(row)
+        if saver is not None:
+            saver.save(epoch + 1, state, key, {"history": to_jsonable(history), "done": done,
+                                               "epochs_done": epoch + 1})
     return state, history
+
+
+_RESUME = contextvars.ContextVar("cgen_jax_resume", default=None)
+
+
+@contextlib.contextmanager
+def resume_scope(directory: str | os.PathLike):
+    """Within this block every ``fit`` without its own ``resume_dir`` checkpoints into
+    ``directory/fit_<i>`` (i counts the fits in the block, in call order), so a whole training
+    recipe (pre-training, then the alternation, ...) resumes where it was killed. Used by
+    ``pipelines.common.cached``; the folder is removed by the caller once the result is saved."""
+    token = _RESUME.set([Path(directory), 0])
+    try:
+        yield Path(directory)
+    finally:
+        _RESUME.reset(token)
+
+
+def _scoped_resume_dir() -> Path | None:
+    scope = _RESUME.get()
+    if scope is None:
+        return None
+    scope[1] += 1
+    return scope[0] / f"fit_{scope[1] - 1}"
 
 
 # --------------------------------------------------------------------------- autoencoders

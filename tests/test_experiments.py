@@ -101,6 +101,25 @@ def test_notebook_executes(mnist_dir, tmp_path, monkeypatch):
     assert (tmp_path / "runs" / "notebook_mnist_tiny" / "results.json").is_file()
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("name, made", [
+    ("02_husky_latent_search", ["runs/notebook_husky_tiny/notebook_counterfactuals.png"]),
+    ("03_robustness_sweep", ["runs/notebook_robustness_tiny/notebook_noise.png",
+                             "runs/notebook_robustness_tiny/notebook_heatmap.png"])])
+def test_husky_notebooks_execute(name, made, tmp_path, monkeypatch):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    monkeypatch.setenv("CGEN_NOTEBOOK_PRESET", "tiny")
+    nb = nbformat.read(REPO / "notebooks" / f"{name}.ipynb", as_version=4)
+    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), \
+        "notebooks are stored without outputs"
+    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()
+    for f in made:
+        assert (tmp_path / f).stat().st_size > 1000, f
+
+
 def _readme_block(heading: str) -> str:
     text = (REPO / "README.md").read_text()
     section = text.split(heading, 1)[1]

@@ -158,3 +158,19 @@ def test_augmentation_retrains_on_demos_of_the_counterfactual_decks(tiny_run, mo
     diff = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
                         retrained, prep.controllers["b"])
     assert max(jax.tree.leaves(diff)) > 0
+
+
+@pytest.mark.slow
+def test_same_seed_same_results(tiny_run, tmp_path):
+    """A second run from nothing with the same seed writes the same results.json, bit for bit
+    but for the fields that time the machine."""
+    import json
+
+    from cgen_jax.pipelines import robustness
+    from cgen_jax.pipelines.common import without_timings
+    cfg, out, _ = tiny_run
+    robustness.run(cfg, tmp_path, seed=0, progress=False, log=lambda m: 0, augment="b")
+    a = json.loads((out / "results.json").read_text())
+    b = json.loads((tmp_path / "results.json").read_text())
+    assert "timings_s" in a and "timings_s" not in without_timings(a)
+    assert without_timings(a) == without_timings(b)

@@ -1,5 +1,7 @@
 """The training loop `fit` and the trainers built on it."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -167,3 +169,69 @@ def test_fresh_states_share_one_compilation(key, toy_images):
     assert train.ae_step._cache_size() == n
     with pytest.raises(ValueError, match="no inputs"):
         train.make_predict(nets.Autoencoder(ARCH))(s1.params, x[:0])
+
+
+_RECIPE = '''
+import functools, os, signal, sys
+import jax, numpy as np
+from cgen_jax import nets, train
+from cgen_jax.pipelines.common import cached
+
+out, kill_at = sys.argv[1], int(sys.argv[2])
+x = np.random.default_rng(0).random((96, 16, 16, 1), np.float32)
+arch = nets.ConvArch((16, 16, 1), (4, 8), (2, 2), 4)
+
+def die(epoch, state):
+    if epoch == kill_at:
+        os.kill(os.getpid(), signal.SIGKILL)  # as a crashed or pre-empted run: no clean-up
+    return {}
+
+def recipe():
+    ae = nets.Autoencoder(arch)
+    s = train.create_autoencoder_state(ae, jax.random.key(0), x, 1e-3)
+    s, losses = train.train_autoencoder(s, x, jax.random.key(1), epochs=3, batch_size=16,
+                                        progress=False)
+    v = train.create_autoencoder_state(nets.VAE(arch), jax.random.key(2), x, 1e-3,
+                                       jax.random.key(4))
+    v, hist = train.fit(functools.partial(train.vae_step, beta_kl=1.0), v, {"x": x},
+                        jax.random.key(3), epochs=4, batch_size=16, step_key=True,
+                        on_epoch=die, progress=False)
+    return {"ae": s.params, "vae": v.params}, {"ae_loss": losses, "vae": hist}
+
+cached(os.path.join(out, "model"), {"recipe": 1}, recipe)
+'''
+
+
+@pytest.mark.slow
+def test_killed_training_resumes_to_the_same_parameters(tmp_path):
+    """SIGKILL in the second of two fits (after its 2nd epoch's checkpoint, before its 3rd),
+    start again with the same command: the same final params, bit for bit, and the same
+    report as a run never stopped."""
+    import json
+    import subprocess
+    import sys
+
+    from cgen_jax import checkpoint
+
+    script = tmp_path / "recipe.py"
+    script.write_text(_RECIPE)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    run = lambda d, k: subprocess.run([sys.executable, str(script), str(tmp_path / d), str(k)],  # noqa: E731
+                                      env=env, capture_output=True, text=True, timeout=600)
+    r = run("whole", 0)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = run("killed", 3)
+    assert r.returncode == -9, (r.returncode, r.stderr[-2000:])
+    partial = tmp_path / "killed" / "model.partial"
+    assert sorted(p.name for p in partial.iterdir() if p.is_dir()) == ["fit_0", "fit_1"]
+    assert not (tmp_path / "killed" / "model").exists()
+    r = run("killed", 0)  # the same command again
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert not partial.exists()
+    a, b = checkpoint.restore(tmp_path / "whole" / "model"), checkpoint.restore(
+        tmp_path / "killed" / "model")
+    for u, v in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+    ra = json.loads((tmp_path / "whole" / "model.json").read_text())
+    rb = json.loads((tmp_path / "killed" / "model.json").read_text())
+    assert ra == rb

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -13,7 +14,7 @@ from typing import Callable, Mapping, Sequence, TypeVar
 
 import jax
 
-from cgen_jax import checkpoint
+from cgen_jax import checkpoint, train
 from cgen_jax.io import DataError, to_jsonable, write_json
 
 C = TypeVar("C")
@@ -74,9 +75,21 @@ def cached(path: Path, spec: dict, train_fn: Callable[[], tuple[object, dict]]):
         saved = json.loads(meta.read_text())
         if saved.get("spec") == spec:
             return checkpoint.restore(path), {**saved["report"], "reused_checkpoint": True}
-    params, report = train_fn()
+    # Training checkpoints (every fit inside train_fn, each epoch) go to path.partial/, keyed
+    # by the spec: a run killed mid-way resumes there; a finished one removes it.
+    partial = path.parent / f"{path.name}.partial"
+    spec_file = partial / "spec.json"
+    if partial.is_dir() and (not spec_file.is_file()
+                             or json.loads(spec_file.read_text()) != spec):
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True, exist_ok=True)
+    if not spec_file.is_file():
+        write_json(spec_file, spec)
+    with train.resume_scope(partial):
+        params, report = train_fn()
     checkpoint.save(path, params)
     write_json(meta, {"spec": spec, "report": report})
+    shutil.rmtree(partial, ignore_errors=True)
     return params, report
 
 
@@ -104,3 +117,19 @@ def main_guard(fn: Callable[[], object]) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0
+
+
+TIMING_WORDS = ("time", "timing", "_s", "ms_per", "memory", "rss", "reused_checkpoint")
+
+
+def without_timings(obj):
+    """``obj`` (a results dict) without the fields that are measurements of the machine rather
+    than results: names containing "time" / "timing" / "memory" / "rss" / "ms_per",
+    ending in "_s", and "reused_checkpoint". Two runs with the same seed must agree on the
+    rest exactly."""
+    if isinstance(obj, dict):
+        return {k: without_timings(v) for k, v in obj.items()
+                if not (any(w in k for w in TIMING_WORDS if w != "_s") or k.endswith("_s"))}
+    if isinstance(obj, list):
+        return [without_timings(v) for v in obj]
+    return obj
