@@ -225,6 +225,11 @@ def test_controllers_experiment_tiny(tiny_data, tmp_path):
     for f in ("waypoints.png", "closed_loop.png", "surrogate_scatter.png"):
         assert (tmp_path / f).stat().st_size > 5_000
     assert (tmp_path / "checkpoints" / "mpc_a").exists()
+    # Same seed, same numbers: a second run from nothing writes the same results.json.
+    from cgen_jax.pipelines.common import without_timings
+    again = controllers.run(controllers.get_config("tiny"), tmp_path / "again",
+                            data_dir=data_dir, progress=False)
+    assert without_timings(json.loads(json.dumps(again))) == without_timings(on_disk)
     with pytest.raises(ValueError, match="unknown preset 'huge'; choose one of quick, paper"):
         controllers.get_config("huge")
     with pytest.raises(ValueError, match="unknown config field"):
