@@ -25,7 +25,7 @@ from flax.training.train_state import TrainState
 from tqdm.auto import tqdm
 
 from cgen_jax import losses, train
-from cgen_jax.data.common import as_float
+from cgen_jax.data.common import as_float, check_images
 
 Apply = Callable[[object, jax.Array], jax.Array]
 
@@ -192,10 +192,16 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
       ``l_g, l_c, l_p, l_cgen`` and the discriminator's mean ``c_loss, c_acc, c_real, c_fake``.
     """
     weights = losses.check_weights(weights)
-    chex.assert_rank(x_orig, 4)  # [N, H, W, C]
-    chex.assert_equal_shape_suffix((x_orig, x_real), 3)  # real images of the same size
+    check_images(x_orig, "train_cgen: x_orig", allow_uint8=True)
+    check_images(x_real, "train_cgen: x_real", allow_uint8=True)
+    if np.shape(x_orig)[1:] != np.shape(x_real)[1:]:
+        raise ValueError(f"train_cgen: x_orig {np.shape(x_orig)[1:]} and x_real "
+                         f"{np.shape(x_real)[1:]} must be images of one size")
     if (p_params is None) != (t_r is None):
         raise ValueError("train_cgen: pass both p_params and t_r (regression) or neither")
+    if t_r is not None and (len(t_r) != len(x_orig) or not np.all(np.isfinite(t_r))):
+        raise ValueError(f"train_cgen: t_r must be finite goals [N, ...] with N = "
+                         f"{len(x_orig)}, got shape {np.shape(t_r)}")
     g_data = {"x": x_orig, **(g_extra or {})}
     if t_r is not None:
         g_data["t_r"] = np.asarray(t_r, np.float32)

@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cgen_jax.data.common import check_images
+
 
 @dataclasses.dataclass(frozen=True)
 class NoiseConfig:
@@ -91,12 +93,8 @@ def noise_baseline(predict: Callable, params, xs, key: jax.Array,
     [0, 1]) × ``cfg.draws`` noise draws, in one jitted vmap (``predict`` hashable, e.g.
     ``predictors.apply_fn``). The draws' keys come from ``key``, one per (scenario, draw):
     pass the same key to compare controllers on the same noise."""
+    check_images(xs, "scenarios")
     xs = np.asarray(xs)
-    if xs.ndim != 4 or not np.issubdtype(xs.dtype, np.floating):
-        raise ValueError(f"scenarios must be float images [S, H, W, C] in [0, 1], got "
-                         f"{xs.dtype} {xs.shape}")
-    if not np.all(np.isfinite(xs)) or xs.min() < 0 or xs.max() > 1:
-        raise ValueError("scenarios must be finite and lie in [0, 1]")
     keys = jax.random.split(key, (len(xs), cfg.draws))
     eta, delta = _noise(predict, cfg, params, jnp.asarray(xs, jnp.float32), keys)
     return NoiseResult(eta, delta)

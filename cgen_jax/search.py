@@ -41,6 +41,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from cgen_jax import losses
+from cgen_jax.data.common import check_images
 
 Apply = Callable[..., jax.Array]
 
@@ -328,17 +329,8 @@ def _batch(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, 
 def check_inputs(xs, goals, n_outputs: int | None = None) -> None:
     """One-line ``ValueError`` unless ``xs`` is a finite image batch [B, H, W, C] in [0, 1] and
     ``goals`` [B, ...] are finite (with ``n_outputs`` elements each, when given)."""
+    check_images(xs)
     xs_np, goals_np = np.asarray(xs), np.asarray(goals)
-    if xs_np.ndim != 4:
-        raise ValueError(f"images must be [B, H, W, C] (NHWC), got shape {xs_np.shape}")
-    if not np.issubdtype(xs_np.dtype, np.floating):
-        raise ValueError(f"images must be float in [0, 1], got dtype {xs_np.dtype}; divide "
-                         "uint8 images by 255")
-    if not np.all(np.isfinite(xs_np)):
-        raise ValueError("images contain NaN or inf; drop or repair those inputs")
-    if xs_np.size and (xs_np.min() < 0.0 or xs_np.max() > 1.0):
-        raise ValueError(f"images must lie in [0, 1], got [{xs_np.min():.3g}, "
-                         f"{xs_np.max():.3g}]")
     if goals_np.ndim < 1 or goals_np.shape[0] != xs_np.shape[0]:
         raise ValueError(f"goals must be [B, ...] with B = {xs_np.shape[0]} (one per image), "
                          f"got shape {goals_np.shape}")

@@ -185,6 +185,23 @@ def test_train_cgen_rejects_bad_arguments(key, batch):
     with pytest.raises(ValueError, match="both p_params and t_r"):
         cgen.train_cgen(steps, g, c, batch["x"], batch["x"], key, rounds=1,
                         weights=losses.regression_weights(), batch_size=4, p_params=P_P)
+    w = losses.classification_weights(0.8)
+    bad_inputs = [
+        (batch["x"] * np.nan, "x_orig contain NaN"),
+        (batch["x"] * 3.0, r"x_orig must lie in \[0, 1\]"),
+        (batch["x"][0], r"x_orig must be \[B, H, W, C\]"),
+        (batch["x"].astype(np.int32), "x_orig must be float in"),
+    ]
+    for x, match in bad_inputs:
+        with pytest.raises(ValueError, match=match):
+            cgen.train_cgen(steps, g, c, x, batch["x"], key, rounds=1, weights=w, batch_size=4)
+    with pytest.raises(ValueError, match="images of one size"):
+        cgen.train_cgen(steps, g, c, batch["x"], batch["x"][:, :4], key, rounds=1, weights=w,
+                        batch_size=4)
+    with pytest.raises(ValueError, match="t_r must be finite goals"):
+        cgen.train_cgen(steps, g, c, batch["x"], batch["x"], key, rounds=1,
+                        weights=losses.regression_weights(0.8, 0.1, 0.1), batch_size=4,
+                        p_params=P_P, t_r=batch["t_r"] * np.nan)
 
 
 def test_hinge_critic_and_r1_penalty_against_formulas(key):

@@ -86,6 +86,35 @@ def test_dataset_files_round_trip_and_errors(tmp_path):
         ds.load_dataset(tmp_path / "foreign.npz")
 
 
+def _husky_file(n=3, demos=2):
+    a = {"images": np.zeros((n, 8, 8, 3), np.uint8), "waypoints": np.zeros((n, 10), np.float32),
+         "pose": np.zeros((n, 3), np.float32), "demo": np.zeros(n, np.int32),
+         "t": np.arange(n, dtype=np.int32), "demo_completed": np.ones(demos, bool),
+         "demo_collisions": np.zeros(demos, int), "demo_done_s": np.ones(demos),
+         "demo_path_error_m": np.zeros(demos)}
+    lay = hk.empty_layout(hk.HuskyConfig())
+    a.update(ds.layout_arrays(jax.tree.map(lambda v: np.stack([np.asarray(v)] * demos), lay)))
+    return a, {"kind": "husky_demos", "n_samples": n}
+
+
+@pytest.mark.parametrize("spoil, match", [
+    (lambda a: a.pop("waypoints"), "missing arrays waypoints"),
+    (lambda a: a.update(pose=a["pose"][:2]), "per-sample arrays of different lengths"),
+    (lambda a: a.update(demo_done_s=a["demo_done_s"][:1]), "per-demo arrays of different"),
+    (lambda a: a.update(images=a["images"].astype(np.float32)), "images must be uint8"),
+    (lambda a: a.update(demo=a["demo"] + 5), "demo indices outside"),
+])
+def test_spoilt_demonstration_files_are_refused_in_one_line(tmp_path, spoil, match):
+    arrays, meta = _husky_file()
+    ds.save_dataset(tmp_path / "ok.npz", arrays, meta)
+    ds.load_dataset(tmp_path / "ok.npz")  # the unspoilt file loads
+    spoil(arrays)
+    ds.save_dataset(tmp_path / "bad.npz", arrays, meta)
+    with pytest.raises(DataError, match=match) as e:
+        ds.load_dataset(tmp_path / "bad.npz")
+    assert "\n" not in str(e.value) and "regenerate" in str(e.value)
+
+
 @pytest.mark.slow
 def test_make_data_tiny(tiny_data):
     tmp_path, summary = tiny_data

@@ -43,8 +43,13 @@ def test_batched_equals_per_instance_and_never_exceeded_is_inf():
 
 
 def test_bad_inputs_and_configs_are_refused():
-    with pytest.raises(ValueError, match="float images"):
+    with pytest.raises(ValueError, match="scenarios must be float in"):
         rb.noise_baseline(linear, 1.0, np.zeros((2, 8, 8, 3), np.uint8), jax.random.key(0))
+    with pytest.raises(ValueError, match="NaN"):
+        rb.noise_baseline(linear, 1.0, np.full((2, 8, 8, 3), np.nan, np.float32),
+                          jax.random.key(0))
+    with pytest.raises(ValueError, match=r"\[B, H, W, C\]"):
+        rb.noise_baseline(linear, 1.0, np.zeros((8, 8, 3), np.float32), jax.random.key(0))
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         rb.noise_baseline(linear, 1.0, np.full((2, 8, 8, 3), 2.0, np.float32),
                           jax.random.key(0))

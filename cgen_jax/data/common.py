@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 import jax.numpy as jnp
+import numpy as np
 
 from cgen_jax.io import DataError  # noqa: F401  (re-exported: the loaders raise it)
 
@@ -45,3 +46,20 @@ def as_float(images):
     if images.dtype == jnp.uint8:
         return images.astype(jnp.float32) / 255.0
     return images.astype(jnp.float32)
+
+
+def check_images(x, what: str = "images", *, allow_uint8: bool = False) -> None:
+    """One-line ``ValueError`` unless ``x`` is a batch [B, H, W, C] of finite float images in
+    [0, 1] (or uint8 with ``allow_uint8``), naming ``what`` and the fix."""
+    a = np.asarray(x)
+    if a.ndim != 4:
+        raise ValueError(f"{what} must be [B, H, W, C] (NHWC), got shape {a.shape}")
+    if a.dtype == np.uint8 and allow_uint8:
+        return
+    if not np.issubdtype(a.dtype, np.floating):
+        raise ValueError(f"{what} must be float in [0, 1]" + (" or uint8" if allow_uint8 else "")
+                         + f", got dtype {a.dtype}; divide uint8 images by 255")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} contain NaN or inf; drop or repair those inputs")
+    if a.size and (a.min() < 0.0 or a.max() > 1.0):
+        raise ValueError(f"{what} must lie in [0, 1], got [{a.min():.3g}, {a.max():.3g}]")

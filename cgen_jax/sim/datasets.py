@@ -260,7 +260,45 @@ def load_dataset(path) -> tuple[dict, dict]:
     if "meta" not in arrays:
         raise DataError(f"{path}: not a cgen_jax dataset (no 'meta' entry)")
     meta = json.loads(str(arrays.pop("meta")))
+    check_dataset(path, arrays, meta)
     return arrays, meta
+
+
+_HUSKY_SAMPLES = ("images", "waypoints", "pose", "demo", "t")
+_HUSKY_DEMOS = ("demo_completed", "demo_collisions", "demo_done_s", "demo_path_error_m")
+
+
+def check_dataset(path, arrays: dict, meta: dict) -> None:
+    """One-line ``DataError`` unless a Husky demonstrations file has every array it should,
+    per-sample arrays of one length (as many as its metadata says), per-demo arrays and layouts
+    of another, images [N, H, W, 3] uint8 and demo indices that point at its layouts; and an
+    arm file as many scenes in every array as its metadata says."""
+    fix = "delete it and regenerate (experiments/make_data.py, or rerun the experiment)"
+    if meta.get("kind") == "husky_demos":
+        layout_keys = tuple(f"layout_{f.name}" for f in dataclasses.fields(hk.Layout))
+        missing = [k for k in _HUSKY_SAMPLES + _HUSKY_DEMOS + layout_keys if k not in arrays]
+        if missing:
+            raise DataError(f"{path}: missing arrays {', '.join(missing)}; {fix}")
+        n = {k: len(arrays[k]) for k in _HUSKY_SAMPLES}
+        if len(set(n.values())) != 1 or n["images"] != meta.get("n_samples", n["images"]):
+            raise DataError(f"{path}: per-sample arrays of different lengths {n} (metadata: "
+                            f"{meta.get('n_samples')} samples); {fix}")
+        d = {k: len(arrays[k]) for k in _HUSKY_DEMOS + layout_keys}
+        if len(set(d.values())) != 1:
+            raise DataError(f"{path}: per-demo arrays of different lengths {d}; {fix}")
+        im = arrays["images"]
+        if im.dtype != np.uint8 or im.ndim != 4 or im.shape[-1] != 3:
+            raise DataError(f"{path}: images must be uint8 [N, H, W, 3], got {im.dtype} "
+                            f"{im.shape}; {fix}")
+        if len(arrays["demo"]) and (arrays["demo"].min() < 0
+                                    or arrays["demo"].max() >= d["demo_completed"]):
+            raise DataError(f"{path}: demo indices outside its {d['demo_completed']} demos; "
+                            f"{fix}")
+    elif meta.get("kind") == "arm_scenes":
+        bad = {k: len(v) for k, v in arrays.items() if np.ndim(v) and len(v) != meta.get("n")}
+        if "images" not in arrays or bad:
+            raise DataError(f"{path}: expected {meta.get('n')} scenes in every array, got "
+                            f"{bad or 'no images'}; {fix}")
 
 
 def regime_filename(regime: str) -> str:
