@@ -11,9 +11,9 @@ JSON line per config is
 appended to $OUT/surrogate_sweep.jsonl (default benchmarks/results/). The README's sweep table
 is benchmarks/results/surrogate_sweep_gpu.jsonl, run on an NVIDIA H100 with 40000 8000.
 """
+import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -28,9 +28,15 @@ from cgen_jax.control import predictors as pr
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 
+_p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+_p.add_argument("n_train_max", nargs="?", type=int, default=40000,
+                help="scenes drawn for training (default 40000)")
+_p.add_argument("n_val", nargs="?", type=int, default=8000, help="held-out scenes (8000)")
+_p.add_argument("names", nargs="?", default=None,
+                help="comma-separated config names (default: all)")
+ARGS = _p.parse_args()
 OUT = os.environ.get("OUT", "benchmarks/results")
-N_TRAIN_MAX = int(sys.argv[1]) if len(sys.argv) > 1 else 40000
-N_VAL = int(sys.argv[2]) if len(sys.argv) > 2 else 8000
+N_TRAIN_MAX, N_VAL = ARGS.n_train_max, ARGS.n_val
 scene = am.ArmScene()
 t = time.time()
 arr, _ = ds.arm_scenes(scene, jax.random.key(1), N_TRAIN_MAX + N_VAL, simulate=False,
@@ -111,6 +117,6 @@ configs = {
   "coords_s1_w32_40k_e30cos": dict(n_train=40000, epochs=30, features=(32, 32, 64, 128, 256),
                                    strides=(1,) + S, coords=True, sched="cos"),
 }
-only = sys.argv[3].split(",") if len(sys.argv) > 3 else list(configs)
+only = ARGS.names.split(",") if ARGS.names else list(configs)
 for name in only:
     run(name, **configs[name])

@@ -199,7 +199,8 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
                          f"{np.shape(x_real)[1:]} must be images of one size")
     if (p_params is None) != (t_r is None):
         raise ValueError("train_cgen: pass both p_params and t_r (regression) or neither")
-    if t_r is not None and (len(t_r) != len(x_orig) or not np.all(np.isfinite(t_r))):
+    if t_r is not None and (np.ndim(t_r) < 1 or len(t_r) != len(x_orig)
+                            or not np.all(np.isfinite(t_r))):
         raise ValueError(f"train_cgen: t_r must be finite goals [N, ...] with N = "
                          f"{len(x_orig)}, got shape {np.shape(t_r)}")
     g_data = {"x": x_orig, **(g_extra or {})}

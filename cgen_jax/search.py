@@ -76,7 +76,9 @@ class SearchConfig:
       loop: how ``batch_search`` runs the K steps: "scan" (one ``lax.scan`` in one jitted
         call), "host" (a Python loop over one jitted, vmapped step; XLA:CPU runs the
         convolutions' input gradients about 2.5x slower inside a loop) or "auto" (host on
-        the CPU, scan elsewhere). Same numbers either way.
+        the CPU, scan elsewhere). The same computation either way: results agree to float
+        rounding (1e-5 relative), though a verification threshold can flip on a borderline
+        counterfactual.
     """
 
     steps: int = 200
@@ -360,8 +362,15 @@ def batch_search(decode: Apply, critic: Apply, predict: Apply, params: SearchPar
     Returns:
       ``SearchResult`` with a leading batch axis B.
     """
-    n_out = jax.eval_shape(predict, params.predictor, jax.ShapeDtypeStruct(
-        (1, *np.shape(xs)[1:]), jnp.float32)) if np.ndim(xs) == 4 else None
+    n_out = None
+    if np.ndim(xs) == 4:
+        try:
+            n_out = jax.eval_shape(predict, params.predictor, jax.ShapeDtypeStruct(
+                (1, *np.shape(xs)[1:]), jnp.float32))
+        except (ValueError, TypeError) as e:
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
+            raise ValueError(f"images {tuple(np.shape(xs)[1:])} do not fit the predictor "
+                             f"({first}); resize them to the networks' input") from None
     check_inputs(xs, goals, None if n_out is None else int(np.prod(n_out.shape[1:])))
     b = len(xs)
     if len(keys) != b:

@@ -83,12 +83,20 @@ def test_cf_sweep_is_the_batched_search_on_the_scenario_goal_grid():
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    """The whole analysis on the tiny preset with --augment b, once for this module."""
+    """The script itself, ``experiments/robustness.py --preset tiny --augment``, once for this
+    module."""
+    import importlib.util
+    import json
+
     from cgen_jax.pipelines import robustness
+    from tests.conftest import REPO
     out = tmp_path_factory.mktemp("robustness_tiny")
-    cfg = robustness.get_config("tiny")
-    res = robustness.run(cfg, out, seed=0, progress=False, log=lambda m: 0, augment="b")
-    return cfg, out, res
+    spec = importlib.util.spec_from_file_location("robustness_script",
+                                                  REPO / "experiments" / "robustness.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert script.main(["--preset", "tiny", "--out", str(out), "--augment", "--no-progress"]) == 0
+    return robustness.get_config("tiny"), out, json.loads((out / "results.json").read_text())
 
 
 @pytest.mark.slow
@@ -179,3 +187,42 @@ def test_same_seed_same_results(tiny_run, tmp_path):
     b = json.loads((tmp_path / "results.json").read_text())
     assert "timings_s" in a and "timings_s" not in without_timings(a)
     assert without_timings(a) == without_timings(b)
+
+
+def _fake_run(seed, eta, l_g, cf, removed=(1.0, 1.0, 2.0), added=(0.5, 0.5, 0.5)):
+    ctl = {n: {"noise_eta_star_mean": eta[i], "cf_loss": cf[i], "cf_loss_g": l_g[i],
+               "cf_loss_p": 0.05, "cf_loss_c": 0.03, "modifications_mean": 1.0,
+               "verified_improvement_rate": 0.0, "unrealisable_rate": 0.5,
+               "modifications": {"added": added[i], "removed": removed[i], "moved": 0.0},
+               "per_scenario": [{"group": "barriers", "cf_loss": cf[i]}]}
+           for i, n in enumerate("abc")}
+    return {"seed": seed, "controllers": ctl}
+
+
+def test_findings_and_their_summary_over_seeds():
+    from cgen_jax.pipelines import robustness
+    paper = _fake_run(0, (0.10, 0.11, 0.12), (0.1, 0.2, 0.3), (1.0, 2.0, 3.0))
+    f = robustness.findings(paper)
+    assert f == {"noise_similar": True, "cf_loss_a_lt_b_lt_c": True, "l_g_a_lt_b_lt_c": True,
+                 "b_worse_l_g_than_a": True, "b_similar_l_p_to_a": True,
+                 "b_worse_on_barriers": True, "c_removes_obstacles": True}
+    other = _fake_run(1, (0.10, 0.20, None), (0.3, 0.2, 0.1), (3.0, 2.0, 1.0), removed=(2, 1, 0))
+    g = robustness.findings(other)
+    assert g["noise_similar"] is None and not g["cf_loss_a_lt_b_lt_c"]
+    assert not g["l_g_a_lt_b_lt_c"] and not g["c_removes_obstacles"]
+    s = robustness.summarise_seeds([paper, other])
+    assert s["seeds"] == [0, 1]
+    assert s["findings"]["noise_similar"] == {"holds_in": 1, "fails_in": 0, "of": 2,
+                                              "per_seed": [True, None]}
+    assert s["findings"]["cf_loss_a_lt_b_lt_c"]["holds_in"] == 1
+    c_eta = s["controllers"]["c"]["noise_eta_star_mean"]
+    assert c_eta["mean"] == pytest.approx(0.12) and c_eta["per_seed"] == [0.12, None]
+    assert s["controllers"]["b"]["cf_loss"]["mean"] == pytest.approx(2.0)
+
+
+def test_paired_difference():
+    from cgen_jax.pipelines import robustness
+    a = np.array([1.0, 2.0, 3.0, np.inf])
+    d = robustness.paired_difference(a, np.array([0.5, 1.5, 2.5, 1.0]))
+    assert d["n"] == 3 and d["mean"] == pytest.approx(0.5) and d["ci"] == pytest.approx([0.5, 0.5])
+    assert robustness.paired_difference([np.inf], [1.0])["mean"] is None

@@ -182,6 +182,8 @@ x = np.random.default_rng(0).random((96, 16, 16, 1), np.float32)
 arch = nets.ConvArch((16, 16, 1), (4, 8), (2, 2), 4)
 
 def die(epoch, state):
+    with open(os.path.join(out, "epochs.log"), "a") as f:
+        f.write(f"{epoch}\n")
     if epoch == kill_at:
         os.kill(os.getpid(), signal.SIGKILL)  # as a crashed or pre-empted run: no clean-up
     return {}
@@ -225,8 +227,13 @@ def test_killed_training_resumes_to_the_same_parameters(tmp_path):
     partial = tmp_path / "killed" / "model.partial"
     assert sorted(p.name for p in partial.iterdir() if p.is_dir()) == ["fit_0", "fit_1"]
     assert not (tmp_path / "killed" / "model").exists()
+    log = tmp_path / "killed" / "epochs.log"
+    assert log.read_text().split() == ["1", "2", "3"]
+    log.unlink()
     r = run("killed", 0)  # the same command again
     assert r.returncode == 0, r.stderr[-2000:]
+    # It went on from the last checkpoint: the first fit ran no epoch, the second 3 and 4 only.
+    assert log.read_text().split() == ["3", "4"]
     assert not partial.exists()
     a, b = checkpoint.restore(tmp_path / "whole" / "model"), checkpoint.restore(
         tmp_path / "killed" / "model")

@@ -242,6 +242,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
             f"{row['cf_loss']:.4f} (L_g {row['cf_loss_g']:.4f}, L_p {row['cf_loss_p']:.4f}), "
             f"verified {row['verified_improvement_rate']:.2f}, unrealisable "
             f"{row['unrealisable_rate']:.2f}")
+    results["noise_paired"] = {  # the same scenarios and draws for every controller
+        f"{u}-{v}": paired_difference(noise_rows[u][0], noise_rows[v][0])
+        for u, v in (("a", "b"), ("a", "c"), ("b", "c"))}
     results["findings"] = findings(results)
     if augment is not None:
         results["augment"] = augment_controller(
@@ -284,7 +287,8 @@ def _tours(cfg: Config, prep: husky.Prepared, params: dict, key) -> dict:
                                              layouts))
         done = int(np.sum(r["completed"]))
         out[name] = mpc.summarize(r) | {"completed": done, "n_layouts": n,
-                                        "completion_ci": metrics.wilson_interval(done, n)}
+                                        "completion_ci": metrics.wilson_interval(done, n),
+                                        "progress": np.asarray(r["progress"]).tolist()}
     return out
 
 
@@ -384,6 +388,9 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
         tours = _tours(cfg, prep, {**models, "a": prep.controllers["a"]}, k_tours)
     block["models"] = {m: {**rows.get(m, {"cf_loss": None}), "tours": t}
                        for m, t in tours.items()}
+    # The same layouts and keys for every model: paired per-layout differences.
+    block["paired_progress"] = {f"{m} - {name}": paired_difference(
+        tours[m]["progress"], tours[name]["progress"]) for m in tours if m != name}
     block["held_out_layouts"] = acfg.tour_layouts
     plots.augmentation({m: {"completion_rate": r["tours"]["completion_rate"],
                             "completion_ci": r["tours"]["completion_ci"],
@@ -411,33 +418,48 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
 # ----------------------------------------------------------------------------- the paper's claims
 def findings(results: dict) -> dict:
     """The paper's robustness findings, each tested on one run's numbers (our criteria, since
-    the paper states them in words):
+    the paper states them in words; None where a number is missing):
 
-    - ``noise_similar``: the controllers' mean η* differ by less than their mean spread
-      (max − min of the means < the mean of the stds);
-    - ``cf_loss_a_lt_b_lt_c``; ``b_worse_l_g_than_a``; ``b_similar_l_p_to_a`` (within 20 % of
-      a's); ``b_worse_on_barriers`` (b's mean loss on the barrier scenarios above a's);
+    - ``noise_similar``: every controller's mean η* within 25 % of every other's (the paired
+      per-(scenario, draw) differences are in ``results["noise_paired"]``);
+    - ``cf_loss_a_lt_b_lt_c``; ``l_g_a_lt_b_lt_c``; ``b_worse_l_g_than_a``;
+      ``b_similar_l_p_to_a`` (within 20 % of a's); ``b_worse_on_barriers`` (b's mean loss on
+      the barrier scenarios above a's);
     - ``c_removes_obstacles``: c's counterfactuals remove more obstacles than they add, and
       at least as many as a's.
     """
     c = results["controllers"]
     eta = [c[n]["noise_eta_star_mean"] for n in "abc"]
-    std = [c[n]["noise_eta_star_std"] for n in "abc"]
     barrier = {n: [r["cf_loss"] for r in c[n]["per_scenario"] if r["group"] == "barriers"]
                for n in "ab"}
-    out = {
-        "noise_similar": (None if None in eta + std else
-                          bool(max(eta) - min(eta) < float(np.mean(std)))),
+    return {
+        "noise_similar": (None if None in eta else bool(max(eta) <= 1.25 * min(eta))),
         "cf_loss_a_lt_b_lt_c": bool(c["a"]["cf_loss"] < c["b"]["cf_loss"] < c["c"]["cf_loss"]),
+        "l_g_a_lt_b_lt_c": bool(c["a"]["cf_loss_g"] < c["b"]["cf_loss_g"]
+                                < c["c"]["cf_loss_g"]),
         "b_worse_l_g_than_a": bool(c["b"]["cf_loss_g"] > c["a"]["cf_loss_g"]),
         "b_similar_l_p_to_a": bool(abs(c["b"]["cf_loss_p"] - c["a"]["cf_loss_p"])
                                    <= 0.2 * c["a"]["cf_loss_p"]),
-        "b_worse_on_barriers": bool(np.mean(barrier["b"]) > np.mean(barrier["a"])),
+        "b_worse_on_barriers": (None if not barrier["a"] else
+                                bool(np.mean(barrier["b"]) > np.mean(barrier["a"]))),
         "c_removes_obstacles": bool(
             c["c"]["modifications"]["removed"] > c["c"]["modifications"]["added"]
             and c["c"]["modifications"]["removed"] >= c["a"]["modifications"]["removed"]),
     }
-    return out
+
+
+def paired_difference(a, b, *, n_boot: int = 2000, seed: int = 0) -> dict:
+    """Mean of ``a - b`` over paired samples (NaN / inf pairs dropped) and its 95 % bootstrap
+    interval (``n_boot`` resamples of the pairs, NumPy generator ``seed``)."""
+    with np.errstate(invalid="ignore"):  # inf - inf: a pair that never broke, dropped
+        d = np.asarray(a, np.float64).ravel() - np.asarray(b, np.float64).ravel()
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        return {"mean": None, "ci": None, "n": 0}
+    rng = np.random.default_rng(seed)
+    boot = d[rng.integers(0, d.size, (n_boot, d.size))].mean(1)
+    return {"mean": float(d.mean()), "ci": [float(np.quantile(boot, 0.025)),
+                                            float(np.quantile(boot, 0.975))], "n": int(d.size)}
 
 
 SEED_KEYS = ("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p", "cf_loss_c",
@@ -459,7 +481,8 @@ def summarise_seeds(runs: list[dict]) -> dict:
     tested = [findings(r) for r in runs]
     for f in tested[0]:
         held = [t[f] for t in tested]
-        out["findings"][f] = {"holds_in": int(sum(bool(h) for h in held)),
+        out["findings"][f] = {"holds_in": int(sum(h is True for h in held)),
+                              "fails_in": int(sum(h is False for h in held)),
                               "of": len(held), "per_seed": held}
     return out
 

@@ -13,6 +13,7 @@ import dataclasses
 import functools
 import json
 import zipfile
+import zlib
 from pathlib import Path
 
 import jax
@@ -255,11 +256,14 @@ def load_dataset(path) -> tuple[dict, dict]:
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+    except (zipfile.BadZipFile, zlib.error, OSError, ValueError, EOFError) as e:
         raise DataError(f"{path}: corrupt dataset file ({e}); delete it and regenerate") from None
     if "meta" not in arrays:
         raise DataError(f"{path}: not a cgen_jax dataset (no 'meta' entry)")
-    meta = json.loads(str(arrays.pop("meta")))
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+    except json.JSONDecodeError as e:
+        raise DataError(f"{path}: corrupt metadata ({e}); delete it and regenerate") from None
     check_dataset(path, arrays, meta)
     return arrays, meta
 
