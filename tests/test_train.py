@@ -183,7 +183,7 @@ arch = nets.ConvArch((16, 16, 1), (4, 8), (2, 2), 4)
 
 def die(epoch, state):
     with open(os.path.join(out, "epochs.log"), "a") as f:
-        f.write(f"{epoch}\n")
+        f.write(f"{epoch}\\n")
     if epoch == kill_at:
         os.kill(os.getpid(), signal.SIGKILL)  # as a crashed or pre-empted run: no clean-up
     return {}
