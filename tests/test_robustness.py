@@ -182,7 +182,8 @@ def test_same_seed_same_results(tiny_run, tmp_path):
     from cgen_jax.pipelines import robustness
     from cgen_jax.pipelines.common import without_timings
     cfg, out, _ = tiny_run
-    robustness.run(cfg, tmp_path, seed=0, progress=False, log=lambda m: 0, augment="b")
+    robustness.run(cfg, tmp_path, seed=0, progress=False, log=lambda m: 0, augment="b",
+                   preset="tiny")
     a = json.loads((out / "results.json").read_text())
     b = json.loads((tmp_path / "results.json").read_text())
     assert "timings_s" in a and "timings_s" not in without_timings(a)
