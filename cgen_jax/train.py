@@ -206,12 +206,13 @@ _RESUME = contextvars.ContextVar("cgen_jax_resume", default=None)
 
 
 @contextlib.contextmanager
-def resume_scope(directory: str | os.PathLike):
+def resume_scope(directory: str | os.PathLike, on_first: Callable[[], object] | None = None):
     """Within this block every ``fit`` without its own ``resume_dir`` checkpoints into
     ``directory/fit_<i>`` (i counts the fits in the block, in call order), so a whole training
     recipe (pre-training, then the alternation, ...) resumes where it was killed. Used by
-    ``pipelines.common.cached``; the folder is removed by the caller once the result is saved."""
-    token = _RESUME.set([Path(directory), 0])
+    ``pipelines.common.cached``; the folder is removed by the caller once the result is saved.
+    ``on_first()`` runs when the first fit asks for its folder (nothing is written before)."""
+    token = _RESUME.set([Path(directory), 0, on_first])
     try:
         yield Path(directory)
     finally:
@@ -222,6 +223,8 @@ def _scoped_resume_dir() -> Path | None:
     scope = _RESUME.get()
     if scope is None:
         return None
+    if scope[1] == 0 and scope[2] is not None:
+        scope[2]()
     scope[1] += 1
     return scope[0] / f"fit_{scope[1] - 1}"
 

@@ -24,7 +24,7 @@ from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train
 from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.losses import check_weight
-from cgen_jax.pipelines.common import Stages, device_kind, pick
+from cgen_jax.pipelines.common import Stages, device_kind, pick, resumable
 
 
 class ClassTask(NamedTuple):
@@ -533,6 +533,18 @@ def _mean_over_members(fn, params, ensemble: bool):
 # stages (each a helper call under one Stages timer), which splitting would only scatter.
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTask | None = None,
         data_dir=None, download: bool = True, progress: bool = True, log=print) -> dict:
+    """`_run` with every training checkpointed each epoch under ``out_dir/resume`` (removed
+    when the run completes): a run killed at any point resumes there when started again."""
+    shapes = None if task is None else [task.name, *(np.shape(a) for a in task[1:5])]
+    with resumable(Path(out_dir) / "resume", {"cfg": cfg, "seed": seed, "task": shapes,
+                                              "data_dir": str(data_dir)}):
+        return _run(cfg, out_dir, seed=seed, task=task, data_dir=data_dir, download=download,
+                    progress=progress, log=log)
+
+
+def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
+         task: ClassTask | None = None, data_dir=None, download: bool = True,
+         progress: bool = True, log=print) -> dict:
     """Run the classification cGen experiment and write its outputs to ``out_dir``.
 
     Args:

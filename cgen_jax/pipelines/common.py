@@ -77,20 +77,34 @@ def cached(path: Path, spec: dict, train_fn: Callable[[], tuple[object, dict]]):
             return checkpoint.restore(path), {**saved["report"], "reused_checkpoint": True}
     # Training checkpoints (every fit inside train_fn, each epoch) go to path.partial/, keyed
     # by the spec: a run killed mid-way resumes there; a finished one removes it.
-    partial = path.parent / f"{path.name}.partial"
-    spec_file = partial / "spec.json"
-    if partial.is_dir() and (not spec_file.is_file()
-                             or json.loads(spec_file.read_text()) != spec):
-        shutil.rmtree(partial)
-    partial.mkdir(parents=True, exist_ok=True)
-    if not spec_file.is_file():
-        write_json(spec_file, spec)
-    with train.resume_scope(partial):
+    with resumable(path.parent / f"{path.name}.partial", spec):
         params, report = train_fn()
-    checkpoint.save(path, params)
-    write_json(meta, {"spec": spec, "report": report})
-    shutil.rmtree(partial, ignore_errors=True)
+        checkpoint.save(path, params)
+        write_json(meta, {"spec": spec, "report": report})
     return params, report
+
+
+@contextlib.contextmanager
+def resumable(directory: Path, spec: dict):
+    """A block whose ``train.fit`` calls checkpoint into ``directory`` (``train.resume_scope``)
+    and resume from it when a run with the same ``spec`` was killed there before; a stale
+    folder (another spec) is removed first, and the folder is removed when the block
+    completes."""
+    directory = Path(directory)
+    spec = to_jsonable(spec)
+    spec_file = directory / "spec.json"
+    if directory.is_dir() and (not spec_file.is_file()
+                               or json.loads(spec_file.read_text()) != spec):
+        shutil.rmtree(directory)
+
+    def first():  # written when a training starts: a run refused earlier leaves nothing
+        directory.mkdir(parents=True, exist_ok=True)
+        if not spec_file.is_file():
+            write_json(spec_file, spec)
+
+    with train.resume_scope(directory, first):
+        yield directory
+    shutil.rmtree(directory, ignore_errors=True)
 
 
 def base_parser(description: str, presets: Sequence[str], *, data_dir: bool = True

@@ -20,7 +20,7 @@ from cgen_jax.control import classical, goals, mpc
 from cgen_jax.control import predictors as pr
 from cgen_jax.io import write_json
 from cgen_jax.pipelines import make_data
-from cgen_jax.pipelines.common import Stages, device_kind, pick
+from cgen_jax.pipelines.common import Stages, device_kind, pick, resumable
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
@@ -287,6 +287,15 @@ def _tour_figure(scene: hk.HuskyScene, tours: dict, path):
 # ----------------------------------------------------------------------------- the run
 def run(cfg: Config, out_dir, *, seed: int = 0, data_dir=None, progress: bool = True,
         log=print) -> dict:
+    """`_run` with every training checkpointed each epoch under ``out_dir/resume`` (removed
+    when the run completes): a run killed at any point resumes there when started again."""
+    with resumable(Path(out_dir) / "resume", {"cfg": cfg, "seed": seed,
+                                              "data_dir": str(data_dir)}):
+        return _run(cfg, out_dir, seed=seed, data_dir=data_dir, progress=progress, log=log)
+
+
+def _run(cfg: Config, out_dir, *, seed: int = 0, data_dir=None, progress: bool = True,
+         log=print) -> dict:
     """The whole experiment; writes ``out_dir/results.json`` (last) and returns it.
 
     Args:

@@ -33,7 +33,7 @@ from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.losses import check_weight
-from cgen_jax.pipelines.common import Stages, cached, device_kind, pick
+from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, resumable
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 
@@ -248,6 +248,15 @@ def _edit_metrics(x, x_cf) -> dict:
 # run reads top to bottom as the experiment's stages (each a helper call under one timer).
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bool = True,
         log=print) -> dict:
+    """`_run` with every training outside the checkpoint cache (the alternation) checkpointed
+    each epoch under ``out_dir/resume`` (removed when the run completes): a run killed at any
+    point resumes there when started again."""
+    with resumable(Path(out_dir) / "resume", {"cfg": cfg, "seed": seed}):
+        return _run(cfg, out_dir, seed=seed, progress=progress, log=log)
+
+
+def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bool = True,
+         log=print) -> dict:
     """Run the arm regression cGen experiment and write its outputs to ``out_dir``.
 
     Returns the results dictionary written to ``results.json``: ``n_failing``,
