@@ -7,7 +7,10 @@ For each way of running the steps (``SearchConfig.loop``: one ``lax.scan``, or a
 over one jitted vmapped step) and each batch size B: ``search.batch_search`` over B (scenario,
 goal) pairs (compile excluded, best of ``--repeats``), against baseline A, the paper's
 per-instance way: a Python loop calling the jitted ``single_search`` (one scan) once per
-instance (measured over ``--loop`` instances, compile excluded). The networks are the preset's
+instance (measured over ``--loop`` instances, compile excluded), and baseline B: the same
+networks, weights and loss in PyTorch, one instance at a time (``benchmarks/torch_search.py``,
+the optional ``bench`` extra; on CUDA when there is one; skipped when torch is missing), its
+agreement with the JAX search checked on the first instance. The networks are the preset's
 Husky architectures (VAE decoder, critic, controller) at their initial weights: the time of a
 search does not depend on the weights' values. Model FLOPs per instance-step come from XLA's
 cost analysis of one compiled step (the loss's value and gradient at z); the matmul peak is
@@ -30,6 +33,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cgen_jax import nets, search
 from cgen_jax.control import predictors as pr
@@ -71,6 +75,10 @@ def main(argv=None) -> dict:
     p.add_argument("--peak", nargs="*", default=None,
                    help="dtypes whose matmul peak is measured (default: float32, and "
                         "bfloat16 on a GPU)")
+    p.add_argument("--torch", default="auto", choices=["auto", "on", "off"],
+                   help="baseline B in PyTorch (auto: when torch is installed)")
+    p.add_argument("--torch-loop", type=int, default=None,
+                   help="instances timed in baseline B (default: --loop)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     if args.peak is None:
@@ -105,18 +113,22 @@ def main(argv=None) -> dict:
 
     t_loop = _best(loop, args.repeats) / args.loop  # seconds per instance
     peak = {d: _matmul_tflops(d) for d in args.peak}
+    torch_b = _baseline_b(args, cfg, scfg, params, xs, goals, keys, (decode, critic, predict),
+                          encode)
     res = {"device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
            "host": platform.processor() or platform.machine(), "jax": jax.__version__,
            "preset": args.preset, "image_size": size, "steps": scfg.steps,
            "flops_per_search": flops, "flops_per_instance_step": flops_step,
            "loop_ms_per_search": 1e3 * t_loop, "loop_instances": args.loop,
-           "matmul_peak_tflops": peak, "rows": [], "date": time.strftime("%Y-%m-%d"),
+           "matmul_peak_tflops": peak, "torch": torch_b, "rows": [], "date": time.strftime("%Y-%m-%d"),
            "command": "python benchmarks/search.py " + " ".join(argv or sys.argv[1:])}
     print(f"{res['device']} ({res['platform']}), JAX {res['jax']}, {size} px, K = "
           f"{scfg.steps}; baseline A (loop over jitted single_search): "
-          f"{res['loop_ms_per_search']:.1f} ms per search; matmul peak (TFLOP/s): {peak}")
+          f"{res['loop_ms_per_search']:.1f} ms per search; baseline B (PyTorch, per instance): "
+          + (f"{torch_b['ms_per_search']:.1f} ms per search on {torch_b['device']}"
+             if torch_b else "not run") + f"; matmul peak (TFLOP/s): {peak}")
     print(f"{'loop':>5} {'batch':>6} {'ms/search':>10} {'inst-steps/s':>13} {'x A':>7} "
-          f"{'GFLOP/s':>9} {'of f32 peak':>11} {'peak MiB':>9}", flush=True)
+          f"{'x B':>7} {'GFLOP/s':>9} {'of f32 peak':>11} {'peak MiB':>9}", flush=True)
     out = Path(args.out or f"benchmarks/results/search_{res['platform']}.json")
     for lp in args.loops:
         cfg_l = dataclasses.replace(scfg, loop=lp)
@@ -130,16 +142,56 @@ def main(argv=None) -> dict:
             f32 = peak.get("float32")
             r = {"loop": lp, "batch": b, "time_s": t, "instance_steps_per_s": b * scfg.steps / t,
                  "ms_per_search": 1e3 * t / b, "ratio_to_loop": t_loop * b / t,
+                 "ratio_to_torch": (torch_b["ms_per_search"] / 1e3 * b / t) if torch_b else None,
                  "achieved_gflops": gflops,
                  "fraction_of_f32_matmul_peak": gflops / 1e3 / f32 if f32 else None,
                  "peak_device_mib": _peak_mib()}
             res["rows"].append(r)
             print(f"{lp:>5} {b:>6} {r['ms_per_search']:>10.2f} {r['instance_steps_per_s']:>13.0f}"
-                  f" {r['ratio_to_loop']:>7.1f} {gflops:>9.1f} "
+                  f" {r['ratio_to_loop']:>7.1f} {r['ratio_to_torch'] or float('nan'):>7.1f}"
+                  f" {gflops:>9.1f} "
                   f"{r['fraction_of_f32_matmul_peak'] or float('nan'):>11.3f} "
                   f"{r['peak_device_mib'] or float('nan'):>9.0f}", flush=True)
             write_json(out, res)  # after every row: a run cut short keeps what it measured
     return res
+
+
+def _baseline_b(args, cfg, scfg, params, xs, goals, keys, fns, encode) -> dict | None:
+    """Baseline B: the PyTorch search per instance, timed over ``--torch-loop`` instances
+    (after one warm-up search), and its agreement with ``single_search`` on instance 0."""
+    if args.torch == "off":
+        return None
+    try:
+        import torch
+        import torch_search
+    except ImportError:
+        if args.torch == "on":
+            raise SystemExit("--torch on needs PyTorch: pip install -e \".[bench]\"") from None
+        print("baseline B skipped: PyTorch is not installed (pip install -e \".[bench]\")")
+        return None
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    torch.backends.cuda.matmul.allow_tf32 = True  # JAX's default f32 precision on GPUs
+    torch.backends.cudnn.allow_tf32 = True
+    nt = torch_search.from_flax(params, cfg.vae_arch, cfg.critic_arch, cfg.controller.arch,
+                                len(cfg.controller.hidden), cfg.controller.target_scale, device)
+    xt = torch.as_tensor(np.array(xs), device=device)
+    gt = torch.as_tensor(np.array(goals).reshape(len(goals), -1), device=device)
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    z_t, loss_t = torch_search.search(nt, xt[0], gt[0], scfg)  # warm-up, and the check
+    ref = search.single_search(*fns, params, xs[0], goals[0], keys[0], cfg=scfg, encode=encode)
+    n = args.torch_loop or args.loop
+    t0 = time.perf_counter()
+    for i in range(n):
+        out = torch_search.search(nt, xt[i], gt[i], scfg)
+    sync()
+    del out
+    t = (time.perf_counter() - t0) / n
+    return {"ms_per_search": 1e3 * t, "instances": n, "device": device,
+            "torch": torch.__version__, "threads": torch.get_num_threads(),
+            "max_abs_z_difference_to_jax": float(np.abs(z_t.detach().cpu().numpy()
+                                                        - np.asarray(ref.z)).max()),
+            "loss_relative_difference_to_jax": float(abs(float(loss_t) - float(
+                ref.parts.l_cgen)) / abs(float(ref.parts.l_cgen)))}
 
 
 def _matmul_tflops(dtype: str, n: int | None = None) -> float:
