@@ -72,6 +72,9 @@ def main(argv=None) -> dict:
     p.add_argument("--loops", nargs="+", default=["scan", "host"], choices=["scan", "host"],
                    help="how batch_search runs its steps (SearchConfig.loop), each measured")
     p.add_argument("--chunk-size", type=int, default=None, help="batch_search chunk_size")
+    p.add_argument("--precisions", nargs="+", default=None, choices=["float32", "bfloat16"],
+                   help="SearchConfig.precision, each measured (default: float32, and "
+                        "bfloat16 on a GPU)")
     p.add_argument("--peak", nargs="*", default=None,
                    help="dtypes whose matmul peak is measured (default: float32, and "
                         "bfloat16 on a GPU)")
@@ -81,8 +84,11 @@ def main(argv=None) -> dict:
                    help="instances timed in baseline B (default: --loop)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
+    on_gpu = jax.default_backend() == "gpu"
     if args.peak is None:
-        args.peak = ["float32"] + (["bfloat16"] if jax.default_backend() == "gpu" else [])
+        args.peak = ["float32"] + (["bfloat16"] if on_gpu else [])
+    if args.precisions is None:
+        args.precisions = ["float32"] + (["bfloat16"] if on_gpu else [])
     cfg = husky.get_config(args.preset)
     scfg = cfg.search if args.steps is None else dataclasses.replace(cfg.search,
                                                                       steps=args.steps)
@@ -127,11 +133,11 @@ def main(argv=None) -> dict:
           f"{res['loop_ms_per_search']:.1f} ms per search; baseline B (PyTorch, per instance): "
           + (f"{torch_b['ms_per_search']:.1f} ms per search on {torch_b['device']}"
              if torch_b else "not run") + f"; matmul peak (TFLOP/s): {peak}")
-    print(f"{'loop':>5} {'batch':>6} {'ms/search':>10} {'inst-steps/s':>13} {'x A':>7} "
-          f"{'x B':>7} {'GFLOP/s':>9} {'of f32 peak':>11} {'peak MiB':>9}", flush=True)
+    print(f"{'loop':>5} {'prec':>5} {'batch':>6} {'ms/search':>10} {'inst-steps/s':>13} "
+          f"{'x A':>7} {'x B':>7} {'GFLOP/s':>9} {'of peak':>8} {'peak MiB':>9}", flush=True)
     out = Path(args.out or f"benchmarks/results/search_{res['platform']}.json")
-    for lp in args.loops:
-        cfg_l = dataclasses.replace(scfg, loop=lp)
+    for lp, prec in [(lp, pc) for lp in args.loops for pc in args.precisions]:
+        cfg_l = dataclasses.replace(scfg, loop=lp, precision=prec)
         for b in args.batch:
             run = lambda b=b, c=cfg_l: search.batch_search(  # noqa: E731
                 decode, critic, predict, params, xs[:b], goals[:b], keys[:b], cfg=c,
@@ -139,19 +145,23 @@ def main(argv=None) -> dict:
             jax.block_until_ready(run())  # compile
             t = _best(run, args.repeats)
             gflops = flops * b / t / 1e9
-            f32 = peak.get("float32")
-            r = {"loop": lp, "batch": b, "time_s": t, "instance_steps_per_s": b * scfg.steps / t,
+            f32, own = peak.get("float32"), peak.get(prec)
+            r = {"loop": lp, "precision": prec, "batch": b, "time_s": t,
+                 "instance_steps_per_s": b * scfg.steps / t,
                  "ms_per_search": 1e3 * t / b, "ratio_to_loop": t_loop * b / t,
                  "ratio_to_torch": (torch_b["ms_per_search"] / 1e3 * b / t) if torch_b else None,
                  "achieved_gflops": gflops,
                  "fraction_of_f32_matmul_peak": gflops / 1e3 / f32 if f32 else None,
+                 # against the peak of the row's own precision (bf16 rows: the bf16 peak)
+                 "fraction_of_matmul_peak": gflops / 1e3 / own if own else None,
                  "peak_device_mib": _peak_mib()}
             res["rows"].append(r)
-            print(f"{lp:>5} {b:>6} {r['ms_per_search']:>10.2f} {r['instance_steps_per_s']:>13.0f}"
-                  f" {r['ratio_to_loop']:>7.1f} {r['ratio_to_torch'] or float('nan'):>7.1f}"
-                  f" {gflops:>9.1f} "
-                  f"{r['fraction_of_f32_matmul_peak'] or float('nan'):>11.3f} "
-                  f"{r['peak_device_mib'] or float('nan'):>9.0f}", flush=True)
+            nan = float("nan")
+            print(f"{lp:>5} {prec[:4]:>5} {b:>6} {r['ms_per_search']:>10.2f} "
+                  f"{r['instance_steps_per_s']:>13.0f} {r['ratio_to_loop']:>7.1f} "
+                  f"{r['ratio_to_torch'] or nan:>7.1f} {gflops:>9.1f} "
+                  f"{r['fraction_of_matmul_peak'] or nan:>8.3f} "
+                  f"{r['peak_device_mib'] or nan:>9.0f}", flush=True)
             write_json(out, res)  # after every row: a run cut short keeps what it measured
     return res
 

@@ -79,6 +79,11 @@ class SearchConfig:
         the CPU, scan elsewhere). The same computation either way: results agree to float
         rounding (1e-5 relative), though a verification threshold can flip on a borderline
         counterfactual.
+      precision: "float32", or "bfloat16": the networks run in bfloat16 (their weights and
+        activations cast in each step; on GPUs the tensor cores' fast path), while z, Adam
+        and the loss stay float32. The networks must compute in their inputs' dtype, as
+        ``nets.apply_fn`` modules do. Its effect on the counterfactuals is measured in
+        ``benchmarks/precision.py``.
     """
 
     steps: int = 200
@@ -97,6 +102,7 @@ class SearchConfig:
     converge_rtol: float = 0.01
     max_z_norm: float = 100.0
     loop: str = "auto"
+    precision: str = "float32"
 
     def __post_init__(self):
         if self.steps < 1:
@@ -121,6 +127,9 @@ class SearchConfig:
             raise ValueError(f"converge_window must be >= 1, got {self.converge_window}")
         if self.loop not in ("auto", "scan", "host"):
             raise ValueError(f"loop must be 'auto', 'scan' or 'host', got {self.loop!r}")
+        if self.precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision must be 'float32' or 'bfloat16', got "
+                             f"{self.precision!r}")
 
     def resolved_loop(self, backend: str | None = None) -> str:
         """"scan" or "host": ``loop`` with "auto" resolved for ``backend`` (default: JAX's)."""
@@ -174,13 +183,23 @@ def _one(apply: Apply, params, x: jax.Array) -> jax.Array:
     return apply(params, x[None])[0]
 
 
+def _net(apply: Apply, params, x: jax.Array, cfg: SearchConfig) -> jax.Array:
+    """``_one`` at ``cfg.precision``: weights and input cast to it, the output to float32."""
+    if cfg.precision == "float32":
+        return _one(apply, params, x)
+    low = jnp.dtype(cfg.precision)
+    params = jax.tree.map(lambda a: a.astype(low) if jnp.issubdtype(a.dtype, jnp.floating)
+                          else a, params)
+    return _one(apply, params, x.astype(low)).astype(jnp.float32)
+
+
 def loss_parts(decode: Apply, critic: Apply, predict: Apply, params: SearchParams,
                x: jax.Array, goal: jax.Array, z: jax.Array, cfg: SearchConfig,
                base: jax.Array | None = None
                ) -> tuple[losses.LossParts, jax.Array, jax.Array]:
     """The weighted loss parts of latent ``z`` for one ``(x, goal)``; also the counterfactual
     x' (``cfg.form``; "residual" needs ``base = D(z0)``) and P(x')."""
-    x_cf = _one(decode, params.generator, z)
+    x_cf = _net(decode, params.generator, z, cfg)
     if cfg.form == "residual":
         delta = x_cf - base
         if cfg.edit_colours is not None:
@@ -188,8 +207,8 @@ def loss_parts(decode: Apply, critic: Apply, predict: Apply, params: SearchParam
             delta = delta @ (basis @ jnp.linalg.pinv(basis))  # projector onto their span
         x_cf = jnp.clip(x + delta, 0.0, 1.0)
     l_g = losses.d_g(x, x_cf, cfg.kind_g)
-    l_c = losses.d_c(_one(critic, params.critic, x_cf), 1.0, cfg.kind_c)
-    pred = _one(predict, params.predictor, x_cf)
+    l_c = losses.d_c(_net(critic, params.critic, x_cf, cfg), 1.0, cfg.kind_c)
+    pred = _net(predict, params.predictor, x_cf, cfg)
     l_p = losses.d_p(jnp.reshape(pred, (-1,)) / cfg.p_unit, goal / cfg.p_unit)
     parts = losses.weighted(losses.LossParts(l_g, l_c, l_p, l_g), cfg.weights)
     return parts, x_cf, pred
@@ -229,7 +248,7 @@ def _start(decode, params, x, goal, key, cfg: SearchConfig, encode):
         z0 = mean + cfg.init_scale * jnp.exp(0.5 * logvar) * jax.random.normal(
             key, mean.shape, mean.dtype)
     goal = jnp.reshape(goal, (-1,)).astype(jnp.float32)
-    base = _one(decode, params.generator, z0) if cfg.form == "residual" else None
+    base = _net(decode, params.generator, z0, cfg) if cfg.form == "residual" else None
     return z0, goal, base
 
 

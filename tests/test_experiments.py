@@ -60,6 +60,17 @@ def test_celeba_tiny_end_to_end(celeba_dir, tmp_path):
     assert rc == 0
     res = _check_outputs(out, 64, 64, 3)
     assert res["target_class"] == "Eyeglasses"
+    # Same seed, same numbers: a second run from nothing writes the same results.json (but for
+    # the fields that time the machine) and the same counterfactuals, bit for bit.
+    from cgen_jax.pipelines.common import without_timings
+    again = tmp_path / "again"
+    assert _load_script("celeba").main(["--preset", "tiny", "--attribute", "Eyeglasses",
+                                        "--data-dir", str(celeba_dir), "--out", str(again),
+                                        "--no-progress"]) == 0
+    assert without_timings(res) == without_timings(
+        json.loads((again / "results.json").read_text()))
+    np.testing.assert_array_equal(np.load(out / "counterfactuals.npz")["counterfactuals"],
+                                  np.load(again / "counterfactuals.npz")["counterfactuals"])
     # The tiny CelebA preset plays the critic game: a frozen class signal (L_p), a critic.
     assert res["config"]["method"] == "critic" and res["cgen_history"][0]["l_p"] > 0
 
@@ -164,3 +175,4 @@ def test_library_modules_import_no_pipeline_and_draw_nothing():
             for n in names:
                 assert not n.startswith(("cgen_jax.pipelines", "cgen_jax.plots", "matplotlib")), (
                     f"{path.relative_to(REPO)} imports {n}")
+

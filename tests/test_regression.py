@@ -246,3 +246,9 @@ def test_arm_tiny_end_to_end_and_reuse(tmp_path):
     assert res2["surrogate"]["reused_checkpoint"] and res2["generator_pretrain"][
         "reused_checkpoint"]
     assert res2["mjx_success_rate"] == res["mjx_success_rate"]
+    # Same seed, same numbers: a run from nothing into another folder agrees with the first.
+    from cgen_jax.pipelines.common import without_timings
+    assert script.main(["--preset", "tiny", "--out", str(tmp_path / "again"),
+                        "--no-progress"]) == 0
+    assert without_timings(res) == without_timings(
+        json.loads((tmp_path / "again" / "results.json").read_text()))

@@ -142,7 +142,7 @@ def test_bad_inputs_are_refused_in_one_line(setup, bad, match):
 
 
 @pytest.mark.parametrize("kw, match", [({"alpha": -0.1}, "alpha"), ({"steps": 0}, "steps"),
-                                       ({"loop": "gpu"}, "loop"),
+                                       ({"loop": "gpu"}, "loop"), ({"precision": "fp8"}, "precision"),
                                        ({"init": "zero"}, "init"), ({"kind_c": "l2"}, "kind_c")])
 def test_bad_configs_are_refused(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -212,3 +212,17 @@ def test_p_unit_scales_the_predictor_term(setup):
     b = _batch(setup, search.SearchConfig(steps=1, p_unit=2.0))
     np.testing.assert_allclose(np.asarray(b.parts0.l_p), np.asarray(a.parts0.l_p) / 4,
                                rtol=1e-5)
+
+
+def test_bfloat16_runs_the_networks_in_bfloat16_and_keeps_the_search_in_float32(setup):
+    params, xs, goals, keys = setup
+    low = search.SearchConfig(steps=40, lr=0.05, precision="bfloat16")
+    parts = lambda c: jax.make_jaxpr(lambda z: search.loss_parts(  # noqa: E731
+        DEC, C, P, params, xs[0], goals[0].reshape(-1), z, c)[0].l_cgen)(jnp.zeros(8))
+    assert "bf16" in str(parts(low)) and "bf16" not in str(parts(CFG))
+    out, ref = _batch(setup, low), _batch(setup)
+    assert out.z.dtype == jnp.float32 and out.x_cf.dtype == jnp.float32
+    assert np.all(np.asarray(out.parts.l_cgen) <= np.asarray(out.trace.l_cgen[:, 0]))
+    # the same search to bfloat16's 8 bits: every loss within 1 % of float32's
+    np.testing.assert_allclose(out.trace.l_cgen, ref.trace.l_cgen, rtol=0.01)
+    assert not np.array_equal(np.asarray(out.z), np.asarray(ref.z))

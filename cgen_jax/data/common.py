@@ -37,7 +37,9 @@ def to_uint8(images):
 
 
 def as_float(images):
-    """Images as float32 in [0, 1]: uint8 ones are divided by 255, float ones are cast.
+    """Images as floats in [0, 1]: uint8 ones are divided by 255 (float32), float ones are
+    cast to float32, except bfloat16 / float16 ones, which stay as they are (so a network fed
+    them computes in that precision, ``SearchConfig.precision``).
 
     Datasets stay uint8 on the host (4x less memory and transfer); call this on the device,
     inside the jitted step or predict function. The dtype is static under ``jit``.
@@ -45,6 +47,8 @@ def as_float(images):
     images = jnp.asarray(images)
     if images.dtype == jnp.uint8:
         return images.astype(jnp.float32) / 255.0
+    if images.dtype in (jnp.bfloat16, jnp.float16):
+        return images
     return images.astype(jnp.float32)
 
 

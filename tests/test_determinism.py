@@ -1,0 +1,24 @@
+"""Same seed, same numbers: two MNIST classification runs from nothing with one seed write the
+same results.json (but for the fields that time the machine) and the same counterfactuals.
+(CelebA, the arm, the controllers and robustness.py are checked beside their end-to-end
+tests.)"""
+
+import json
+
+import numpy as np
+import pytest
+
+from cgen_jax.pipelines import classification
+from cgen_jax.pipelines.common import without_timings
+
+
+@pytest.mark.slow
+def test_mnist_same_seed_same_results(mnist_dir, tmp_path):
+    cfg = classification.get_config("mnist", "tiny")
+    for i in range(2):
+        classification.run(cfg, tmp_path / f"run{i}", seed=3, data_dir=mnist_dir,
+                           download=False, progress=False, log=lambda m: 0)
+    a, b = (json.loads((tmp_path / f"run{i}" / "results.json").read_text()) for i in range(2))
+    assert "timings_s" in a and without_timings(a) == without_timings(b)
+    np.testing.assert_array_equal(np.load(tmp_path / "run0" / "counterfactuals.npz")["counterfactuals"],
+                                  np.load(tmp_path / "run1" / "counterfactuals.npz")["counterfactuals"])
