@@ -82,6 +82,8 @@ def main(argv=None) -> dict:
                    help="baseline B in PyTorch (auto: when torch is installed)")
     p.add_argument("--torch-loop", type=int, default=None,
                    help="instances timed in baseline B (default: --loop)")
+    p.add_argument("--conv", default="lax", choices=["lax", "matmul"],
+                   help="nets.ConvArch.conv of every network (baselines included)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     on_gpu = jax.default_backend() == "gpu"
@@ -90,6 +92,10 @@ def main(argv=None) -> dict:
     if args.precisions is None:
         args.precisions = ["float32"] + (["bfloat16"] if on_gpu else [])
     cfg = husky.get_config(args.preset)
+    conv = lambda a: dataclasses.replace(a, conv=args.conv)  # noqa: E731
+    cfg = dataclasses.replace(cfg, vae_arch=conv(cfg.vae_arch), critic_arch=conv(cfg.critic_arch),
+                              controller=dataclasses.replace(cfg.controller,
+                                                             arch=conv(cfg.controller.arch)))
     scfg = cfg.search if args.steps is None else dataclasses.replace(cfg.search,
                                                                       steps=args.steps)
     (decode, critic, predict), encode, params = _models(cfg, jax.random.key(0))
@@ -123,12 +129,13 @@ def main(argv=None) -> dict:
                           encode)
     res = {"device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
            "host": platform.processor() or platform.machine(), "jax": jax.__version__,
-           "preset": args.preset, "image_size": size, "steps": scfg.steps,
+           "preset": args.preset, "conv": args.conv, "image_size": size, "steps": scfg.steps,
            "flops_per_search": flops, "flops_per_instance_step": flops_step,
            "loop_ms_per_search": 1e3 * t_loop, "loop_instances": args.loop,
            "matmul_peak_tflops": peak, "torch": torch_b, "rows": [], "date": time.strftime("%Y-%m-%d"),
            "command": "python benchmarks/search.py " + " ".join(argv or sys.argv[1:])}
-    print(f"{res['device']} ({res['platform']}), JAX {res['jax']}, {size} px, K = "
+    print(f"{res['device']} ({res['platform']}), JAX {res['jax']}, {size} px, conv "
+          f"{args.conv}, K = "
           f"{scfg.steps}; baseline A (loop over jitted single_search): "
           f"{res['loop_ms_per_search']:.1f} ms per search; baseline B (PyTorch, per instance): "
           + (f"{torch_b['ms_per_search']:.1f} ms per search on {torch_b['device']}"

@@ -33,6 +33,10 @@ class ConvArch:
         product so the decoder can mirror the encoder exactly.
       latent_dim: size of the autoencoder / VAE latent.
       kernel: square kernel size of every convolution.
+      conv: how the convolutions are computed: "lax" (XLA's convolution) or "matmul" (the
+        same functions of the same params as matrix products: im2col for the convolutions,
+        the sub-pixel form for the stride-2 transposed ones; on XLA:CPU their gradients run
+        about 1.5 to 12x faster at these sizes, ``benchmarks/RESULTS.md``).
     """
 
     image_shape: tuple[int, int, int] = (28, 28, 1)
@@ -40,8 +44,11 @@ class ConvArch:
     strides: tuple[int, ...] = (2, 2, 1, 1)
     latent_dim: int = 32
     kernel: int = 3
+    conv: str = "lax"
 
     def __post_init__(self):
+        if self.conv not in ("lax", "matmul"):
+            raise ValueError(f"ConvArch: conv must be 'lax' or 'matmul', got {self.conv!r}")
         if len(self.features) != len(self.strides):
             raise ValueError(
                 f"ConvArch: features {self.features} and strides {self.strides} differ in length; "
@@ -103,6 +110,87 @@ def _check_image(x: jax.Array, arch: ConvArch, who: str) -> None:
         )
 
 
+def _same_pads(n: int, k: int, s: int) -> tuple[int, int]:
+    """XLA's "SAME" padding of one spatial axis: output ceil(n / s), the odd pixel high."""
+    total = max((-(-n // s) - 1) * s + k - n, 0)
+    return total // 2, total - total // 2
+
+
+def matmul_conv(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilation=None,
+                dimension_numbers=None, feature_group_count=1, precision=None, **kw):
+    """``lax.conv_general_dilated`` (as ``nn.Conv`` calls it: NHWC, HWIO, "SAME" or explicit
+    padding, no dilation, one group) as one matrix product of the image patches (im2col)."""
+    if (any(d != 1 for d in (lhs_dilation or ()) + (rhs_dilation or ()))
+            or feature_group_count != 1 or lhs.ndim != 4):
+        return jax.lax.conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation,
+                                            rhs_dilation, dimension_numbers,
+                                            feature_group_count, precision=precision, **kw)
+    kh, kw_, ci, co = rhs.shape
+    (sh, sw), (n, h, w, _) = window_strides, lhs.shape
+    pads = ([_same_pads(h, kh, sh), _same_pads(w, kw_, sw)] if padding == "SAME"
+            else [tuple(p) for p in padding])
+    oh = (h + sum(pads[0]) - kh) // sh + 1
+    ow = (w + sum(pads[1]) - kw_) // sw + 1
+    xp = jnp.pad(lhs, ((0, 0), *pads, (0, 0)))
+    cols = [xp[:, i:i + (oh - 1) * sh + 1:sh, j:j + (ow - 1) * sw + 1:sw, :]
+            for i in range(kh) for j in range(kw_)]
+    y = jnp.concatenate(cols, -1).reshape(-1, kh * kw_ * ci) @ rhs.reshape(-1, co)
+    return y.reshape(n, oh, ow, co)
+
+
+def _conv_transpose_matmul(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """``lax.conv_transpose(x, kernel, (s, s), "SAME")`` (HWIO kernel, not flipped: as
+    ``nn.ConvTranspose`` calls it) for a 3x3 kernel, as matrix products. Stride 1 is the
+    convolution with the same kernel; stride 2 the sub-pixel form: output pixel (2p + a, 2q + b)
+    sums kernel taps over input pixels p - 1, p (rows) and q - 1, q (columns), so all four
+    phases are one product of the 2x2 input patches with a [4·C_in, 4·C_out] kernel."""
+    if stride == 1:
+        return matmul_conv(x, kernel, (1, 1), "SAME")
+    lead, (h, w, ci), co = x.shape[:-3], x.shape[-3:], kernel.shape[-1]
+    x = x.reshape((-1, h, w, ci))
+    xp = jnp.pad(x, ((0, 0), (1, 0), (1, 0), (0, 0)))
+    patches = jnp.concatenate([xp[:, i:i + h, j:j + w, :] for i in range(2) for j in range(2)],
+                              -1)
+    taps = {0: {0: 0, 1: 2}, 1: {1: 1}}  # phase -> {patch offset (0: p - 1, 1: p): kernel row}
+    big = jnp.zeros((2, 2, ci, 2, 2, co), kernel.dtype)
+    for a in (0, 1):
+        for b in (0, 1):
+            for oi, ki in taps[a].items():
+                for oj, kj in taps[b].items():
+                    big = big.at[oi, oj, :, a, b, :].set(kernel[ki, kj])
+    y = patches.reshape(-1, 4 * ci) @ big.reshape(4 * ci, 4 * co)
+    y = y.reshape(-1, h, w, 2, 2, co).transpose(0, 1, 3, 2, 4, 5)
+    return y.reshape(lead + (2 * h, 2 * w, co))
+
+
+class ConvTranspose(nn.ConvTranspose):
+    """``nn.ConvTranspose`` (same params, same names) with ``impl="matmul"``:
+    ``_conv_transpose_matmul`` for 3x3 kernels with stride 1 or 2 and "SAME" padding."""
+
+    impl: str = "lax"
+
+    @nn.compact
+    def __call__(self, inputs: jax.Array) -> jax.Array:
+        k = tuple(self.kernel_size) if not isinstance(self.kernel_size, int) else (
+            self.kernel_size,) * 2
+        s = tuple(self.strides or (1, 1))
+        if (self.impl == "lax" or k != (3, 3) or s[0] != s[1] or s[0] not in (1, 2)
+                or self.padding != "SAME"):
+            return super().__call__(inputs)
+        kernel = self.param("kernel", self.kernel_init, k + (inputs.shape[-1], self.features),
+                            self.param_dtype)
+        bias = self.param("bias", self.bias_init, (self.features,), self.param_dtype)
+        inputs, kernel, bias = self.promote_dtype(inputs, kernel, bias, dtype=self.dtype)
+        return _conv_transpose_matmul(inputs, kernel, s[0]) + bias
+
+
+def _conv(arch: ConvArch, features: int, stride: int) -> nn.Conv:
+    k = (arch.kernel, arch.kernel)
+    hook = matmul_conv if arch.conv == "matmul" else None
+    return nn.Conv(features, k, strides=(stride, stride), padding="SAME",
+                   conv_general_dilated=hook)
+
+
 class ConvTrunk(nn.Module):
     """Four strided convolutions, flattened: ``[..., H, W, C] -> [..., F]``."""
 
@@ -110,9 +198,8 @@ class ConvTrunk(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        k = (self.arch.kernel, self.arch.kernel)
         for f, s in zip(self.arch.features, self.arch.strides):
-            x = act(nn.Conv(f, k, strides=(s, s), padding="SAME")(x))
+            x = act(_conv(self.arch, f, s)(x))
         return x.reshape(x.shape[:-3] + (-1,))
 
 
@@ -144,7 +231,7 @@ class Decoder(nn.Module):
         x = x.reshape(z.shape[:-1] + (h0, w0, feats[0]))
         k = (a.kernel, a.kernel)
         for f, s in zip(feats, reversed(a.strides)):
-            x = act(nn.ConvTranspose(f, k, strides=(s, s), padding="SAME")(x))
+            x = act(ConvTranspose(f, k, strides=(s, s), padding="SAME", impl=a.conv)(x))
         # Fully connected sigmoid output, applied to every pixel's feature vector. Its bias is
         # named so training can start it at the data mean (``train.init_output_bias``).
         return nn.sigmoid(nn.Dense(a.image_shape[-1] + self.extra_channels, name="out")(x))

@@ -66,3 +66,21 @@ def test_arch_rejects_bad_strides():
         nets.ConvArch((30, 30, 1), (4, 4, 4, 4), (2, 2, 2, 2))
     with pytest.raises(ValueError, match="one stride per convolution"):
         nets.ConvArch((28, 28, 1), (4, 4), (2, 2, 1))
+
+
+@pytest.mark.parametrize("arch", [nets.rgb_arch(32, 4, 8), nets.mnist_arch(4, 8)])
+def test_matmul_convolutions_compute_the_same_networks(arch):
+    """conv="matmul" (im2col, sub-pixel transposed convolutions): the same params (names,
+    shapes, initial values) and the same outputs and input gradients as XLA's convolutions."""
+    import dataclasses
+    mm = dataclasses.replace(arch, conv="matmul")
+    x = jax.random.uniform(jax.random.key(0), (3,) + arch.image_shape)
+    for make in (nets.Autoencoder, nets.Classifier, nets.Predictor):
+        p = make(arch).init(jax.random.key(1), x)
+        assert jax.tree.all(jax.tree.map(lambda a, b: bool((a == b).all()), p,
+                                         make(mm).init(jax.random.key(1), x)))
+        np.testing.assert_allclose(make(mm).apply(p, x), make(arch).apply(p, x), atol=1e-5)
+        grad = lambda a: jax.grad(lambda x: jnp.sum(make(a).apply(p, x) ** 2))(x)  # noqa: E731
+        np.testing.assert_allclose(grad(mm), grad(arch), rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="conv must be"):
+        dataclasses.replace(arch, conv="fft")
