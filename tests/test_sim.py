@@ -208,3 +208,12 @@ def test_arm_config_rejects_bad_values():
         am.ArmConfig(delta_m=0.0)
     with pytest.raises(ValueError, match="min_cubes"):
         am.ArmConfig(min_cubes=6)
+
+
+def test_importing_the_scenes_prints_nothing():
+    """mjx's notice about its absent optional Warp backend is kept off stdout."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", "import cgen_jax.sim.husky, cgen_jax.sim.arm"],
+                         capture_output=True, text=True, check=True)
+    assert out.stdout == ""
