@@ -116,7 +116,7 @@ def test_spoilt_demonstration_files_are_refused_in_one_line(tmp_path, spoil, mat
 
 
 @pytest.mark.slow
-def test_make_data_tiny(tiny_data):
+def test_make_data_tiny(tiny_data, tmp_path_factory):
     tmp_path, summary = tiny_data
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert on_disk["husky"].keys() == set(hk.REGIMES)
@@ -136,6 +136,16 @@ def test_make_data_tiny(tiny_data):
     assert summary["arm"]["sim_agreement"] == 1.0
     for png in ("gallery_husky.png", "gallery_arm.png"):
         assert (tmp_path / png).stat().st_size > 10_000
+    # Same seed, same data: a second generation from nothing writes identical datasets.
+    from cgen_jax.pipelines import make_data
+    from cgen_jax.pipelines.common import without_timings
+    again = tmp_path_factory.mktemp("data_tiny_again")
+    assert without_timings(make_data.run(make_data.get_config("tiny"), again, seed=1,
+                                         preset="tiny", progress=False)) == without_timings(
+        json.loads(json.dumps(summary)))
+    for f in make_data.files():
+        a, b = ds.load_dataset(tmp_path / f)[0], ds.load_dataset(again / f)[0]
+        assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a), f
 
 
 @pytest.mark.slow

@@ -136,6 +136,12 @@ def test_pipeline_tiny_end_to_end_and_reuse(tmp_path):
     assert again["training"]["vae"]["reused_checkpoint"]
     assert again["training"]["controllers"]["a"]["reused_checkpoint"]
     assert again["goal_error_before"] == pytest.approx(res["goal_error_before"])
+    # Same seed, same numbers: a run from nothing in another folder writes the same results.
+    from cgen_jax.pipelines.common import without_timings
+    husky.run(cfg, tmp_path / "fresh", seed=0, controllers=("a",), progress=False,
+              log=lambda m: 0)
+    assert without_timings(saved) == without_timings(
+        json.loads((tmp_path / "fresh" / "results.json").read_text()))
 
 
 def test_unknown_controller_is_refused(tmp_path):

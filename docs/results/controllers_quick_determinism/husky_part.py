@@ -1,5 +1,6 @@
 """Run the controllers experiment's Husky part (quick preset, seed 0) into argv[1]."""
-import json, sys, time
+import sys
+import time
 from pathlib import Path
 import jax
 from cgen_jax.io import write_json
