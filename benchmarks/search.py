@@ -132,7 +132,8 @@ def main(argv=None) -> dict:
            "preset": args.preset, "conv": args.conv, "image_size": size, "steps": scfg.steps,
            "flops_per_search": flops, "flops_per_instance_step": flops_step,
            "loop_ms_per_search": 1e3 * t_loop, "loop_instances": args.loop,
-           "matmul_peak_tflops": peak, "torch": torch_b, "rows": [], "date": time.strftime("%Y-%m-%d"),
+           "matmul_peak_tflops": peak, "torch": torch_b,
+           "baselines_precision": "float32", "rows": [], "date": time.strftime("%Y-%m-%d"),
            "command": "python benchmarks/search.py " + " ".join(argv or sys.argv[1:])}
     print(f"{res['device']} ({res['platform']}), JAX {res['jax']}, {size} px, conv "
           f"{args.conv}, K = "
@@ -180,12 +181,13 @@ def _baseline_b(args, cfg, scfg, params, xs, goals, keys, fns, encode) -> dict |
         return None
     try:
         import torch
-        import torch_search
     except ImportError:
         if args.torch == "on":
             raise SystemExit("--torch on needs PyTorch: pip install -e \".[bench]\"") from None
         print("baseline B skipped: PyTorch is not installed (pip install -e \".[bench]\")")
         return None
+    import torch_search  # beside this script
+
     device = "cuda" if torch.cuda.is_available() else "cpu"
     torch.backends.cuda.matmul.allow_tf32 = True  # JAX's default f32 precision on GPUs
     torch.backends.cudnn.allow_tf32 = True

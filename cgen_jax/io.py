@@ -41,9 +41,27 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator:
         tmp.unlink(missing_ok=True)
 
 
+OMIT_DEFAULT = {"omit_default": True}  # dataclass field metadata, see ``_asdict``
+
+
+def _asdict(obj):
+    """``dataclasses.asdict``, except that fields marked ``metadata=OMIT_DEFAULT`` are left
+    out while they hold their default: a field added later with a default that changes
+    nothing (``ConvArch.conv``, ``SearchConfig.precision``) keeps the JSON, and so the
+    checkpoint specs saved before it, as they were."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _asdict(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not (f.metadata.get("omit_default") and getattr(obj, f.name) == f.default)}
+    if isinstance(obj, (list, tuple)):
+        return [_asdict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _asdict(v) for k, v in obj.items()}
+    return obj
+
+
 def _jsonable(obj):
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return dataclasses.asdict(obj)
+        return _asdict(obj)
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, np.ndarray) or hasattr(obj, "__array__"):

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from cgen_jax.data.common import as_float
+from cgen_jax.io import OMIT_DEFAULT
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,8 +36,8 @@ class ConvArch:
       kernel: square kernel size of every convolution.
       conv: how the convolutions are computed: "lax" (XLA's convolution) or "matmul" (the
         same functions of the same params as matrix products: im2col for the convolutions,
-        the sub-pixel form for the stride-2 transposed ones; on XLA:CPU their gradients run
-        about 1.5 to 12x faster at these sizes, ``benchmarks/RESULTS.md``).
+        the sub-pixel form for the stride-2 transposed ones; on XLA:CPU faster at these
+        sizes: ``benchmarks/conv_layers.py``, ``benchmarks/RESULTS.md``).
     """
 
     image_shape: tuple[int, int, int] = (28, 28, 1)
@@ -44,7 +45,7 @@ class ConvArch:
     strides: tuple[int, ...] = (2, 2, 1, 1)
     latent_dim: int = 32
     kernel: int = 3
-    conv: str = "lax"
+    conv: str = dataclasses.field(default="lax", metadata=OMIT_DEFAULT)
 
     def __post_init__(self):
         if self.conv not in ("lax", "matmul"):
@@ -120,15 +121,19 @@ def matmul_conv(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilati
                 dimension_numbers=None, feature_group_count=1, precision=None, **kw):
     """``lax.conv_general_dilated`` (as ``nn.Conv`` calls it: NHWC, HWIO, "SAME" or explicit
     padding, no dilation, one group) as one matrix product of the image patches (im2col)."""
-    if (any(d != 1 for d in (lhs_dilation or ()) + (rhs_dilation or ()))
-            or feature_group_count != 1 or lhs.ndim != 4):
+    if (any(d != 1 for d in tuple(lhs_dilation or ()) + tuple(rhs_dilation or ()))
+            or feature_group_count != 1 or lhs.ndim != 4 or precision is not None
+            or (isinstance(padding, str) and padding not in ("SAME", "VALID"))):
         return jax.lax.conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation,
                                             rhs_dilation, dimension_numbers,
                                             feature_group_count, precision=precision, **kw)
     kh, kw_, ci, co = rhs.shape
     (sh, sw), (n, h, w, _) = window_strides, lhs.shape
-    pads = ([_same_pads(h, kh, sh), _same_pads(w, kw_, sw)] if padding == "SAME"
-            else [tuple(p) for p in padding])
+    if isinstance(padding, str):
+        pads = ([_same_pads(h, kh, sh), _same_pads(w, kw_, sw)] if padding == "SAME"
+                else [(0, 0), (0, 0)])
+    else:
+        pads = [tuple(p) for p in padding]
     oh = (h + sum(pads[0]) - kh) // sh + 1
     ow = (w + sum(pads[1]) - kw_) // sw + 1
     xp = jnp.pad(lhs, ((0, 0), *pads, (0, 0)))
@@ -144,10 +149,10 @@ def _conv_transpose_matmul(x: jax.Array, kernel: jax.Array, stride: int) -> jax.
     convolution with the same kernel; stride 2 the sub-pixel form: output pixel (2p + a, 2q + b)
     sums kernel taps over input pixels p - 1, p (rows) and q - 1, q (columns), so all four
     phases are one product of the 2x2 input patches with a [4·C_in, 4·C_out] kernel."""
-    if stride == 1:
-        return matmul_conv(x, kernel, (1, 1), "SAME")
     lead, (h, w, ci), co = x.shape[:-3], x.shape[-3:], kernel.shape[-1]
     x = x.reshape((-1, h, w, ci))
+    if stride == 1:
+        return matmul_conv(x, kernel, (1, 1), "SAME").reshape(lead + (h, w, co))
     xp = jnp.pad(x, ((0, 0), (1, 0), (1, 0), (0, 0)))
     patches = jnp.concatenate([xp[:, i:i + h, j:j + w, :] for i in range(2) for j in range(2)],
                               -1)
@@ -175,7 +180,9 @@ class ConvTranspose(nn.ConvTranspose):
             self.kernel_size,) * 2
         s = tuple(self.strides or (1, 1))
         if (self.impl == "lax" or k != (3, 3) or s[0] != s[1] or s[0] not in (1, 2)
-                or self.padding != "SAME"):
+                or self.padding != "SAME" or not self.use_bias or self.mask is not None
+                or self.kernel_dilation is not None or self.transpose_kernel
+                or self.precision is not None):
             return super().__call__(inputs)
         kernel = self.param("kernel", self.kernel_init, k + (inputs.shape[-1], self.features),
                             self.param_dtype)

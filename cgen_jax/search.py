@@ -42,6 +42,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from cgen_jax import losses
 from cgen_jax.data.common import check_images
+from cgen_jax.io import OMIT_DEFAULT
 
 Apply = Callable[..., jax.Array]
 
@@ -102,7 +103,7 @@ class SearchConfig:
     converge_rtol: float = 0.01
     max_z_norm: float = 100.0
     loop: str = "auto"
-    precision: str = "float32"
+    precision: str = dataclasses.field(default="float32", metadata=OMIT_DEFAULT)
 
     def __post_init__(self):
         if self.steps < 1:

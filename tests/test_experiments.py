@@ -175,4 +175,3 @@ def test_library_modules_import_no_pipeline_and_draw_nothing():
             for n in names:
                 assert not n.startswith(("cgen_jax.pipelines", "cgen_jax.plots", "matplotlib")), (
                     f"{path.relative_to(REPO)} imports {n}")
-

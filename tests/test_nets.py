@@ -82,5 +82,15 @@ def test_matmul_convolutions_compute_the_same_networks(arch):
         np.testing.assert_allclose(make(mm).apply(p, x), make(arch).apply(p, x), atol=1e-5)
         grad = lambda a: jax.grad(lambda x: jnp.sum(make(a).apply(p, x) ** 2))(x)  # noqa: E731
         np.testing.assert_allclose(grad(mm), grad(arch), rtol=1e-4, atol=1e-6)
+        one = make(mm).apply(p, x[0])  # an unbatched instance
+        np.testing.assert_allclose(one, make(arch).apply(p, x[0]), atol=1e-5)
+    z = jax.random.normal(jax.random.key(2), (arch.latent_dim,))
+    dec = nets.Autoencoder(arch).init(jax.random.key(1), x)
+    np.testing.assert_allclose(nets.Autoencoder(mm).apply(dec, z, method="decode"),
+                               nets.Autoencoder(arch).apply(dec, z, method="decode"), atol=1e-5)
     with pytest.raises(ValueError, match="conv must be"):
         dataclasses.replace(arch, conv="fft")
+    # The default is left out of the JSON specs that key checkpoints, so specs saved before
+    # the field existed still match; another value is recorded.
+    from cgen_jax.io import to_jsonable
+    assert "conv" not in to_jsonable(arch) and to_jsonable(mm)["conv"] == "matmul"
