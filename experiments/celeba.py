@@ -17,7 +17,7 @@ def main(argv=None) -> int:
     p = base_parser(__doc__.split("\n\n")[0], classification.PRESETS["celeba"])
     p.add_argument("--attribute", default="Eyeglasses",
                    help="CelebA attribute to add, e.g. Eyeglasses or Smiling (default Eyeglasses)")
-    p.add_argument("--alpha", type=float, default=None, 
+    p.add_argument("--alpha", type=float, default=None,
                    help="classifier weight α (default: the preset's, 0.8; improved*: 0.5)")
     args = p.parse_args(argv)
 

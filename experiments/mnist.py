@@ -14,7 +14,7 @@ from cgen_jax.pipelines.common import base_parser, main_guard
 
 def main(argv=None) -> int:
     p = base_parser(__doc__.splitlines()[0], classification.PRESETS["mnist"])
-    p.add_argument("--alpha", type=float, default=None, 
+    p.add_argument("--alpha", type=float, default=None,
                    help="classifier weight α (default: the preset's, 0.8; improved*: 0.5)")
     p.add_argument("--original", type=int, default=None, help="original digit (default 0)")
     p.add_argument("--target", type=int, default=None, help="target digit (default 8)")
