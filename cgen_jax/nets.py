@@ -18,6 +18,7 @@ from typing import Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cgen_jax.data.common import as_float
 from cgen_jax.io import OMIT_DEFAULT
@@ -143,6 +144,23 @@ def matmul_conv(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilati
     return y.reshape(n, oh, ow, co)
 
 
+def _subpixel_taps() -> np.ndarray:
+    """0/1 [2, 2, 2, 2, 3, 3]: [patch row offset, col offset, output row phase, col phase,
+    kernel row, kernel col] (offset 0: input pixel p - 1, 1: p), the taps of a 3x3 stride-2
+    transposed convolution in the sub-pixel form."""
+    taps = {0: {0: 0, 1: 2}, 1: {1: 1}}  # phase -> {patch offset: kernel index}
+    sel = np.zeros((2, 2, 2, 2, 3, 3), np.float32)
+    for a in (0, 1):
+        for b in (0, 1):
+            for oi, ki in taps[a].items():
+                for oj, kj in taps[b].items():
+                    sel[oi, oj, a, b, ki, kj] = 1.0
+    return sel
+
+
+_SUBPIXEL_TAPS = _subpixel_taps()
+
+
 def _conv_transpose_matmul(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
     """``lax.conv_transpose(x, kernel, (s, s), "SAME")`` (HWIO kernel, not flipped: as
     ``nn.ConvTranspose`` calls it) for a 3x3 kernel, as matrix products. Stride 1 is the
@@ -156,13 +174,8 @@ def _conv_transpose_matmul(x: jax.Array, kernel: jax.Array, stride: int) -> jax.
     xp = jnp.pad(x, ((0, 0), (1, 0), (1, 0), (0, 0)))
     patches = jnp.concatenate([xp[:, i:i + h, j:j + w, :] for i in range(2) for j in range(2)],
                               -1)
-    taps = {0: {0: 0, 1: 2}, 1: {1: 1}}  # phase -> {patch offset (0: p - 1, 1: p): kernel row}
-    big = jnp.zeros((2, 2, ci, 2, 2, co), kernel.dtype)
-    for a in (0, 1):
-        for b in (0, 1):
-            for oi, ki in taps[a].items():
-                for oj, kj in taps[b].items():
-                    big = big.at[oi, oj, :, a, b, :].set(kernel[ki, kj])
+    big = jnp.einsum("xyabkl,klio->xyiabo", _SUBPIXEL_TAPS.astype(kernel.dtype), kernel,
+                     precision=jax.lax.Precision.HIGHEST)  # a selection: exact
     y = patches.reshape(-1, 4 * ci) @ big.reshape(4 * ci, 4 * co)
     y = y.reshape(-1, h, w, 2, 2, co).transpose(0, 1, 3, 2, 4, 5)
     return y.reshape(lead + (2 * h, 2 * w, co))
