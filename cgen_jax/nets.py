@@ -376,29 +376,44 @@ class LatentShiftGenerator(nn.Module):
 
 class ResNetClassifier(nn.Module):
     """A small residual network, the second oracle (an architecture other than ``Classifier``'s
-    plain strided trunk): a stem convolution, stages of two residual blocks (the first of each
-    later stage with stride 2), global average pooling and a dense layer to
-    ``[..., num_outputs]`` logits."""
+    plain strided trunk): a stem convolution (stride ``stem_stride``), stages of two residual
+    blocks (the first of each later stage with stride 2), global average pooling and a dense
+    layer to ``[..., num_outputs]`` logits. ``norm``: a GroupNorm (up to 8 groups) before each
+    activation, as in a pre-activation ResNet.
+
+    On 64-px CelebA the plain form (stride-1 stem, three stages, no norm) ends 4 epochs near
+    chance on Smiling (0.57 validation accuracy, 186 s on two CPU cores); with a stride-2 stem,
+    four stages (16-128) and GroupNorm it reaches 0.92 in 61 s (docs/RESULTS.md)."""
 
     image_shape: tuple[int, int, int]
     widths: tuple[int, ...] = (16, 32, 64)
     num_outputs: int = 1
+    stem_stride: int = 1
+    norm: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         if x.ndim < 3 or tuple(x.shape[-3:]) != tuple(self.image_shape):
             raise ValueError(f"ResNetClassifier: expected images [..., "
                              f"{', '.join(map(str, self.image_shape))}], got {tuple(x.shape)}")
-        h = nn.Conv(self.widths[0], (3, 3), padding="SAME")(x)
+
+        def pre(h):  # the (normalised) activation in front of a convolution
+            if self.norm:
+                h = nn.GroupNorm(num_groups=math.gcd(8, h.shape[-1]),
+                                 reduction_axes=(-3, -2, -1))(h)
+            return act(h)
+
+        s0 = (self.stem_stride, self.stem_stride)
+        h = nn.Conv(self.widths[0], (3, 3), strides=s0, padding="SAME")(x)
         for i, w in enumerate(self.widths):
             for j in range(2):
                 s = 2 if (i > 0 and j == 0) else 1
-                y = nn.Conv(w, (3, 3), strides=(s, s), padding="SAME")(act(h))
-                y = nn.Conv(w, (3, 3), padding="SAME")(act(y))
+                y = nn.Conv(w, (3, 3), strides=(s, s), padding="SAME")(pre(h))
+                y = nn.Conv(w, (3, 3), padding="SAME")(pre(y))
                 if s != 1 or h.shape[-1] != w:
                     h = nn.Conv(w, (1, 1), strides=(s, s))(h)
                 h = h + y
-        return nn.Dense(self.num_outputs)(jnp.mean(act(h), axis=(-3, -2)))
+        return nn.Dense(self.num_outputs)(jnp.mean(pre(h), axis=(-3, -2)))
 
 
 class Classifier(nn.Module):

@@ -315,6 +315,29 @@ def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidat
     assert cl.get_config("mnist", "improved").alpha_select == ()
     from cgen_jax.io import _asdict
     assert "alpha_select" not in _asdict(cl.get_config("mnist", "improved"))
+    # the GPU presets choose α; a given α replaces their choice
+    for dataset in ("mnist", "celeba"):
+        assert cl.get_config(dataset, "improved_gpu").alpha_select == (0.5, 0.6, 0.7)
+        cfg = cl.get_config(dataset, "improved_gpu", alpha=0.6)
+        assert cfg.alpha == 0.6 and cfg.alpha_select == ()
+
+
+def test_improved_celeba_presets_judge_with_the_normalised_resnet():
+    from cgen_jax.pipelines import classification as cl
+
+    for preset in ("improved", "improved_gpu"):
+        cfg = cl.get_config("celeba", preset)
+        assert (cfg.oracle2_stem_stride, cfg.oracle2_norm, cfg.oracle2_flip) == (2, True, True)
+        assert cfg.oracle2_widths == (16, 32, 64, 128)
+    assert cl.get_config("celeba", "improved").oracle2_epochs == 8
+    # the earlier presets keep the plain form, so their results stand as recorded
+    for dataset, preset in (("mnist", "improved"), ("celeba", "paper"), ("celeba", "quick")):
+        cfg = cl.get_config(dataset, preset)
+        assert (cfg.oracle2_stem_stride, cfg.oracle2_norm, cfg.oracle2_epochs) == (1, False, None)
+    with pytest.raises(ValueError, match="oracle2_epochs must be a positive integer or None"):
+        cl.get_config("celeba", "tiny", oracle2_epochs=0)
+    with pytest.raises(ValueError, match="oracle2_stem_stride must be >= 1"):
+        cl.get_config("celeba", "tiny", oracle2_stem_stride=0)
 
 
 def test_generator_average_over_rounds_is_the_exponential_mean(key, batch):

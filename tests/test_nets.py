@@ -94,3 +94,20 @@ def test_matmul_convolutions_compute_the_same_networks(arch):
     # the field existed still match; another value is recorded.
     from cgen_jax.io import to_jsonable
     assert "conv" not in to_jsonable(arch) and to_jsonable(mm)["conv"] == "matmul"
+
+
+def test_resnet_oracle_forms(key):
+    x = jax.random.uniform(key, (3, 64, 64, 3))
+    plain = nets.ResNetClassifier((64, 64, 3), (4, 8), 2)
+    normed = nets.ResNetClassifier((64, 64, 3), (4, 8), 2, stem_stride=2, norm=True)
+    p_plain, p_normed = plain.init(key, x[:1]), normed.init(key, x[:1])
+    assert not any("GroupNorm" in k for k in p_plain["params"])
+    assert sum("GroupNorm" in k for k in p_normed["params"]) == 9  # 2 per block, 1 at the head
+    y = normed.apply(p_normed, x)
+    assert y.shape == (3, 2) and np.isfinite(np.asarray(y)).all()
+    # the norm is per image: one instance gives its row of the batch
+    np.testing.assert_allclose(normed.apply(p_normed, x[0]), y[0], rtol=1e-5, atol=1e-5)
+    # the stride-2 stem halves the resolution of every stage (a quarter of the activations)
+    _, inter = normed.apply(p_normed, x[:1], capture_intermediates=True)
+    first = inter["intermediates"]["Conv_0"]["__call__"][0]
+    assert first.shape == (1, 32, 32, 4)

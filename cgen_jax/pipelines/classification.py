@@ -100,6 +100,10 @@ class Config:
     oracle2_widths: tuple[int, ...] = (16, 32, 64)
     oracle2_shift_px: int = 2
     oracle2_flip: bool = False
+    oracle2_stem_stride: int = dataclasses.field(default=1, metadata=OMIT_DEFAULT)
+    oracle2_norm: bool = dataclasses.field(default=False, metadata=OMIT_DEFAULT)
+    # The ResNet oracle's epochs (None: oracle_epochs).
+    oracle2_epochs: int | None = dataclasses.field(default=None, metadata=OMIT_DEFAULT)
     im_ae_steps: int | None = None  # IM autoencoders: this many steps each (None: epochs)
     n_figure: int = 10
     max_eval: int | None = None  # cap on held-out originals evaluated (None = all)
@@ -142,6 +146,11 @@ class Config:
         if self.n_classifiers < 1 or (self.n_classifiers > 1 and self.method == "paper"):
             raise ValueError(f"n_classifiers must be 1, or more with method 'critic'; got "
                              f"{self.n_classifiers} with method {self.method!r}")
+        if self.oracle2_epochs is not None and self.oracle2_epochs < 1:
+            raise ValueError(f"oracle2_epochs must be a positive integer or None, got "
+                             f"{self.oracle2_epochs}")
+        if self.oracle2_stem_stride < 1:
+            raise ValueError(f"oracle2_stem_stride must be >= 1, got {self.oracle2_stem_stride}")
         if self.c_shift_px < 0:
             raise ValueError(f"c_shift_px must be >= 0, got {self.c_shift_px}")
         for f in ("batch_size", "ae_epochs", "clf_epochs", "oracle_epochs", "im_ae_epochs",
@@ -169,6 +178,11 @@ IMPROVED_GAME = dict(method="critic", generator="latent_shift", g_pretrain_data=
                      critic_weight=0.1, critic_real="all", g_epochs=1, c_epochs=1, g_lr=3e-4,
                      c_lr=3e-4, c_shift_px=2, g_average=0.8, alpha=0.5, report_split="test")
 
+# The second oracle of the improved CelebA presets: a stride-2 stem, four stages, GroupNorm
+# and flips; the plain form learns 64-px faces too slowly to judge them (nets.ResNetClassifier).
+CELEBA_ORACLE2 = dict(oracle2_widths=(16, 32, 64, 128), oracle2_stem_stride=2, oracle2_norm=True,
+                      oracle2_flip=True)
+
 # "quick": CPU-sized, with d_g = BCE (the paper's loss option), which keeps the original's
 # strokes: with MSE for both distances the (1-α) = 0.2 weight of a per-pixel-mean d_g is too
 # weak at α = 0.8 and G erases parts of the digit (the README reports both). "paper": the
@@ -189,7 +203,7 @@ PRESETS: dict[str, dict[str, Config]] = {
         "improved_gpu": Config(nets.mnist_arch(32, 64), nets.mnist_arch(32, 64), ae_epochs=60,
                                clf_epochs=10, oracle_epochs=10, im_ae_epochs=30, rounds=16,
                                c_noise_std=0.3, sweep_alphas=(0.4, 0.6), sweep_rounds=16,
-                               **IMPROVED_GAME),
+                               alpha_select=(0.5, 0.6, 0.7), **IMPROVED_GAME),
         "tiny": Config(nets.mnist_arch(4, 8), nets.mnist_arch(4, 8), batch_size=32,
                        ae_epochs=1, clf_epochs=1, oracle_epochs=1, im_ae_epochs=1, rounds=1,
                        g_epochs=1, sweep_alphas=(0.2, 0.8), sweep_rounds=1, n_figure=4,
@@ -208,11 +222,12 @@ PRESETS: dict[str, dict[str, Config]] = {
         "improved": Config(nets.rgb64_arch(8, 64), nets.rgb64_arch(16, 64), "celeba",
                            ae_epochs=6, clf_epochs=3, oracle_epochs=4, im_ae_epochs=2,
                            rounds=8, sweep_alphas=(0.3, 0.7), sweep_rounds=8, c_noise_std=0.1,
-                           **IMPROVED_GAME),
+                           oracle2_epochs=8, **IMPROVED_GAME, **CELEBA_ORACLE2),
         "improved_gpu": Config(nets.rgb64_arch(32, 128), nets.rgb64_arch(32, 128), "celeba",
                                ae_epochs=40, clf_epochs=10, oracle_epochs=10, im_ae_epochs=20,
                                rounds=8, sweep_alphas=(0.3, 0.7), sweep_rounds=8,
-                               c_noise_std=0.1, **IMPROVED_GAME),
+                               c_noise_std=0.1, alpha_select=(0.5, 0.6, 0.7), **IMPROVED_GAME,
+                               **CELEBA_ORACLE2),
         # tiny (tests): the critic game with the masked residual generator, so the tests run
         # both games (MNIST tiny plays the paper's).
         "tiny": Config(nets.rgb64_arch(4, 8), nets.rgb64_arch(4, 8), "celeba", batch_size=16,
@@ -221,6 +236,7 @@ PRESETS: dict[str, dict[str, Config]] = {
                        max_eval=16, kind_g="l1+l2", method="critic",
                        generator="masked_residual", critic_loss="hinge", kind_c="bce",
                        critic_real="all", oracle2_widths=(4, 8), oracle2_flip=True,
+                       oracle2_stem_stride=2, oracle2_norm=True,
                        im_ae_steps=20),
     },
 }
@@ -244,12 +260,14 @@ def alpha_overrides(args) -> dict:
 
 
 def get_config(dataset: str, preset: str, **overrides) -> Config:
-    """A preset of ``dataset`` with fields overridden (``alpha=...``); unknown names give a
-    one-line error."""
+    """A preset of ``dataset`` with fields overridden (``alpha=...``; a given ``alpha`` also
+    drops the preset's ``alpha_select``); unknown names give a one-line error."""
     if dataset not in PRESETS:
         raise ValueError(f"unknown dataset {dataset!r}; choose one of {', '.join(PRESETS)}")
-    if overrides.get("alpha") is not None and overrides.get("alpha_select"):
-        raise ValueError("give alpha or alpha_select, not both")
+    if overrides.get("alpha") is not None:
+        if overrides.get("alpha_select"):
+            raise ValueError("give alpha or alpha_select, not both")
+        overrides["alpha_select"] = ()  # a given α replaces a preset's selection
     return pick(PRESETS[dataset], preset, **overrides)
 
 
@@ -300,8 +318,9 @@ def load_task(cfg: Config, data_dir=None, *, seed: int = 0, download: bool = Tru
                                    image_size=cfg.arch.image_shape[0], progress=progress))
 
 
-def _report_originals(task: ClassTask, cfg: Config) -> np.ndarray:
-    """The original-class images evaluated: of the validation or the test split."""
+def _report_originals(task: ClassTask, cfg: Config, cls: int | None = None) -> np.ndarray:
+    """The original-class (or ``cls``) images evaluated: of the validation or the test split."""
+    cls = task.original if cls is None else cls
     if cfg.report_split == "test":
         if task.test_x is None:
             raise ValueError(f"{task.name}: report_split='test' but the task has no test split; "
@@ -309,7 +328,7 @@ def _report_originals(task: ClassTask, cfg: Config) -> np.ndarray:
         x, y = task.test_x, task.test_y
     else:
         x, y = task.val_x, task.val_y
-    return x[y == task.original][: cfg.max_eval]
+    return x[y == cls][: cfg.max_eval]
 
 
 def _check_task(task: ClassTask, cfg: Config) -> None:
@@ -349,10 +368,10 @@ class Judges(NamedTuple):
 
 
 def _train_oracle(module, task: ClassTask, cfg: Config, k_init, k_train, desc: str,
-                  progress: bool, **augment):
+                  progress: bool, epochs: int, **augment):
     state = train.create_state(module, k_init, task.train_x[:1], cfg.lr)
     state, hist = train.train_classifier(
-        state, task.train_x, task.train_y, k_train, epochs=cfg.oracle_epochs,
+        state, task.train_x, task.train_y, k_train, epochs=epochs,
         batch_size=cfg.batch_size, num_classes=task.num_classes, desc=desc, progress=progress,
         **augment)
     predict = train.make_predict(module)
@@ -361,21 +380,26 @@ def _train_oracle(module, task: ClassTask, cfg: Config, k_init, k_train, desc: s
         return np.asarray(train.predict_labels(predict(state.params, x)))
 
     val_pred = labels(task.val_x)
-    per_class = [float(np.mean(val_pred[task.val_y == c] == c))
-                 for c in range(task.num_classes) if np.any(task.val_y == c)]
+    recall = {task.class_names[c]: float(np.mean(val_pred[task.val_y == c] == c))
+              for c in range(task.num_classes) if np.any(task.val_y == c)}
     report = {"val_accuracy": float(np.mean(val_pred == task.val_y)),
-              "val_balanced_accuracy": float(np.mean(per_class)), "train_history": hist}
+              "val_balanced_accuracy": float(np.mean(list(recall.values()))),
+              "val_recall": recall,
+              "train_history": hist}
     return labels, report, state.params
 
 
 def _train_judges(task: ClassTask, cfg: Config, keys: dict, progress: bool) -> Judges:
     oracle = nets.Classifier(cfg.oracle_arch, num_outputs=task.num_classes, hidden=128)
     o_labels, o_report, o_params = _train_oracle(oracle, task, cfg, keys["o_init"],
-                                                 keys["o_train"], "oracle", progress)
-    resnet = nets.ResNetClassifier(cfg.arch.image_shape, cfg.oracle2_widths, task.num_classes)
+                                                 keys["o_train"], "oracle", progress,
+                                                 cfg.oracle_epochs)
+    resnet = nets.ResNetClassifier(cfg.arch.image_shape, cfg.oracle2_widths, task.num_classes,
+                                   cfg.oracle2_stem_stride, cfg.oracle2_norm)
     o2_labels, o2_report, o2_params = _train_oracle(
         resnet, task, cfg, keys["o2_init"], keys["o2_train"], "oracle 2 (ResNet)", progress,
-        noise_std=0.05, shift_px=cfg.oracle2_shift_px, flip=cfg.oracle2_flip)
+        cfg.oracle_epochs if cfg.oracle2_epochs is None else cfg.oracle2_epochs, noise_std=0.05,
+        shift_px=cfg.oracle2_shift_px, flip=cfg.oracle2_flip)
     G = nets.Autoencoder(cfg.arch)
     g_predict, g_encode = train.make_predict(G), train.make_predict(G, method="encode")
     data = {"target": task.train_x[task.train_y == task.target],
@@ -657,10 +681,18 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
                               g_predict, task.target, judges, log)
                  for alpha, k in zip(cfg.sweep_alphas,
                                      jax.random.split(keys["sweep"], len(cfg.sweep_alphas)))]
+    # What the oracles make of real target-class images of the report split: the ceiling of
+    # validity for counterfactuals as good as the real thing.
+    x_real_t = _to_numpy_float(_report_originals(task, cfg, task.target))
+    ok1, ok2 = (f(x_real_t) == task.target for f in (judges.oracle_labels, judges.oracle2_labels))
+    real_targets = {"n": int(len(x_real_t)), "validity": float(ok1.mean()),
+                    "validity_oracle2": float(ok2.mean()),
+                    "validity_both": float((ok1 & ok2).mean())}
     names = task.class_names
     results = {
         "task": task.name, "original_class": names[task.original],
         "target_class": names[task.target], **result, "n": int(len(x_eval)),
+        "real_target_images": real_targets,
         "alpha": float(alpha), **({"alpha_selection": selection} if selection else {}),
         **baselines,
         "reference_l2_random_original_target_pairs": metrics.mean_pairwise_l2(
