@@ -320,6 +320,17 @@ def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidat
         assert cl.get_config(dataset, "improved_gpu").alpha_select == (0.5, 0.6, 0.7)
         cfg = cl.get_config(dataset, "improved_gpu", alpha=0.6)
         assert cfg.alpha == 0.6 and cfg.alpha_select == ()
+    # the same through the CLI's flags
+    import argparse
+    p = argparse.ArgumentParser()
+    cl.add_alpha_arguments(p)
+    over = cl.alpha_overrides(p.parse_args(["--alpha", "0.6"]))
+    cfg = cl.get_config("celeba", "improved_gpu", **over)
+    assert cfg.alpha == 0.6 and cfg.alpha_select == ()
+    over = cl.alpha_overrides(p.parse_args([]))
+    assert cl.get_config("celeba", "improved_gpu", **over).alpha_select == (0.5, 0.6, 0.7)
+    over = cl.alpha_overrides(p.parse_args(["--alpha-select", "0.4", "0.8"]))
+    assert cl.get_config("celeba", "improved_gpu", **over).alpha_select == (0.4, 0.8)
 
 
 def test_improved_celeba_presets_judge_with_the_normalised_resnet():

@@ -36,6 +36,14 @@ def _check_outputs(out, h, w, c):
     assert res["validity_both"] <= min(res["validity"], res["validity_oracle2"])
     assert res["identity_baseline"]["identity_retrieval_pixel"] == 1.0  # x' = x keeps all
     assert res["oracle"]["oracle2"]["val_accuracy"] > 0
+    for rep in (res["oracle"], res["oracle"]["oracle2"]):  # per-class recall, by class name
+        assert set(rep["val_recall"]) == {res["original_class"], res["target_class"]} or len(
+            rep["val_recall"]) == 10
+        assert np.mean(list(rep["val_recall"].values())) == pytest.approx(
+            rep["val_balanced_accuracy"])
+    real = res["real_target_images"]  # the oracles on the report split's real targets
+    assert real["n"] > 0 and 0 <= real["validity_both"] <= min(real["validity"],
+                                                              real["validity_oracle2"])
     assert set(res["timings_s"]) >= {"pretrain_generator_s", "cgen_train_s", "alpha_sweep_s"}
     assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []  # no temp
     arr = np.load(out / "counterfactuals.npz")
@@ -73,6 +81,10 @@ def test_celeba_tiny_end_to_end(celeba_dir, tmp_path):
                                   np.load(again / "counterfactuals.npz")["counterfactuals"])
     # The tiny CelebA preset plays the critic game: a frozen class signal (L_p), a critic.
     assert res["config"]["method"] == "critic" and res["cgen_history"][0]["l_p"] > 0
+    # ... and judges with the normalised ResNet, as the improved CelebA presets do
+    from cgen_jax import checkpoint
+    o2 = checkpoint.restore(out / "checkpoints" / "oracle2")
+    assert sum("GroupNorm" in k for k in o2) == 9  # 2 per block (2 stages x 2) + the head
 
 
 def test_cli_missing_data_is_one_line(tmp_path, capsys):

@@ -246,7 +246,8 @@ PRESETS: dict[str, dict[str, Config]] = {
 def add_alpha_arguments(p) -> None:
     """``--alpha`` and ``--alpha-select`` on an experiment's argparse parser."""
     p.add_argument("--alpha", type=float, default=None,
-                   help="classifier weight α (default: the preset's, 0.8; improved*: 0.5)")
+                   help="classifier weight α (default: the preset's, 0.8; improved: 0.5; "
+                        "improved_gpu chooses it, and a given --alpha replaces the choice)")
     p.add_argument("--alpha-select", type=float, nargs="+", default=None, metavar="ALPHA",
                    help="choose α among these on the validation split (the report on the test "
                         "split, as the improved presets do); the chosen α and every candidate's "
@@ -681,13 +682,16 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
                               g_predict, task.target, judges, log)
                  for alpha, k in zip(cfg.sweep_alphas,
                                      jax.random.split(keys["sweep"], len(cfg.sweep_alphas)))]
-    # What the oracles make of real target-class images of the report split: the ceiling of
-    # validity for counterfactuals as good as the real thing.
+    # What the oracles make of real target-class images of the report split (None where it
+    # holds none): how often the real thing passes, beside the counterfactuals' validity.
     x_real_t = _to_numpy_float(_report_originals(task, cfg, task.target))
-    ok1, ok2 = (f(x_real_t) == task.target for f in (judges.oracle_labels, judges.oracle2_labels))
-    real_targets = {"n": int(len(x_real_t)), "validity": float(ok1.mean()),
-                    "validity_oracle2": float(ok2.mean()),
-                    "validity_both": float((ok1 & ok2).mean())}
+    real_targets = {"n": int(len(x_real_t)), "validity": None, "validity_oracle2": None,
+                    "validity_both": None}
+    if len(x_real_t):
+        ok1, ok2 = (f(x_real_t) == task.target
+                    for f in (judges.oracle_labels, judges.oracle2_labels))
+        real_targets.update(validity=float(ok1.mean()), validity_oracle2=float(ok2.mean()),
+                            validity_both=float((ok1 & ok2).mean()))
     names = task.class_names
     results = {
         "task": task.name, "original_class": names[task.original],
