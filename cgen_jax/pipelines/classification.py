@@ -319,10 +319,12 @@ def load_task(cfg: Config, data_dir=None, *, seed: int = 0, download: bool = Tru
                                    image_size=cfg.arch.image_shape[0], progress=progress))
 
 
-def _report_originals(task: ClassTask, cfg: Config, cls: int | None = None) -> np.ndarray:
-    """The original-class (or ``cls``) images evaluated: of the validation or the test split."""
+def _report_originals(task: ClassTask, cfg: Config, cls: int | None = None,
+                      split: str | None = None) -> np.ndarray:
+    """The original-class (or ``cls``) images evaluated, at most ``cfg.max_eval``: of the
+    report split (``cfg.report_split``) or of ``split`` ("val" / "test")."""
     cls = task.original if cls is None else cls
-    if cfg.report_split == "test":
+    if (split or cfg.report_split) == "test":
         if task.test_x is None:
             raise ValueError(f"{task.name}: report_split='test' but the task has no test split; "
                              "build it with mnist_task(..., held_out=True) or use 'val'")
@@ -420,20 +422,25 @@ def _train_judges(task: ClassTask, cfg: Config, keys: dict, progress: bool) -> J
                   report, params)
 
 
+def _validity(x, target: int, judges: Judges) -> dict:
+    """The share of ``x`` each oracle, and both, call ``target``."""
+    ok1, ok2 = judges.oracle_labels(x) == target, judges.oracle2_labels(x) == target
+    return {"validity": float(ok1.mean()), "validity_oracle2": float(ok2.mean()),
+            "validity_both": float((ok1 & ok2).mean())}
+
+
 def _evaluate(x, x_cf, x_g0, target: int, judges: Judges) -> dict:
     """All metrics of counterfactuals ``x_cf`` of originals ``x`` (``cgen_jax.metrics``);
     ``x_g0`` = G₀(x), the pre-trained generator's reconstruction, is the reference of the
     residuals Δ = x' - G₀(x)."""
     x, x_cf, x_g0 = (np.asarray(a, np.float32) for a in (x, x_cf, x_g0))
     rec_t, rec_o, rec_a = (judges.autoencoders[k](x_cf) for k in ("target", "original", "all"))
-    ok1, ok2 = judges.oracle_labels(x_cf) == target, judges.oracle2_labels(x_cf) == target
     im1 = metrics.im1_per_image(x_cf, rec_t, rec_o)
     im2 = metrics.im2_per_image(x_cf, rec_t, rec_a)
     shared = metrics.mean_residual(x_cf, x_g0)
     x_moved = np.clip(x + shared, 0.0, 1.0).astype(np.float32)
     res = {
-        "validity": float(ok1.mean()), "validity_oracle2": float(ok2.mean()),
-        "validity_both": float((ok1 & ok2).mean()),
+        **_validity(x_cf, target, judges),
         "proximity_l1": metrics.proximity_l1(x, x_cf),
         "proximity_l2": metrics.proximity_l2(x, x_cf),
         "sparsity": metrics.sparsity(x, x_cf),
@@ -652,7 +659,7 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     if cfg.alpha_select:
         with stages("alpha_select", f"choosing α among {cfg.alpha_select} on the validation "
                                     f"originals, {cfg.rounds} rounds each"):
-            x_val = _to_numpy_float(task.val_x[task.val_y == task.original][: cfg.max_eval])
+            x_val = _to_numpy_float(_report_originals(task, cfg, split="val"))
             x_val_g0 = g_predict(g_state.params, x_val)
             trained, selection = [], []
             for a in cfg.alpha_select:  # the same key for each: only α differs
@@ -685,13 +692,10 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     # What the oracles make of real target-class images of the report split (None where it
     # holds none): how often the real thing passes, beside the counterfactuals' validity.
     x_real_t = _to_numpy_float(_report_originals(task, cfg, task.target))
-    real_targets = {"n": int(len(x_real_t)), "validity": None, "validity_oracle2": None,
-                    "validity_both": None}
-    if len(x_real_t):
-        ok1, ok2 = (f(x_real_t) == task.target
-                    for f in (judges.oracle_labels, judges.oracle2_labels))
-        real_targets.update(validity=float(ok1.mean()), validity_oracle2=float(ok2.mean()),
-                            validity_both=float((ok1 & ok2).mean()))
+    real_targets = {"n": int(len(x_real_t)), **(
+        _validity(x_real_t, task.target, judges) if len(x_real_t) else
+        dict.fromkeys(("validity", "validity_oracle2", "validity_both")))}
+    cfg = dataclasses.replace(cfg, alpha=alpha)  # the α used, chosen or given
     names = task.class_names
     results = {
         "task": task.name, "original_class": names[task.original],
@@ -704,13 +708,12 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         "oracle": judges.report, "classifier_pretrain_history": c_hist,
         "generator_pretrain_loss": g_hist, "cgen_history": cgen_hist, "alpha_sweep": sweep,
         "alpha_sweep_rounds": cfg.sweep_rounds,
-        "config": dataclasses.asdict(dataclasses.replace(cfg, alpha=alpha)), "seed": seed,
+        "config": dataclasses.asdict(cfg), "seed": seed,
         "collapse_thresholds": metrics.COLLAPSE_THRESHOLDS,
         "n_train_original": int(len(x_orig)), "n_train_target": int(len(x_tgt)),
         "timings_s": stages.timings_s, "device": device_kind(),
     }
-    _write_outputs(Path(out_dir), dataclasses.replace(cfg, alpha=alpha), task, results,
-                   x_eval, x_cf, judges,
+    _write_outputs(Path(out_dir), cfg, task, results, x_eval, x_cf, judges,
                    {"generator": g_final.params, "adversary": c_final.params})
     log(f"[{task.name}] validity {result['validity']:.3f} (both oracles "
         f"{result['validity_both']:.3f}), L2 {result['proximity_l2']:.3f}, identity "
