@@ -76,18 +76,16 @@ def mnist_arch(width: int = 16, latent_dim: int = 32) -> ConvArch:
                     latent_dim)
 
 
-def rgb64_arch(width: int = 16, latent_dim: int = 64) -> ConvArch:
+def rgb64_arch(width: int = 16, latent_dim: int = 64, conv: str = "lax") -> ConvArch:
     """64x64x3 (CelebA, robot scenes): strides (2, 2, 2, 2), so the bottleneck is 4x4."""
-    return ConvArch(
-        (64, 64, 3), (width, 2 * width, 4 * width, 8 * width), (2, 2, 2, 2), latent_dim
-    )
+    return rgb_arch(64, width, latent_dim, conv)
 
 
-def rgb_arch(size: int, width: int = 16, latent_dim: int = 64) -> ConvArch:
+def rgb_arch(size: int, width: int = 16, latent_dim: int = 64, conv: str = "lax") -> ConvArch:
     """``size`` x ``size`` x 3 (size divisible by 16): features (w, 2w, 4w, 8w), strides
     (2, 2, 2, 2), as `rgb64_arch` (which is ``rgb_arch(64, ...)``) for other image sizes."""
     return ConvArch((size, size, 3), (width, 2 * width, 4 * width, 8 * width), (2, 2, 2, 2),
-                    latent_dim)
+                    latent_dim, conv=conv)
 
 
 def rgb64_fine_arch(width: int = 16, latent_dim: int = 64) -> ConvArch:

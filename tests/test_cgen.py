@@ -1,5 +1,7 @@
 """The cGen engine: steps from plain apply functions, both objectives, the alternation."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -341,6 +343,14 @@ def test_improved_celeba_presets_judge_with_the_normalised_resnet():
         assert (cfg.oracle2_stem_stride, cfg.oracle2_norm, cfg.oracle2_flip) == (2, True, True)
         assert cfg.oracle2_widths == (16, 32, 64, 128)
     assert cl.get_config("celeba", "improved").oracle2_epochs == 8
+    # the CPU preset: the GPU preset's G, as matrix products; C and the critic narrower
+    cpu, gpu = cl.get_config("celeba", "improved"), cl.get_config("celeba", "improved_gpu")
+    assert dataclasses.replace(cpu.arch, conv="lax") == gpu.arch and cpu.arch.conv == "matmul"
+    assert cpu.ae_epochs == gpu.ae_epochs == 40 and cpu.clf_arch.features == (8, 16, 32, 64)
+    assert cpu.alpha_select == gpu.alpha_select == (0.5, 0.6, 0.7) and cpu.sweep_alphas == ()
+    assert gpu.clf_arch is None  # C and the critic as G
+    with pytest.raises(ValueError, match="clf_arch takes"):
+        cl.get_config("celeba", "tiny", clf_arch=nets.mnist_arch(4, 8))
     # the earlier presets keep the plain form, so their results stand as recorded
     for dataset, preset in (("mnist", "improved"), ("celeba", "paper"), ("celeba", "quick")):
         cfg = cl.get_config(dataset, preset)

@@ -83,6 +83,8 @@ class Config:
     # G: "autoencoder" (the paper), "masked_residual" (nets.MaskedResidualGenerator) or
     # "latent_shift" (nets.LatentShiftGenerator: decoded edits, its autoencoder frozen).
     generator: str = "autoencoder"
+    # The game's judges, the class classifier C and the critic (None: ``arch``, as G).
+    clf_arch: nets.ConvArch | None = dataclasses.field(default=None, metadata=OMIT_DEFAULT)
     g_pretrain_data: str = "original"  # G's pre-training images: "original" class or "all"
     critic_loss: str = "bce"  # the discriminator's loss: "bce" (the paper) or "hinge"
     r1_gamma: float = 0.0  # R1 penalty weight on the discriminator (0: none)
@@ -151,6 +153,9 @@ class Config:
                              f"{self.oracle2_epochs}")
         if self.oracle2_stem_stride < 1:
             raise ValueError(f"oracle2_stem_stride must be >= 1, got {self.oracle2_stem_stride}")
+        if self.clf_arch is not None and self.clf_arch.image_shape != self.arch.image_shape:
+            raise ValueError(f"clf_arch takes {self.clf_arch.image_shape} images but arch takes "
+                             f"{self.arch.image_shape}; build both for the same image size")
         if self.c_shift_px < 0:
             raise ValueError(f"c_shift_px must be >= 0, got {self.c_shift_px}")
         for f in ("batch_size", "ae_epochs", "clf_epochs", "oracle_epochs", "im_ae_epochs",
@@ -219,9 +224,15 @@ PRESETS: dict[str, dict[str, Config]] = {
                         ae_epochs=40, clf_epochs=10, oracle_epochs=10, im_ae_epochs=20, rounds=6,
                         **PAPER_GAME, sweep_alphas=(0.0, 0.2, 0.5, 0.8, 0.9, 0.95, 1.0),
                         sweep_rounds=6),
-        "improved": Config(nets.rgb64_arch(8, 64), nets.rgb64_arch(16, 64), "celeba",
-                           ae_epochs=6, clf_epochs=3, oracle_epochs=4, im_ae_epochs=2,
-                           rounds=8, sweep_alphas=(0.3, 0.7), sweep_rounds=8, c_noise_std=0.1,
+        # CPU-sized in time, not in G: the GPU preset's autoencoder (width 32, latent 128, 40
+        # epochs), whose edits differ per face where width 8 or 16, or 20 epochs, paste one
+        # smear on all (docs/RESULTS.md), with its convolutions as matrix products (the same
+        # functions of the same params, 20x faster on XLA:CPU at width 32); C and the critic
+        # at width 8 (4x wider changed nothing), α chosen on validation, no sweep.
+        "improved": Config(nets.rgb64_arch(32, 128, "matmul"), nets.rgb64_arch(16, 64, "matmul"),
+                           "celeba", clf_arch=nets.rgb64_arch(8, 64, "matmul"), ae_epochs=40,
+                           clf_epochs=3, oracle_epochs=4, im_ae_epochs=2, rounds=8,
+                           sweep_alphas=(), alpha_select=(0.5, 0.6, 0.7), c_noise_std=0.1,
                            oracle2_epochs=8, **IMPROVED_GAME, **CELEBA_ORACLE2),
         "improved_gpu": Config(nets.rgb64_arch(32, 128), nets.rgb64_arch(32, 128), "celeba",
                                ae_epochs=40, clf_epochs=10, oracle_epochs=10, im_ae_epochs=20,
@@ -246,8 +257,9 @@ PRESETS: dict[str, dict[str, Config]] = {
 def add_alpha_arguments(p) -> None:
     """``--alpha`` and ``--alpha-select`` on an experiment's argparse parser."""
     p.add_argument("--alpha", type=float, default=None,
-                   help="classifier weight α (default: the preset's, 0.8; improved: 0.5; "
-                        "improved_gpu chooses it, and a given --alpha replaces the choice)")
+                   help="classifier weight α (default: the preset's, 0.8; MNIST improved: "
+                        "0.5; improved_gpu and CelebA improved choose it, and a given --alpha "
+                        "replaces the choice)")
     p.add_argument("--alpha-select", type=float, nargs="+", default=None, metavar="ALPHA",
                    help="choose α among these on the validation split (the report on the test "
                         "split, as the improved presets do); the chosen α and every candidate's "
@@ -503,7 +515,7 @@ def _pretrain(task: ClassTask, cfg: Config, G, ae_method: str | None, keys: dict
 
 def _pretrain_classifier(task: ClassTask, cfg: Config, k_init, k_train, progress: bool):
     """One class classifier C, target vs rest (class-balanced, ``cfg``'s augmentation)."""
-    C = nets.Classifier(cfg.arch, num_outputs=1)
+    C = nets.Classifier(cfg.clf_arch or cfg.arch, num_outputs=1)
     c_state = train.create_state(C, k_init, task.train_x[:1], cfg.lr)
     return train.train_classifier(
         c_state, task.train_x, (task.train_y == task.target).astype(np.int32), k_train,
@@ -539,7 +551,7 @@ class Game(NamedTuple):
 def _game(cfg: Config, task: ClassTask, G, c_state, class_params, key, n: int) -> Game:
     """The game ``cfg.method`` names: "paper" trains C itself as the adversary; "critic" keeps
     ``class_params`` frozen as the class signal beside a critic initialised with ``key``."""
-    C = nets.Classifier(cfg.arch, num_outputs=1)
+    C = nets.Classifier(cfg.clf_arch or cfg.arch, num_outputs=1)
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
               r1_gamma=cfg.r1_gamma)
     x_real = (task.train_x if cfg.critic_real == "all"
@@ -744,6 +756,17 @@ def _sweep_point(alpha, g_state, x_eval, x_g0, g_predict, target, judges, log,
     return {"alpha": float(alpha), **ev}
 
 
+def plot_alpha_tradeoff(results: dict, path) -> None:
+    """Validity against proximity over α: the sweep's points, or where the run has no sweep
+    (``sweep_alphas=()``) the α selection's, which are scored on the validation originals."""
+    if results["alpha_sweep"]:
+        points, where = results["alpha_sweep"], f"{results['alpha_sweep_rounds']} rounds"
+    else:
+        points = results.get("alpha_selection", [])
+        where = f"α selection, validation, {results['config']['rounds']} rounds"
+    plots.alpha_tradeoff(points, path, title=f"{results['task']}: validity vs proximity ({where})")
+
+
 def _write_outputs(out: Path, cfg: Config, task: ClassTask, results: dict, x_eval, x_cf,
                    judges: Judges, params: dict) -> None:
     """Checkpoints, arrays and figures first, ``results.json`` last (each file atomic)."""
@@ -761,6 +784,5 @@ def _write_outputs(out: Path, cfg: Config, task: ClassTask, results: dict, x_eva
               f"{results['validity_both']:.2f}, identity kept "
               f"{results['identity_retrieval_pixel']:.2f})"
               + ("  COLLAPSED" if results["collapsed"] else ""))
-    plots.alpha_tradeoff(results["alpha_sweep"], out / "alpha_tradeoff.png",
-                         title=f"{task.name}: validity vs proximity ({cfg.sweep_rounds} rounds)")
+    plot_alpha_tradeoff(results, out / "alpha_tradeoff.png")
     write_json(out / "results.json", results)
