@@ -335,6 +335,20 @@ def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidat
     assert cl.get_config("celeba", "improved_gpu", **over).alpha_select == (0.4, 0.8)
 
 
+def test_alpha_figure_shows_the_sweep_or_else_the_selection(monkeypatch, tmp_path):
+    from cgen_jax.pipelines import classification as cl
+
+    seen = []
+    monkeypatch.setattr(cl.plots, "alpha_tradeoff",
+                        lambda points, path, title: seen.append((points, title)))
+    sel, sweep = [{"alpha": 0.5}, {"alpha": 0.7}], [{"alpha": 0.3}]
+    res = {"task": "t", "config": {"rounds": 8}, "alpha_sweep_rounds": 4}
+    cl.plot_alpha_tradeoff({**res, "alpha_sweep": sweep, "alpha_selection": sel}, tmp_path)
+    cl.plot_alpha_tradeoff({**res, "alpha_sweep": [], "alpha_selection": sel}, tmp_path)
+    assert seen[0] == (sweep, "t: validity vs proximity (4 rounds)")
+    assert seen[1] == (sel, "t: validity vs proximity (α selection, validation, 8 rounds)")
+
+
 def test_improved_celeba_presets_judge_with_the_normalised_resnet():
     from cgen_jax.pipelines import classification as cl
 
