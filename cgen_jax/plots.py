@@ -57,12 +57,16 @@ def counterfactual_grid(originals: np.ndarray, counterfactuals: np.ndarray, path
 
 
 def alpha_tradeoff(sweep: list[dict], path, *, title: str = "") -> Path:
-    """Validity (oracle) against proximity (mean L2) for each α of a sweep, annotated with α."""
+    """Validity (oracle; and by both oracles where the points have ``validity_both``) against
+    proximity (mean L2) for each α of a sweep, annotated with α."""
     fig, axes = _figure(1, 1, (4.6, 3.6))
     ax = axes[0, 0]
     l2 = [r["proximity_l2"] for r in sweep]
-    val = [r["validity"] for r in sweep]
-    ax.plot(l2, val, "o-", color="tab:blue")
+    ax.plot(l2, [r["validity"] for r in sweep], "o-", color="tab:blue", label="oracle")
+    if sweep and all("validity_both" in r for r in sweep):
+        ax.plot(l2, [r["validity_both"] for r in sweep], "s--", color="tab:orange",
+                label="both oracles")
+        ax.legend(fontsize=8, loc="lower right")
     for r in sweep:
         ax.annotate(f"α={r['alpha']:g}", (r["proximity_l2"], r["validity"]),
                     textcoords="offset points", xytext=(5, -10), fontsize=8)

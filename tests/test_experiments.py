@@ -85,6 +85,13 @@ def test_celeba_tiny_end_to_end(celeba_dir, tmp_path):
     from cgen_jax import checkpoint
     o2 = checkpoint.restore(out / "checkpoints" / "oracle2")
     assert sum("GroupNorm" in k for k in o2) == 9  # 2 per block (2 stages x 2) + the head
+    # C and the critic are sized by clf_arch (width 6), G by arch (width 4)
+    import jax
+    def conv_widths(name):
+        return {x.shape[-1] for x in jax.tree.leaves(checkpoint.restore(out / "checkpoints" / name))
+                if x.ndim == 4}
+    assert conv_widths("adversary") == {6, 12, 24, 48}
+    assert 4 in conv_widths("generator") and 6 not in conv_widths("generator")
 
 
 def test_cli_missing_data_is_one_line(tmp_path, capsys):

@@ -240,12 +240,13 @@ PRESETS: dict[str, dict[str, Config]] = {
                                c_noise_std=0.1, alpha_select=(0.5, 0.6, 0.7), **IMPROVED_GAME,
                                **CELEBA_ORACLE2),
         # tiny (tests): the critic game with the masked residual generator, so the tests run
-        # both games (MNIST tiny plays the paper's).
+        # both games (MNIST tiny plays the paper's); C and the critic apart from G, as products.
         "tiny": Config(nets.rgb64_arch(4, 8), nets.rgb64_arch(4, 8), "celeba", batch_size=16,
                        ae_epochs=1, clf_epochs=1, oracle_epochs=1, im_ae_epochs=1, rounds=1,
                        g_epochs=1, sweep_alphas=(0.8,), sweep_rounds=1, n_figure=4,
                        max_eval=16, kind_g="l1+l2", method="critic",
                        generator="masked_residual", critic_loss="hinge", kind_c="bce",
+                       clf_arch=nets.rgb64_arch(6, 8, "matmul"),
                        critic_real="all", oracle2_widths=(4, 8), oracle2_flip=True,
                        oracle2_stem_stride=2, oracle2_norm=True,
                        im_ae_steps=20),
@@ -262,8 +263,8 @@ def add_alpha_arguments(p) -> None:
                         "replaces the choice)")
     p.add_argument("--alpha-select", type=float, nargs="+", default=None, metavar="ALPHA",
                    help="choose α among these on the validation split (the report on the test "
-                        "split, as the improved presets do); the chosen α and every candidate's "
-                        "scores go to results.json")
+                        "split, as improved_gpu and CelebA improved do); the chosen α and every "
+                        "candidate's scores go to results.json")
 
 
 def alpha_overrides(args) -> dict:
@@ -758,12 +759,15 @@ def _sweep_point(alpha, g_state, x_eval, x_g0, g_predict, target, judges, log,
 
 def plot_alpha_tradeoff(results: dict, path) -> None:
     """Validity against proximity over α: the sweep's points, or where the run has no sweep
-    (``sweep_alphas=()``) the α selection's, which are scored on the validation originals."""
+    (``sweep_alphas=()``) the α selection's, which are scored on the validation originals.
+    A run with neither (one α given, no sweep) draws no figure."""
     if results["alpha_sweep"]:
         points, where = results["alpha_sweep"], f"{results['alpha_sweep_rounds']} rounds"
-    else:
-        points = results.get("alpha_selection", [])
+    elif results.get("alpha_selection"):
+        points = results["alpha_selection"]
         where = f"α selection, validation, {results['config']['rounds']} rounds"
+    else:
+        return
     plots.alpha_tradeoff(points, path, title=f"{results['task']}: validity vs proximity ({where})")
 
 
