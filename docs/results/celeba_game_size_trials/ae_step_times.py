@@ -1,11 +1,14 @@
-import time, sys, jax, numpy as np
+"""One autoencoder training step at batch 64 on CelebA (64 px), XLA convolutions vs matrix products."""
+import dataclasses
+import time
+
+import jax
 from cgen_jax import nets, train
 from cgen_jax.data import load_celeba
 d = load_celeba(None, attribute='Smiling', image_size=64, progress=False)
 x = d.train_x
 print(x.shape, flush=True)
 for w, L, conv in [(8,64,"lax"),(8,128,"matmul"),(16,128,"lax"),(16,128,"matmul"),(24,128,"matmul"),(32,128,"matmul"),(32,128,"lax")]:
-    import dataclasses
     arch = dataclasses.replace(nets.rgb_arch(64, w, L), conv=conv)
     G = nets.LatentShiftGenerator(arch)
     s = train.create_autoencoder_state(G, jax.random.key(0), x, 1e-3)
