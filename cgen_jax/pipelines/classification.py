@@ -163,6 +163,11 @@ class Config:
             if getattr(self, f) < (1 if f in ("batch_size", "n_figure", "rounds") else 0):
                 raise ValueError(f"{f} must be a positive integer, got {getattr(self, f)}")
 
+    @property
+    def c_arch(self) -> nets.ConvArch:
+        """The networks of C and the critic: ``clf_arch``, else ``arch``."""
+        return self.clf_arch or self.arch
+
 
 # The paper's game as far as the paper gives it (Sec. 3): MSE for d_g and d_c, α = 0.8, one
 # generator epoch then one classifier epoch, Adam at its usual 1e-3 for both, C's pre-training
@@ -228,7 +233,8 @@ PRESETS: dict[str, dict[str, Config]] = {
         # epochs), whose edits differ per face where width 8 or 16, or 20 epochs, paste one
         # smear on all (docs/RESULTS.md), with its convolutions as matrix products (the same
         # functions of the same params, 20x faster on XLA:CPU at width 32); C and the critic
-        # at width 8 (4x wider changed nothing), α chosen on validation, no sweep.
+        # at width 8 (4x wider: the same on the smile; the glasses flagged at either width),
+        # α chosen on validation, no sweep.
         "improved": Config(nets.rgb64_arch(32, 128, "matmul"), nets.rgb64_arch(16, 64, "matmul"),
                            "celeba", clf_arch=nets.rgb64_arch(8, 64, "matmul"), ae_epochs=40,
                            clf_epochs=3, oracle_epochs=4, im_ae_epochs=2, rounds=8,
@@ -516,7 +522,7 @@ def _pretrain(task: ClassTask, cfg: Config, G, ae_method: str | None, keys: dict
 
 def _pretrain_classifier(task: ClassTask, cfg: Config, k_init, k_train, progress: bool):
     """One class classifier C, target vs rest (class-balanced, ``cfg``'s augmentation)."""
-    C = nets.Classifier(cfg.clf_arch or cfg.arch, num_outputs=1)
+    C = nets.Classifier(cfg.c_arch, num_outputs=1)
     c_state = train.create_state(C, k_init, task.train_x[:1], cfg.lr)
     return train.train_classifier(
         c_state, task.train_x, (task.train_y == task.target).astype(np.int32), k_train,
@@ -552,7 +558,7 @@ class Game(NamedTuple):
 def _game(cfg: Config, task: ClassTask, G, c_state, class_params, key, n: int) -> Game:
     """The game ``cfg.method`` names: "paper" trains C itself as the adversary; "critic" keeps
     ``class_params`` frozen as the class signal beside a critic initialised with ``key``."""
-    C = nets.Classifier(cfg.clf_arch or cfg.arch, num_outputs=1)
+    C = nets.Classifier(cfg.c_arch, num_outputs=1)
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
               r1_gamma=cfg.r1_gamma)
     x_real = (task.train_x if cfg.critic_real == "all"
