@@ -343,10 +343,14 @@ class LatentShiftGenerator(nn.Module):
     The edit is the difference of two decoded images, so it is drawn in the decoder's strokes
     rather than per-pixel noise, and everything the shift does not touch passes through from
     ``x`` unchanged.
+
+    ``edit_scale`` t multiplies the shift, ``Dec(z + t·δ(z)) - Dec(z)``: the same params at
+    another t give a weaker or stronger edit along the same decoded path (1: as trained).
     """
 
     arch: ConvArch
     hidden: int = 256
+    edit_scale: float = 1.0
 
     def setup(self):
         self.encoder = Encoder(self.arch)
@@ -366,7 +370,7 @@ class LatentShiftGenerator(nn.Module):
             self.decoder(z)
         frozen = {"params": jax.lax.stop_gradient(self.decoder.variables["params"])}
         dec = Decoder(self.arch, parent=None)  # unbound: applied with the frozen params
-        return dec.apply(frozen, z + self.shift(z)) - dec.apply(frozen, z)
+        return dec.apply(frozen, z + self.edit_scale * self.shift(z)) - dec.apply(frozen, z)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         return jnp.clip(x + self.edit(x), 0.0, 1.0)

@@ -252,6 +252,16 @@ def test_latent_shift_generator_starts_as_identity_and_trains_only_its_shift(key
     # Pre-training (``reconstruct``) does train the autoencoder.
     rec = jax.grad(lambda p: jnp.sum(g.apply({"params": p}, x, method="reconstruct")))(params)
     assert float(jnp.sum(jnp.abs(rec["decoder"]["out"]["kernel"]))) > 0.0
+    # edit_scale t: the same params, the shift times t (t = 1 as trained).
+    dec = lambda z: nets.Decoder(ARCH).apply({"params": moved["decoder"]}, z)  # noqa: E731
+    z = nets.Encoder(ARCH).apply({"params": moved["encoder"]}, x)
+    d = g.apply({"params": moved}, z, method=lambda m, z: m.shift(z))
+    for t in (0.5, 1.0, 2.0):
+        want = jnp.clip(x + dec(z + t * d) - dec(z), 0.0, 1.0)
+        got = nets.apply_fn(g.clone(edit_scale=t))(moved, x)
+        np.testing.assert_allclose(got, want, atol=1e-5)
+    np.testing.assert_array_equal(nets.apply_fn(g.clone(edit_scale=1.0))(moved, x),
+                                  nets.apply_fn(g)(moved, x))
 
 
 def test_class_margin_signal_is_the_logit_shortfall():
@@ -305,6 +315,8 @@ def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidat
     assert cl.choose_alpha([c(0.99, 0.95, True), c(0.9, 0.5), c(0.8, 0.95), c(0.7, 0.99)]) == 2
     assert cl.choose_alpha([c(0.9, 0.5), c(0.8, 0.6)]) == 0  # none keeps identity: not collapsed
     assert cl.choose_alpha([c(0.9, 0.5, True), c(0.8, 0.6, True)]) == 0  # all collapsed
+    # all collapsed: those that keep identity first
+    assert cl.choose_alpha([c(0.99, 0.6, True), c(0.8, 0.95, True)]) == 1
     assert cl.choose_alpha([c(0.8, 0.95), c(0.8, 0.99)]) == 0  # ties: the first
     assert cl.choose_alpha([c(0.8, 0.85), c(0.7, 0.95)], min_retrieval=0.8) == 0
     with pytest.raises(ValueError, match="set report_split='test'"):
@@ -333,6 +345,33 @@ def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidat
     assert cl.get_config("celeba", "improved_gpu", **over).alpha_select == (0.5, 0.6, 0.7)
     over = cl.alpha_overrides(p.parse_args(["--alpha-select", "0.4", "0.8"]))
     assert cl.get_config("celeba", "improved_gpu", **over).alpha_select == (0.4, 0.8)
+
+
+def test_edit_scale_is_chosen_on_validation_and_is_what_the_run_applies(mnist_dir, tmp_path):
+    from cgen_jax import checkpoint
+    from cgen_jax.pipelines import classification as cl
+
+    for bad, match in (({"generator": "masked_residual"}, "edit_scales scale the latent-shift"),
+                       ({"edit_scales": (1.0, 0.0)}, "edit_scales must be positive"),
+                       ({"report_split": "val"}, "set report_split='test'")):
+        with pytest.raises(ValueError, match=match):
+            cl.get_config("mnist", "tiny", **{"generator": "latent_shift", "method": "critic",
+                                              "kind_c": "bce", "report_split": "test",
+                                              "edit_scales": (1.0, 2.0), **bad})
+    cfg = cl.get_config("mnist", "tiny", generator="latent_shift", method="critic",
+                        kind_c="bce", report_split="test", edit_scales=(1.0, 2.0),
+                        sweep_alphas=(), max_eval=16)
+    res = cl.run(cfg, tmp_path, seed=1, data_dir=mnist_dir, download=False, progress=False,
+                 log=lambda m: 0)
+    sel = res["alpha_selection"]  # one α (the config's), each t scored on validation
+    assert [(c["alpha"], c["edit_scale"]) for c in sel] == [(cfg.alpha, 1.0), (cfg.alpha, 2.0)]
+    assert res["edit_scale"] == sel[cl.choose_alpha(sel)]["edit_scale"]
+    # the counterfactuals written are G's at the chosen t, from the saved params
+    params = checkpoint.restore(tmp_path / "checkpoints" / "generator")
+    g = nets.LatentShiftGenerator(cfg.arch, edit_scale=res["edit_scale"])
+    npz = np.load(tmp_path / "counterfactuals.npz")
+    np.testing.assert_allclose(nets.apply_fn(g)(params, npz["originals"]),
+                               npz["counterfactuals"], atol=1e-5)
 
 
 def test_alpha_figure_shows_the_sweep_or_else_the_selection(monkeypatch, tmp_path):

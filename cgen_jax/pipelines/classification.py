@@ -119,6 +119,11 @@ class Config:
     # collapsed (else among those not collapsed, else all). (): α as given.
     alpha_select: tuple[float, ...] = dataclasses.field(default=(), metadata=OMIT_DEFAULT)
     select_min_retrieval: float = dataclasses.field(default=0.9, metadata=OMIT_DEFAULT)
+    # The latent-shift G only: also choose, with α, the factor t on its trained shift
+    # (``nets.LatentShiftGenerator.edit_scale``: x' = clip(x + Dec(z + t·δ(z)) - Dec(z))) among
+    # these on the validation split; an evaluation-time choice, G's training is unchanged.
+    # (): t = 1, as trained.
+    edit_scales: tuple[float, ...] = dataclasses.field(default=(), metadata=OMIT_DEFAULT)
 
     def __post_init__(self):
         if self.dataset not in ("mnist", "celeba"):
@@ -128,9 +133,15 @@ class Config:
             check_weight("sweep alpha", a)
         for a in self.alpha_select:
             check_weight("alpha_select value", a)
-        if self.alpha_select and self.report_split != "test":
-            raise ValueError("alpha_select chooses α on the validation split, so the report "
-                             "must be on another: set report_split='test'")
+        if (self.alpha_select or self.edit_scales) and self.report_split != "test":
+            raise ValueError("alpha_select and edit_scales choose on the validation split, so "
+                             "the report must be on another: set report_split='test'")
+        if self.edit_scales and self.generator != "latent_shift":
+            raise ValueError(f"edit_scales scale the latent-shift generator's shift; generator "
+                             f"is {self.generator!r}: set generator='latent_shift' or drop them")
+        for t in self.edit_scales:
+            if not (np.isfinite(t) and t > 0):
+                raise ValueError(f"edit_scales must be positive and finite, got {t}")
         if not 0 <= self.select_min_retrieval <= 1:
             raise ValueError(f"select_min_retrieval must be in [0, 1], got "
                              f"{self.select_min_retrieval}")
@@ -675,28 +686,38 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
             g_average=cfg.g_average, progress=progress,
             desc=f"cGen α={alpha:g}")
 
-    if cfg.alpha_select:
-        with stages("alpha_select", f"choosing α among {cfg.alpha_select} on the validation "
-                                    f"originals, {cfg.rounds} rounds each"):
+    scales = cfg.edit_scales or (1.0,)
+    if cfg.alpha_select or cfg.edit_scales:
+        alphas = cfg.alpha_select or (cfg.alpha,)
+        what = f"α among {alphas}" + (f" and t among {scales}" if cfg.edit_scales else "")
+        with stages("alpha_select", f"choosing {what} on the validation originals, "
+                                    f"{cfg.rounds} rounds each"):
             x_val = _to_numpy_float(_report_originals(task, cfg, split="val"))
             x_val_g0 = g_predict(g_state.params, x_val)
-            trained, selection = [], []
-            for a in cfg.alpha_select:  # the same key for each: only α differs
+            trained, selection, pairs = [], [], []
+            for a in alphas:  # the same key for each: only α differs
                 trained.append(alternate(a, cfg.rounds, keys["cgen"]))
-                selection.append(_sweep_point(a, trained[-1][0], x_val, x_val_g0, g_predict,
-                                              task.target, judges, log, " on validation"))
+                for t in scales:  # t changes only how G is applied, not its training
+                    pairs.append((len(trained) - 1, t))
+                    selection.append(_sweep_point(
+                        a, trained[-1][0], x_val, x_val_g0, _predict_at(G, t, cfg),
+                        task.target, judges, log, " on validation",
+                        edit_scale=t if cfg.edit_scales else None))
             i = choose_alpha(selection, cfg.select_min_retrieval)
-            alpha, (g_final, c_final, cgen_hist) = cfg.alpha_select[i], trained[i]
-            log(f"  chose α={alpha:g}")
+            (j, edit_scale), alpha = pairs[i], selection[i]["alpha"]
+            g_final, c_final, cgen_hist = trained[j]
+            log(f"  chose α={alpha:g}" + (f", t={edit_scale:g}" if cfg.edit_scales else ""))
     else:
-        alpha, selection = cfg.alpha, None
+        alpha, selection, edit_scale = cfg.alpha, None, 1.0
         with stages("cgen_train", f"cGen alternation at α={alpha:g}, {cfg.rounds} rounds"):
             g_final, c_final, cgen_hist = alternate(alpha, cfg.rounds, keys["cgen"])
+    G_out = G.clone(edit_scale=edit_scale) if cfg.edit_scales else G  # G as it is applied
+    g_out_predict = train.make_predict(G_out)
     x_g0 = g_predict(g_state.params, x_eval)
-    x_cf = g_predict(g_final.params, x_eval)
+    x_cf = g_out_predict(g_final.params, x_eval)
     result = _evaluate(x_eval, x_cf, x_g0, task.target, judges)
     result["ms_per_counterfactual"] = metrics.ms_per_item(
-        functools.partial(train.jit_apply, G, g_final.params), x_eval)
+        functools.partial(train.jit_apply, G_out, g_final.params), x_eval)
     # The pre-trained autoencoder alone: G₀ itself, or the proposal / reconstruction that
     # pre-training fitted for the residual generators.
     x_ae = train.make_predict(G, method=ae_method)(g_state.params, x_eval)
@@ -705,7 +726,7 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
                                                               judges)}
     with stages("alpha_sweep", f"α sweep {cfg.sweep_alphas}, {cfg.sweep_rounds} rounds each"):
         sweep = [_sweep_point(alpha, alternate(alpha, cfg.sweep_rounds, k)[0], x_eval, x_g0,
-                              g_predict, task.target, judges, log)
+                              g_out_predict, task.target, judges, log)
                  for alpha, k in zip(cfg.sweep_alphas,
                                      jax.random.split(keys["sweep"], len(cfg.sweep_alphas)))]
     # What the oracles make of real target-class images of the report split (None where it
@@ -721,6 +742,7 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         "target_class": names[task.target], **result, "n": int(len(x_eval)),
         "real_target_images": real_targets,
         "alpha": float(alpha), **({"alpha_selection": selection} if selection else {}),
+        **({"edit_scale": float(edit_scale)} if cfg.edit_scales else {}),
         **baselines,
         "reference_l2_random_original_target_pairs": metrics.mean_pairwise_l2(
             x_eval, _to_numpy_float(task.val_x[task.val_y == task.target])),
@@ -744,23 +766,35 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
 def choose_alpha(candidates: list[dict], min_retrieval: float = 0.9) -> int:
     """The index of the candidate (an ``_evaluate`` dict) with the highest ``validity_both``
     among those with ``identity_retrieval_pixel >= min_retrieval`` and not collapsed; else
-    among those not collapsed; else among all. Ties go to the first."""
-    pools = ([i for i, c in enumerate(candidates)
-              if c["identity_retrieval_pixel"] >= min_retrieval and not c["collapsed"]],
+    among those not collapsed; else among those with that retrieval; else among all. Ties go
+    to the first."""
+    keeps = [c["identity_retrieval_pixel"] >= min_retrieval for c in candidates]
+    pools = ([i for i, c in enumerate(candidates) if keeps[i] and not c["collapsed"]],
              [i for i, c in enumerate(candidates) if not c["collapsed"]],
+             [i for i in range(len(candidates)) if keeps[i]],
              list(range(len(candidates))))
     pool = next(p for p in pools if p)
     return max(pool, key=lambda i: (candidates[i]["validity_both"], -i))
 
 
 def _sweep_point(alpha, g_state, x_eval, x_g0, g_predict, target, judges, log,
-                 where: str = "") -> dict:
-    """G's counterfactuals of ``x_eval`` scored (``_evaluate``) and logged, with their α."""
+                 where: str = "", edit_scale: float | None = None) -> dict:
+    """G's counterfactuals of ``x_eval`` scored (``_evaluate``) and logged, with their α (and
+    the latent shift's factor t, where one is being chosen)."""
     ev = _evaluate(x_eval, g_predict(g_state.params, x_eval), x_g0, target, judges)
-    log(f"  α={alpha:g}{where}: validity {ev['validity']:.3f} (both oracles "
+    at = f"α={alpha:g}" + ("" if edit_scale is None else f", t={edit_scale:g}")
+    log(f"  {at}{where}: validity {ev['validity']:.3f} (both oracles "
         f"{ev['validity_both']:.3f}), L2 {ev['proximity_l2']:.3f}, retrieval "
-        f"{ev['identity_retrieval_pixel']:.2f}, collapsed {ev['collapsed']}")
-    return {"alpha": float(alpha), **ev}
+        f"{ev['identity_retrieval_pixel']:.2f}, universality "
+        f"{ev['residual_universality']:.2f}, collapsed {ev['collapsed']}")
+    return {"alpha": float(alpha), **({} if edit_scale is None else
+                                      {"edit_scale": float(edit_scale)}), **ev}
+
+
+def _predict_at(G, edit_scale: float, cfg: Config):
+    """``make_predict`` of G applied with the latent shift's factor ``edit_scale`` (where the
+    config chooses one; else G as it is)."""
+    return train.make_predict(G.clone(edit_scale=edit_scale) if cfg.edit_scales else G)
 
 
 def plot_alpha_tradeoff(results: dict, path) -> None:
@@ -789,7 +823,8 @@ def _write_outputs(out: Path, cfg: Config, task: ClassTask, results: dict, x_eva
     captions = [f"oracle: {names[c]}" for c in judges.oracle_labels(x_cf[:k])]
     plots.counterfactual_grid(
         x_eval[:k], x_cf[:k], out / "counterfactuals.png", captions=captions,
-        title=f"{task.name}: {names[task.original]} → {names[task.target]}, α={cfg.alpha:g} "
+        title=f"{task.name}: {names[task.original]} → {names[task.target]}, α={cfg.alpha:g}"
+              + (f", t={results['edit_scale']:g}" if "edit_scale" in results else "") + " "
               f"(validity {results['validity']:.2f}, both oracles "
               f"{results['validity_both']:.2f}, identity kept "
               f"{results['identity_retrieval_pixel']:.2f})"

@@ -10,7 +10,7 @@ def arch(v):
     return dataclasses.replace(a, conv=v[3]) if len(v) > 3 else a
 for k in ("arch", "oracle_arch", "clf_arch"):
     if k in extra: extra[k] = arch(extra[k])
-for k in ("alpha_select", "sweep_alphas"):
+for k in ("alpha_select", "sweep_alphas", "edit_scales"):
     if k in extra: extra[k] = tuple(extra[k])
 cfg = c.get_config(dataset, preset, **extra)
 print(cfg, flush=True)
