@@ -1,0 +1,22 @@
+"""One run's counterfactuals judged by oracles trained 4 epochs (the earlier presets) and 10 (this trial), same keys."""
+# usage: TRIAL_ROOT=/tmp/cpu python THIS NAME SEED, after run_trial.sh has run NAME
+import sys, json, dataclasses, numpy as np, jax
+from cgen_jax import nets
+from cgen_jax.pipelines import classification as c
+name, seed = sys.argv[1], int(sys.argv[2])
+import os
+out = os.path.join(os.environ.get("TRIAL_ROOT", "/tmp/cpu"), name)  # a trial run by run_trial.sh (checkpoints kept there)
+npz = np.load(f"{out}/counterfactuals.npz"); x, xcf = npz["originals"], npz["counterfactuals"]
+base = c.get_config("mnist", "improved", arch=dataclasses.replace(nets.mnist_arch(32, 64), conv="matmul"), clf_arch=nets.mnist_arch(16, 32))
+task = c.load_task(base, seed=seed)
+root = jax.random.key(seed)
+keys = dict(zip(("g_init", "c_init", "o_init", "im_init", "g_pre", "c_pre", "o_train", "im_train", "cgen", "sweep"), jax.random.split(root, 10)))
+keys.update(zip(("o2_init", "o2_train", "d_init"), jax.random.split(jax.random.fold_in(root, 1), 3)))
+x8 = np.asarray(c._to_numpy_float(c._report_originals(task, base, 8)))
+for ep in (4, 10):
+    cfg = dataclasses.replace(base, oracle_epochs=ep, oracle2_epochs=ep, im_ae_epochs=1, im_ae_steps=1)
+    j = c._train_judges(task, cfg, keys, False)
+    v = c._validity(xcf, 8, j); r = c._validity(x8, 8, j)
+    print(name, f"oracles {ep} epochs: val acc {j.report['val_accuracy']:.3f} / {j.report['oracle2']['val_accuracy']:.3f};",
+          "counterfactuals CNN %.3f ResNet %.3f both %.3f;" % (v["validity"], v["validity_oracle2"], v["validity_both"]),
+          "real eights CNN %.3f ResNet %.3f both %.3f" % (r["validity"], r["validity_oracle2"], r["validity_both"]), flush=True)
