@@ -58,7 +58,7 @@ def counterfactual_grid(originals: np.ndarray, counterfactuals: np.ndarray, path
 
 def alpha_tradeoff(sweep: list[dict], path, *, title: str = "") -> Path:
     """Validity (oracle; and by both oracles where the points have ``validity_both``) against
-    proximity (mean L2) for each α of a sweep, annotated with α."""
+    proximity (mean L2) for each α of a sweep, annotated with α (and t, where given)."""
     fig, axes = _figure(1, 1, (4.6, 3.6))
     ax = axes[0, 0]
     l2 = [r["proximity_l2"] for r in sweep]
@@ -67,8 +67,9 @@ def alpha_tradeoff(sweep: list[dict], path, *, title: str = "") -> Path:
         ax.plot(l2, [r["validity_both"] for r in sweep], "s--", color="tab:orange",
                 label="both oracles")
         ax.legend(fontsize=8, loc="lower right")
-    for r in sweep:
-        ax.annotate(f"α={r['alpha']:g}", (r["proximity_l2"], r["validity"]),
+    for r in sweep:  # with t where the points carry one (a chosen latent-shift factor)
+        at = f"α={r['alpha']:g}" + (f", t={r['edit_scale']:g}" if "edit_scale" in r else "")
+        ax.annotate(at, (r["proximity_l2"], r["validity"]),
                     textcoords="offset points", xytext=(5, -10), fontsize=8)
     ax.set_xlabel("proximity: mean L2 distance to the original")
     ax.set_ylabel("validity (independent oracle)")

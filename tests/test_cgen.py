@@ -358,20 +358,24 @@ def test_edit_scale_is_chosen_on_validation_and_is_what_the_run_applies(mnist_di
             cl.get_config("mnist", "tiny", **{"generator": "latent_shift", "method": "critic",
                                               "kind_c": "bce", "report_split": "test",
                                               "edit_scales": (1.0, 2.0), **bad})
+    # one t, not 1, so that what is written must be G at t (a choice could fall on t = 1)
     cfg = cl.get_config("mnist", "tiny", generator="latent_shift", method="critic",
-                        kind_c="bce", report_split="test", edit_scales=(1.0, 2.0),
-                        sweep_alphas=(), max_eval=16)
+                        kind_c="bce", report_split="test", edit_scales=(2.0,),
+                        alpha_select=(0.2, 0.8), sweep_alphas=(0.5,), max_eval=16)
     res = cl.run(cfg, tmp_path, seed=1, data_dir=mnist_dir, download=False, progress=False,
                  log=lambda m: 0)
-    sel = res["alpha_selection"]  # one α (the config's), each t scored on validation
-    assert [(c["alpha"], c["edit_scale"]) for c in sel] == [(cfg.alpha, 1.0), (cfg.alpha, 2.0)]
-    assert res["edit_scale"] == sel[cl.choose_alpha(sel)]["edit_scale"]
+    sel = res["alpha_selection"]  # each (α, t) scored on validation
+    assert [(c["alpha"], c["edit_scale"]) for c in sel] == [(0.2, 2.0), (0.8, 2.0)]
+    assert (res["alpha"], res["edit_scale"]) == (sel[cl.choose_alpha(sel)]["alpha"], 2.0)
+    assert [(c["alpha"], c["edit_scale"]) for c in res["alpha_sweep"]] == [(0.5, 2.0)]
     # the counterfactuals written are G's at the chosen t, from the saved params
     params = checkpoint.restore(tmp_path / "checkpoints" / "generator")
-    g = nets.LatentShiftGenerator(cfg.arch, edit_scale=res["edit_scale"])
     npz = np.load(tmp_path / "counterfactuals.npz")
-    np.testing.assert_allclose(nets.apply_fn(g)(params, npz["originals"]),
-                               npz["counterfactuals"], atol=1e-5)
+    at = {t: np.asarray(nets.apply_fn(nets.LatentShiftGenerator(cfg.arch, edit_scale=t))(
+        params, npz["originals"])) for t in (1.0, 2.0)}
+    np.testing.assert_allclose(at[2.0], npz["counterfactuals"], atol=1e-5)
+    # t = 2 is not t = 1: apart by well over the tolerance above (one tiny round moves δ little)
+    assert np.abs(at[1.0] - npz["counterfactuals"]).max() > 1e-4
 
 
 def test_alpha_figure_shows_the_sweep_or_else_the_selection(monkeypatch, tmp_path):

@@ -116,7 +116,8 @@ class Config:
     # Choose α on the validation split (report_split "test" only): G is trained at each of
     # these, and the run keeps the one with the highest validity by both oracles on the
     # validation originals among those with identity retrieval >= select_min_retrieval and not
-    # collapsed (else among those not collapsed, else all). (): α as given.
+    # collapsed (else among those not collapsed, else among those with that retrieval, else
+    # all; ``choose_alpha``). (): α as given.
     alpha_select: tuple[float, ...] = dataclasses.field(default=(), metadata=OMIT_DEFAULT)
     select_min_retrieval: float = dataclasses.field(default=0.9, metadata=OMIT_DEFAULT)
     # The latent-shift G only: also choose, with α, the factor t on its trained shift
@@ -726,7 +727,8 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
                                                               judges)}
     with stages("alpha_sweep", f"α sweep {cfg.sweep_alphas}, {cfg.sweep_rounds} rounds each"):
         sweep = [_sweep_point(alpha, alternate(alpha, cfg.sweep_rounds, k)[0], x_eval, x_g0,
-                              g_out_predict, task.target, judges, log)
+                              g_out_predict, task.target, judges, log,
+                              edit_scale=edit_scale if cfg.edit_scales else None)
                  for alpha, k in zip(cfg.sweep_alphas,
                                      jax.random.split(keys["sweep"], len(cfg.sweep_alphas)))]
     # What the oracles make of real target-class images of the report split (None where it

@@ -1,6 +1,6 @@
 """One run's counterfactuals judged by oracles trained 4 epochs (the earlier presets) and 10 (this trial), same keys."""
 # usage: TRIAL_ROOT=/tmp/cpu python THIS NAME SEED, after run_trial.sh has run NAME
-import sys, json, dataclasses, numpy as np, jax
+import sys, dataclasses, numpy as np, jax
 from cgen_jax import nets
 from cgen_jax.pipelines import classification as c
 name, seed = sys.argv[1], int(sys.argv[2])

@@ -1,7 +1,7 @@
 """Prototype: per-input step t along G's latent shift, chosen by the frozen C only."""
 # usage: TRIAL_ROOT=/tmp/cpu python THIS NAME SEED, after run_trial.sh has run NAME
 import sys, json, dataclasses, numpy as np, jax, jax.numpy as jnp
-from cgen_jax import nets, checkpoint, metrics, train
+from cgen_jax import nets, checkpoint, metrics
 from cgen_jax.pipelines import classification as c
 name, seed = sys.argv[1], int(sys.argv[2])
 import os
