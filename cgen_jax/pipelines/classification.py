@@ -695,13 +695,14 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
                                     f"{cfg.rounds} rounds each"):
             x_val = _to_numpy_float(_report_originals(task, cfg, split="val"))
             x_val_g0 = g_predict(g_state.params, x_val)
+            at_scale = {t: train.make_predict(_applied(G, t, cfg)) for t in scales}
             trained, selection, pairs = [], [], []
             for a in alphas:  # the same key for each: only α differs
                 trained.append(alternate(a, cfg.rounds, keys["cgen"]))
                 for t in scales:  # t changes only how G is applied, not its training
                     pairs.append((len(trained) - 1, t))
                     selection.append(_sweep_point(
-                        a, trained[-1][0], x_val, x_val_g0, _predict_at(G, t, cfg),
+                        a, trained[-1][0], x_val, x_val_g0, at_scale[t],
                         task.target, judges, log, " on validation",
                         edit_scale=t if cfg.edit_scales else None))
             i = choose_alpha(selection, cfg.select_min_retrieval)
@@ -712,7 +713,7 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         alpha, selection, edit_scale = cfg.alpha, None, 1.0
         with stages("cgen_train", f"cGen alternation at α={alpha:g}, {cfg.rounds} rounds"):
             g_final, c_final, cgen_hist = alternate(alpha, cfg.rounds, keys["cgen"])
-    G_out = G.clone(edit_scale=edit_scale) if cfg.edit_scales else G  # G as it is applied
+    G_out = _applied(G, edit_scale, cfg)  # G as it is applied
     g_out_predict = train.make_predict(G_out)
     x_g0 = g_predict(g_state.params, x_eval)
     x_cf = g_out_predict(g_final.params, x_eval)
@@ -793,10 +794,10 @@ def _sweep_point(alpha, g_state, x_eval, x_g0, g_predict, target, judges, log,
                                       {"edit_scale": float(edit_scale)}), **ev}
 
 
-def _predict_at(G, edit_scale: float, cfg: Config):
-    """``make_predict`` of G applied with the latent shift's factor ``edit_scale`` (where the
-    config chooses one; else G as it is)."""
-    return train.make_predict(G.clone(edit_scale=edit_scale) if cfg.edit_scales else G)
+def _applied(G, edit_scale: float, cfg: Config):
+    """G as applied with the latent shift's factor ``edit_scale`` where the config chooses one
+    (``cfg.edit_scales``); else G as it is."""
+    return G.clone(edit_scale=edit_scale) if cfg.edit_scales else G
 
 
 def plot_alpha_tradeoff(results: dict, path) -> None:
