@@ -80,7 +80,8 @@ def r1_penalty(c_apply: Apply, c_params, x_real: jax.Array) -> jax.Array:
 
 def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None, *,
                     kind_g: losses.Kind = "mse", kind_c: losses.Kind = "mse",
-                    t_c: float = 1.0, critic: str = "bce", r1_gamma: float = 0.0) -> CGenSteps:
+                    t_c: float = 1.0, critic: str = "bce", r1_gamma: float = 0.0,
+                    identity_weight: float = 0.0, identity_ratio: float = 0.8) -> CGenSteps:
     """Build the jitted generator / discriminator steps of cGen.
 
     Args:
@@ -96,6 +97,10 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
       t_c: the label C should give the counterfactuals (1 = target class / real).
       critic: the discriminator's loss, ``"bce"`` (the paper) or ``"hinge"`` (``critic_loss``).
       r1_gamma: weight γ of the R1 penalty γ/2 · E||∇D(x_real)||² (0: none).
+      identity_weight: weight of the identity price ``losses.identity_hinge`` added to
+        ``L_g`` (0: none): each counterfactual should stay nearer its own original than
+        ``identity_ratio`` times its distance to any other original of the batch.
+      identity_ratio: ρ in (0, 1] of that price (squared per-pixel distances).
 
     Returns:
       ``CGenSteps``. Weights are traced arguments: changing them does not recompile.
@@ -107,6 +112,10 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
             raise ValueError(f"{name} must be one of {', '.join(ok)}; got {k!r}")
     if not r1_gamma >= 0:
         raise ValueError(f"r1_gamma must be >= 0, got {r1_gamma}")
+    if not (np.isfinite(identity_weight) and identity_weight >= 0):
+        raise ValueError(f"identity_weight must be a finite number >= 0, got {identity_weight}")
+    if not 0 < identity_ratio <= 1:
+        raise ValueError(f"identity_ratio must be in (0, 1], got {identity_ratio}")
 
     def parts_of(g_params, c_params, p_params, batch) -> losses.LossParts:
         x = as_float(batch["x"])
@@ -116,6 +125,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
         l_g = jnp.mean(d_g(x, x_cf, kind_g))
         if "x_ref" in batch:
             l_g = 0.5 * (l_g + jnp.mean(d_g(as_float(batch["x_ref"]), x_cf, kind_g)))
+        if identity_weight:
+            l_g = l_g + identity_weight * losses.identity_hinge(x, x_cf, identity_ratio)
         logits = c_apply(c_params, x_cf)
         l_c = jnp.mean(jax.vmap(losses.d_c, in_axes=(0, None, None))(logits, t_c, kind_c))
         if p_apply is None:

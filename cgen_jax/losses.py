@@ -90,6 +90,32 @@ def d_p(pred: jax.Array, goal: jax.Array) -> jax.Array:
     return jnp.mean((pred - jnp.reshape(goal, pred.shape)) ** 2)
 
 
+def identity_hinge(x: jax.Array, x_cf: jax.Array, ratio: float = 0.8) -> jax.Array:
+    """The price of a counterfactual that could be taken for another input (a batch).
+
+    With ``D_ij`` the mean squared pixel distance between counterfactual ``x'_i`` and original
+    ``x_j``: ``mean_i relu(D_ii - ratio · min_{j≠i} D_ij)``, zero while every counterfactual is
+    nearer its own original than ``ratio`` times its nearest other one (identity retrieval@1,
+    with a margin), so it never pulls an edit that already keeps its input.
+
+    Args:
+      x: originals [B, ...], B >= 1 (one row: no other original, the price is 0).
+      x_cf: their counterfactuals, the same shape.
+      ratio: ρ in (0, 1].
+
+    Returns:
+      scalar float32.
+    """
+    b = x.shape[0]
+    if b < 2:
+        return jnp.zeros((), jnp.float32)
+    a, o = x_cf.reshape(b, -1), x.reshape(b, -1)
+    d = (jnp.sum(a * a, 1)[:, None] + jnp.sum(o * o, 1)[None, :] - 2.0 * a @ o.T) / a.shape[1]
+    own = jnp.diagonal(d)
+    other = jnp.min(jnp.where(jnp.eye(b, dtype=bool), jnp.inf, d), axis=1)
+    return jnp.mean(jax.nn.relu(own - ratio * other))
+
+
 class LossParts(NamedTuple):
     """The cGen loss parts, always reported separately (DESIGN.md)."""
 

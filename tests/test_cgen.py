@@ -9,6 +9,7 @@ import optax
 import pytest
 
 from cgen_jax import cgen, losses, nets, train
+from cgen_jax.pipelines import classification
 
 ARCH = nets.mnist_arch(4, 8)
 
@@ -225,6 +226,40 @@ def test_hinge_critic_and_r1_penalty_against_formulas(key):
     np.testing.assert_allclose(m["c_loss"], ref, rtol=1e-5)
     with pytest.raises(ValueError, match="critic must be one of"):
         cgen.make_cgen_steps(g_plain, linear, critic="wgan")
+
+
+def test_identity_price_against_a_loop_and_in_the_generator_loss(key, batch):
+    """losses.identity_hinge is mean_i relu(D_ii - ρ·min_{j≠i} D_ij) (checked against a loop);
+    zero for edits that keep their input, positive for swapped ones; the engine adds
+    identity_weight times it to L_g, and refuses a bad weight or ratio."""
+    x = batch["x"]
+    cf = 0.45 * x + 0.55 * np.roll(x, 1, axis=0)  # halfway to another input
+    d = np.array([[np.mean((cf[i] - x[j]) ** 2) for j in range(8)] for i in range(8)])
+    ref = np.mean([max(0.0, d[i, i] - 0.7 * min(d[i, j] for j in range(8) if j != i))
+                   for i in range(8)])
+    assert ref > 0
+    np.testing.assert_allclose(losses.identity_hinge(x, cf, 0.7), ref, rtol=1e-4)
+    assert float(losses.identity_hinge(x, x)) == 0.0
+    assert float(losses.identity_hinge(x, x[::-1])) > 0.0
+    assert float(losses.identity_hinge(x[:1], cf[:1])) == 0.0  # no other original
+    plain = cgen.make_cgen_steps(g_plain, c_plain).parts
+    priced = cgen.make_cgen_steps(g_plain, c_plain, identity_weight=3.0,
+                                  identity_ratio=0.5).parts
+    w = losses.classification_weights(0.8)
+    g_flat = {"a": jnp.float32(0.1), "b": jnp.float32(0.0)}  # nearly one grey image for all
+    a, b = (f(g_flat, batch, c_params=C_P, weights=w) for f in (plain, priced))
+    extra = 3.0 * losses.identity_hinge(jnp.asarray(x), g_plain(g_flat, x), 0.5)
+    assert float(extra) > 0
+    np.testing.assert_allclose(b["l_g"], a["l_g"] + extra, rtol=1e-5)
+    np.testing.assert_allclose(b["l_c"], a["l_c"], rtol=1e-6)
+    for kw, match in (({"identity_weight": -1.0}, "identity_weight must be"),
+                      ({"identity_weight": np.nan}, "identity_weight must be"),
+                      ({"identity_ratio": 0.0}, "identity_ratio must be in"),
+                      ({"identity_ratio": 1.5}, "identity_ratio must be in")):
+        with pytest.raises(ValueError, match=match):
+            cgen.make_cgen_steps(g_plain, c_plain, **kw)
+        with pytest.raises(ValueError, match=match):  # the experiments' Config, at once
+            classification.get_config("mnist", "tiny", **kw)
 
 
 def test_masked_residual_generator_starts_near_identity(key):

@@ -97,6 +97,10 @@ class Config:
     class_margin: float = 2.0
     n_classifiers: int = 1  # method "critic": the class term averages this many C's
     proximity_ref: bool = False  # L_g also against G₀(x), the pre-trained reconstruction
+    # L_g also prices identity (losses.identity_hinge, with this weight; 0: not): each
+    # counterfactual nearer its own original than identity_ratio times any other of the batch.
+    identity_weight: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
+    identity_ratio: float = dataclasses.field(default=0.8, metadata=OMIT_DEFAULT)
     g_average: float | None = None  # G's params averaged over rounds with this decay
     # The second oracle (a ResNet, nets.ResNetClassifier) and its training augmentation.
     oracle2_widths: tuple[int, ...] = (16, 32, 64)
@@ -156,6 +160,11 @@ class Config:
             if getattr(self, f) not in ok:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
+        if not (np.isfinite(self.identity_weight) and self.identity_weight >= 0):
+            raise ValueError(f"identity_weight must be a finite number >= 0, got "
+                             f"{self.identity_weight}")
+        if not 0 < self.identity_ratio <= 1:
+            raise ValueError(f"identity_ratio must be in (0, 1], got {self.identity_ratio}")
         cgen.check_average(self.g_average)
         if self.n_classifiers < 1 or (self.n_classifiers > 1 and self.method == "paper"):
             raise ValueError(f"n_classifiers must be 1, or more with method 'critic'; got "
@@ -572,7 +581,8 @@ def _game(cfg: Config, task: ClassTask, G, c_state, class_params, key, n: int) -
     ``class_params`` frozen as the class signal beside a critic initialised with ``key``."""
     C = nets.Classifier(cfg.c_arch, num_outputs=1)
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
-              r1_gamma=cfg.r1_gamma)
+              r1_gamma=cfg.r1_gamma, identity_weight=cfg.identity_weight,
+              identity_ratio=cfg.identity_ratio)
     x_real = (task.train_x if cfg.critic_real == "all"
               else task.train_x[task.train_y == task.target])
     if cfg.method == "paper":
