@@ -134,6 +134,39 @@ def diversity(x, x_cf, *, n_pairs: int = 2000, seed: int = 0) -> float:
     return float(num / den) if den > 0 else 0.0
 
 
+def hole_counts(x, *, threshold: float = 0.5, min_area: int = 2) -> np.ndarray:
+    """Holes of each grey-level image [N, H, W, 1], a judge of stroke shape that learns nothing:
+    the image thresholded at ``threshold``, the background's 4-connected components that touch
+    no border and cover at least ``min_area`` pixels. A drawn 0 has one, an 8 two; a filled
+    blob none. Returns int [N]."""
+    from scipy import ndimage  # noqa: PLC0415 (only the MNIST runs need it)
+    x = np.asarray(x)
+    if x.ndim != 4 or x.shape[-1] != 1:
+        raise ValueError(f"hole_counts takes grey images [N, H, W, 1], got shape {x.shape}")
+    out = np.zeros(len(x), np.int64)
+    for n, img in enumerate(x[..., 0] < threshold):
+        lab, k = ndimage.label(img)
+        border = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
+        area = np.bincount(lab.ravel(), minlength=k + 1)
+        out[n] = sum(1 for i in range(1, k + 1) if i not in border and area[i] >= min_area)
+    return out
+
+
+def hole_shares(x, **kw) -> dict:
+    """The share of images with 0, 1, 2 and 3 or more holes (``hole_counts``)."""
+    h = hole_counts(x, **kw)
+    return {"0": float(np.mean(h == 0)), "1": float(np.mean(h == 1)),
+            "2": float(np.mean(h == 2)), "3+": float(np.mean(h >= 3))}
+
+
+def stroke_kept(x, x_cf, *, threshold: float = 0.5) -> float:
+    """mean_n |S(x_n) ∩ S(x'_n)| / |S(x_n)|, S the pixels above ``threshold``: how much of each
+    original's stroke (a zero's outline) the counterfactual still draws; 1 where nothing was
+    erased, whatever was added."""
+    s, s_cf = _flat(x) > threshold, _flat(x_cf) > threshold
+    return float(np.mean((s & s_cf).sum(1) / np.maximum(s.sum(1), 1)))
+
+
 # A run is called collapsed when its counterfactuals share one edit, lost their identity or
 # lost their variety; each threshold is far from what a per-input edit gives (tests/test_metrics).
 COLLAPSE_THRESHOLDS = {"residual_universality_max": 0.6, "identity_retrieval_min": 0.5,

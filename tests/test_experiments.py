@@ -45,6 +45,13 @@ def _check_outputs(out, h, w, c):
     assert real["n"] > 0 and 0 <= real["validity_both"] <= min(real["validity"],
                                                               real["validity_oracle2"])
     assert set(res["timings_s"]) >= {"pretrain_generator_s", "cgen_train_s", "alpha_sweep_s"}
+    if c == 1:  # digits: the strokes' holes (beside the real targets') and the stroke kept
+        for d in (res, res["identity_baseline"], real):
+            assert set(d["holes"]) == {"0", "1", "2", "3+"}
+            assert sum(d["holes"].values()) == pytest.approx(1.0)
+        assert res["identity_baseline"]["stroke_kept"] == 1.0 and 0 <= res["stroke_kept"] <= 1
+    else:
+        assert "holes" not in res and "stroke_kept" not in res
     assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []  # no temp
     arr = np.load(out / "counterfactuals.npz")
     assert arr["originals"].shape == arr["counterfactuals"].shape == (res["n"], h, w, c)

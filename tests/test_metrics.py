@@ -90,3 +90,32 @@ def test_wilson_interval():
     assert lo + hi == pytest.approx(1.0) and hi - lo == pytest.approx(0.24, abs=0.01)
     with pytest.raises(ValueError, match="positive"):
         metrics.wilson_interval(0, 0)
+
+
+def _ring(cy, cx, r_out, r_in, size=28):
+    yy, xx = np.mgrid[:size, :size]
+    d = np.hypot(yy - cy, xx - cx)
+    return ((d <= r_out) & (d >= r_in)).astype(np.float32)
+
+
+def test_holes_and_stroke_of_drawn_digits():
+    """A ring has one hole, two stacked rings (an 8) two, a filled disc none; a speck of one
+    pixel is no hole; the counts ignore what touches the border. stroke_kept: 1 where the
+    original's pixels stay drawn (whatever is added), the share kept where some are erased."""
+    zero = _ring(14, 14, 9, 6)
+    eight = np.maximum(_ring(8, 14, 6, 3), _ring(20, 14, 6, 3))
+    disc = _ring(14, 14, 9, 0)
+    speck = disc.copy()
+    speck[14, 14] = 0.0  # a one-pixel gap inside the blob
+    edge = np.zeros((28, 28), np.float32)
+    edge[:, 10] = 1.0  # a bar from border to border splits the background, encloses nothing
+    x = np.stack([zero, eight, disc, speck, edge])[..., None]
+    np.testing.assert_array_equal(metrics.hole_counts(x), [1, 2, 0, 0, 0])
+    assert metrics.hole_shares(x) == {"0": 0.6, "1": 0.2, "2": 0.2, "3+": 0.0}
+    assert metrics.stroke_kept(zero[None, ..., None], disc[None, ..., None]) == 1.0
+    half = zero.copy()
+    half[:14] = 0.0
+    kept = metrics.stroke_kept(zero[None, ..., None], half[None, ..., None])
+    np.testing.assert_allclose(kept, half.sum() / zero.sum())
+    with pytest.raises(ValueError, match="grey images"):
+        metrics.hole_counts(np.zeros((2, 8, 8, 3)))

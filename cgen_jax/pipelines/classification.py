@@ -493,6 +493,9 @@ def _evaluate(x, x_cf, x_g0, target: int, judges: Judges) -> dict:
         "transplant_validity": float(np.mean(judges.oracle_labels(x_moved) == target)),
         "diversity": metrics.diversity(x, x_cf),
     }
+    if x.shape[-1] == 1:  # digits: the strokes' shape, judged by no network
+        res["holes"] = metrics.hole_shares(x_cf)
+        res["stroke_kept"] = metrics.stroke_kept(x, x_cf)
     res["collapsed"] = metrics.collapsed(res["residual_universality"],
                                          res["identity_retrieval_pixel"], res["diversity"])
     return res
@@ -748,6 +751,8 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     real_targets = {"n": int(len(x_real_t)), **(
         _validity(x_real_t, task.target, judges) if len(x_real_t) else
         dict.fromkeys(("validity", "validity_oracle2", "validity_both")))}
+    if len(x_real_t) and x_real_t.shape[-1] == 1:
+        real_targets["holes"] = metrics.hole_shares(x_real_t)
     cfg = dataclasses.replace(cfg, alpha=alpha)  # the α used, chosen or given
     names = task.class_names
     results = {
@@ -839,8 +844,8 @@ def _write_outputs(out: Path, cfg: Config, task: ClassTask, results: dict, x_eva
         title=f"{task.name}: {names[task.original]} → {names[task.target]}, α={cfg.alpha:g}"
               + (f", t={results['edit_scale']:g}" if "edit_scale" in results else "") + " "
               f"(validity {results['validity']:.2f}, both oracles "
-              f"{results['validity_both']:.2f}, identity kept "
-              f"{results['identity_retrieval_pixel']:.2f})"
+              f"{results['validity_both']:.3f}, identity kept "
+              f"{results['identity_retrieval_pixel']:.3f})"
               + ("  COLLAPSED" if results["collapsed"] else ""))
     plot_alpha_tradeoff(results, out / "alpha_tradeoff.png")
     write_json(out / "results.json", results)
