@@ -100,7 +100,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
       identity_weight: weight of the identity price ``losses.identity_hinge`` added to
         ``L_g`` (0: none): each counterfactual should stay nearer its own original than
         ``identity_ratio`` times its distance to any other original of the batch.
-      identity_ratio: ρ in (0, 1] of that price (squared per-pixel distances).
+      identity_ratio: ρ in (0, 1] of that price (squared per-pixel distances). The price is
+        logged inside ``l_g``; like ``r1_gamma`` it is fixed when the steps are built.
 
     Returns:
       ``CGenSteps``. Weights are traced arguments: changing them does not recompile.
