@@ -113,10 +113,7 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
             raise ValueError(f"{name} must be one of {', '.join(ok)}; got {k!r}")
     if not r1_gamma >= 0:
         raise ValueError(f"r1_gamma must be >= 0, got {r1_gamma}")
-    if not (np.isfinite(identity_weight) and identity_weight >= 0):
-        raise ValueError(f"identity_weight must be a finite number >= 0, got {identity_weight}")
-    if not 0 < identity_ratio <= 1:
-        raise ValueError(f"identity_ratio must be in (0, 1], got {identity_ratio}")
+    check_identity(identity_weight, identity_ratio)
 
     def parts_of(g_params, c_params, p_params, batch) -> losses.LossParts:
         x = as_float(batch["x"])
@@ -241,6 +238,15 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
     if g_mean is not None:
         g_state = g_state.replace(params=g_mean)
     return g_state, c_state, history
+
+
+def check_identity(identity_weight: float, identity_ratio: float) -> None:
+    """One-line ``ValueError`` unless the identity price's weight (``make_cgen_steps``) is a
+    finite number >= 0 and its ratio lies in (0, 1]."""
+    if not (np.isfinite(identity_weight) and identity_weight >= 0):
+        raise ValueError(f"identity_weight must be a finite number >= 0, got {identity_weight}")
+    if not 0 < identity_ratio <= 1:
+        raise ValueError(f"identity_ratio must be in (0, 1], got {identity_ratio}")
 
 
 def check_average(g_average: float | None) -> None:

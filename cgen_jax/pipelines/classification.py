@@ -160,11 +160,7 @@ class Config:
             if getattr(self, f) not in ok:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
-        if not (np.isfinite(self.identity_weight) and self.identity_weight >= 0):
-            raise ValueError(f"identity_weight must be a finite number >= 0, got "
-                             f"{self.identity_weight}")
-        if not 0 < self.identity_ratio <= 1:
-            raise ValueError(f"identity_ratio must be in (0, 1], got {self.identity_ratio}")
+        cgen.check_identity(self.identity_weight, self.identity_ratio)
         cgen.check_average(self.g_average)
         if self.n_classifiers < 1 or (self.n_classifiers > 1 and self.method == "paper"):
             raise ValueError(f"n_classifiers must be 1, or more with method 'critic'; got "
