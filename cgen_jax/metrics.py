@@ -146,9 +146,10 @@ def hole_counts(x, *, threshold: float = 0.5, min_area: int = 2) -> np.ndarray:
     out = np.zeros(len(x), np.int64)
     for n, img in enumerate(x[..., 0] < threshold):
         lab, k = ndimage.label(img)
-        border = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
-        area = np.bincount(lab.ravel(), minlength=k + 1)
-        out[n] = sum(1 for i in range(1, k + 1) if i not in border and area[i] >= min_area)
+        hole = np.bincount(lab.ravel(), minlength=k + 1) >= min_area  # by label; 0: stroke
+        hole[0] = False
+        hole[np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]])] = False
+        out[n] = hole.sum()
     return out
 
 
