@@ -81,7 +81,9 @@ def r1_penalty(c_apply: Apply, c_params, x_real: jax.Array) -> jax.Array:
 def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None, *,
                     kind_g: losses.Kind = "mse", kind_c: losses.Kind = "mse",
                     t_c: float = 1.0, critic: str = "bce", r1_gamma: float = 0.0,
-                    identity_weight: float = 0.0, identity_ratio: float = 0.8) -> CGenSteps:
+                    identity_weight: float = 0.0, identity_ratio: float = 0.8,
+                    prior: Callable[[jax.Array], jax.Array] | None = None,
+                    prior_weight: float = 0.0) -> CGenSteps:
     """Build the jitted generator / discriminator steps of cGen.
 
     Args:
@@ -102,6 +104,10 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
         ``identity_ratio`` times its distance to any other original of the batch.
       identity_ratio: ρ in (0, 1] of that price (squared per-pixel distances). The price is
         logged inside ``l_g``; like ``r1_gamma`` it is fixed when the steps are built.
+      prior: a price on the counterfactuals alone, ``(x' [B, H, W, C]) -> scalar`` (e.g.
+        ``losses.code_prior_hinge`` of a frozen encoder's codes against real targets'), added
+        to ``L_g`` times ``prior_weight`` and logged inside ``l_g`` as the identity price is.
+      prior_weight: its weight, a finite number >= 0 (0: the prior is not used).
 
     Returns:
       ``CGenSteps``. Weights are traced arguments: changing them does not recompile.
@@ -114,6 +120,10 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
     if not r1_gamma >= 0:
         raise ValueError(f"r1_gamma must be >= 0, got {r1_gamma}")
     check_identity(identity_weight, identity_ratio)
+    if not (np.isfinite(prior_weight) and prior_weight >= 0):
+        raise ValueError(f"prior_weight must be a finite number >= 0, got {prior_weight}")
+    if prior_weight and prior is None:
+        raise ValueError("prior_weight is set but no prior is given: pass prior=fn(x_cf)")
 
     def parts_of(g_params, c_params, p_params, batch) -> losses.LossParts:
         x = as_float(batch["x"])
@@ -125,6 +135,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
             l_g = 0.5 * (l_g + jnp.mean(d_g(as_float(batch["x_ref"]), x_cf, kind_g)))
         if identity_weight:
             l_g = l_g + identity_weight * losses.identity_hinge(x, x_cf, identity_ratio)
+        if prior_weight:
+            l_g = l_g + prior_weight * prior(x_cf)
         logits = c_apply(c_params, x_cf)
         l_c = jnp.mean(jax.vmap(losses.d_c, in_axes=(0, None, None))(logits, t_c, kind_c))
         if p_apply is None:

@@ -116,6 +116,40 @@ def identity_hinge(x: jax.Array, x_cf: jax.Array, ratio: float = 0.8) -> jax.Arr
     return jnp.mean(jax.nn.relu(own - ratio * other))
 
 
+def code_prior_hinge(z_cf: jax.Array, bank: jax.Array, scale) -> jax.Array:
+    """The price of a counterfactual whose code lies far from every real target's (a batch).
+
+    With ``n_i = min_j mean_k (z'_ik - b_jk)²`` the squared distance (per latent dimension)
+    from counterfactual i's code to its nearest code of the bank: ``mean_i relu(n_i / scale -
+    1)``, zero while each code is as near a real target's as ``scale`` (e.g. the bank's own
+    median nearest-neighbour distance, ``code_scale``), so it pulls only the edits whose
+    image encodes like no real target, and towards the nearest one.
+
+    Args:
+      z_cf: codes of the counterfactuals [B, d] (an encoder applied to x').
+      bank: codes of real target-class images [M, d], M >= 1.
+      scale: positive typical distance, in the units of ``n_i``.
+
+    Returns:
+      scalar float32.
+    """
+    d = (jnp.sum(z_cf * z_cf, 1)[:, None] + jnp.sum(bank * bank, 1)[None, :]
+         - 2.0 * z_cf @ bank.T) / z_cf.shape[1]
+    return jnp.mean(jax.nn.relu(jnp.min(d, axis=1) / scale - 1.0))
+
+
+def code_scale(bank: np.ndarray) -> float:
+    """The median over a bank's codes [M, d] (M >= 2) of the squared distance per dimension to
+    the nearest other code: how near a real target's code a typical real target lies."""
+    b = np.asarray(bank, np.float64)
+    if b.ndim != 2 or len(b) < 2:
+        raise ValueError(f"code_scale: the bank must be codes [M, d] with M >= 2, got shape "
+                         f"{b.shape}; encode more real target images")
+    d = (np.sum(b * b, 1)[:, None] + np.sum(b * b, 1)[None, :] - 2.0 * b @ b.T) / b.shape[1]
+    np.fill_diagonal(d, np.inf)
+    return float(np.median(np.maximum(d.min(1), 0.0)))
+
+
 class LossParts(NamedTuple):
     """The cGen loss parts, always reported separately (DESIGN.md)."""
 

@@ -363,6 +363,10 @@ class LatentShiftGenerator(nn.Module):
         """The autoencoder, which pre-training fits (shift unused)."""
         return self.decoder(self.encoder(x))
 
+    def encode(self, x: jax.Array) -> jax.Array:
+        """The autoencoder's code ``z = Enc(x)`` [..., latent_dim]."""
+        return self.encoder(x)
+
     def edit(self, x: jax.Array) -> jax.Array:
         """``Dec(z + δ(z)) - Dec(z)``, the decoded change, in [-1, 1]."""
         z = jax.lax.stop_gradient(self.encoder(x))

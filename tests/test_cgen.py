@@ -262,6 +262,50 @@ def test_identity_price_against_a_loop_and_in_the_generator_loss(key, batch):
             classification.get_config("mnist", "tiny", **kw)
 
 
+def test_code_prior_against_a_loop_in_the_loss_and_in_the_classification_game(key, batch):
+    """losses.code_prior_hinge is mean_i relu(min_j D(z'_i, b_j) / s - 1) (checked against a
+    loop) and code_scale the bank's median nearest-other distance; the engine adds
+    prior_weight times the prior to L_g; the classification game builds it from G's encoder
+    and the real targets; bad weights and a prior without the latent-shift G are refused."""
+    z = np.asarray(jax.random.normal(key, (6, 5)))
+    bank = np.asarray(jax.random.normal(jax.random.fold_in(key, 1), (9, 5)))
+    nn = [min(np.mean((z[i] - bank[j]) ** 2) for j in range(9)) for i in range(6)]
+    own = [min(np.mean((bank[i] - bank[j]) ** 2) for j in range(9) if j != i) for i in range(9)]
+    s = losses.code_scale(bank)
+    np.testing.assert_allclose(s, np.median(own), rtol=1e-6)
+    np.testing.assert_allclose(losses.code_prior_hinge(z, bank, s),
+                               np.mean([max(0.0, n / s - 1.0) for n in nn]), rtol=1e-4)
+    assert float(losses.code_prior_hinge(bank[:3], bank, s)) == 0.0  # real codes: no price
+    with pytest.raises(ValueError, match="M >= 2"):
+        losses.code_scale(bank[:1])
+    prior = lambda x_cf: jnp.mean(x_cf)  # noqa: E731
+    w = losses.classification_weights(0.8)
+    a, b = (cgen.make_cgen_steps(g_plain, c_plain, **kw).parts(G_P, batch, c_params=C_P,
+                                                                weights=w)
+            for kw in ({}, {"prior": prior, "prior_weight": 2.0}))
+    extra = 2.0 * jnp.mean(g_plain(G_P, batch["x"]))
+    np.testing.assert_allclose(b["l_g"], a["l_g"] + extra, rtol=1e-5)
+    for kw, match in (({"prior": prior, "prior_weight": -1.0}, "prior_weight must be"),
+                      ({"prior_weight": 1.0}, "no prior is given")):
+        with pytest.raises(ValueError, match=match):
+            cgen.make_cgen_steps(g_plain, c_plain, **kw)
+    # The game's prior: G's encoder on x' against the real targets' codes.
+    x = np.asarray(jax.random.uniform(key, (12,) + ARCH.image_shape))
+    g = nets.LatentShiftGenerator(ARCH, hidden=16)
+    params = train.create_autoencoder_state(g, key, x, 1e-3).params
+    fn = classification.code_prior(g, params, x[:8])
+    codes = g.apply({"params": params}, x, method="encode")
+    want = losses.code_prior_hinge(codes[8:], codes[:8], losses.code_scale(np.asarray(codes[:8])))
+    np.testing.assert_allclose(fn(x[8:]), want, rtol=1e-4)
+    assert float(fn(x[:8])) == 0.0
+    with pytest.raises(ValueError, match="code_prior_weight must be"):
+        classification.get_config("mnist", "tiny", code_prior_weight=-0.5)
+    with pytest.raises(ValueError, match="latent-shift generator"):
+        classification.get_config("mnist", "tiny", code_prior_weight=1.0)
+    cfg = classification.get_config("mnist", "improved", code_prior_weight=1.0)
+    assert cfg.code_prior_weight == 1.0
+
+
 def test_masked_residual_generator_starts_near_identity(key):
     x = np.asarray(jax.random.uniform(key, (4,) + ARCH.image_shape))
     g = nets.MaskedResidualGenerator(ARCH)

@@ -101,6 +101,11 @@ class Config:
     # counterfactual nearer its own original than identity_ratio times any other of the batch.
     identity_weight: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
     identity_ratio: float = dataclasses.field(default=0.8, metadata=OMIT_DEFAULT)
+    # The latent-shift G only: L_g also prices counterfactuals whose code (G's frozen encoder
+    # applied to x') lies far from every real target's (losses.code_prior_hinge against the
+    # codes of the training targets, scaled by their own median nearest-neighbour distance),
+    # with this weight (0: not).
+    code_prior_weight: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
     g_average: float | None = None  # G's params averaged over rounds with this decay
     # The second oracle (a ResNet, nets.ResNetClassifier) and its training augmentation.
     oracle2_widths: tuple[int, ...] = (16, 32, 64)
@@ -161,6 +166,13 @@ class Config:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
         cgen.check_identity(self.identity_weight, self.identity_ratio)
+        if not (np.isfinite(self.code_prior_weight) and self.code_prior_weight >= 0):
+            raise ValueError(f"code_prior_weight must be a finite number >= 0, got "
+                             f"{self.code_prior_weight}")
+        if self.code_prior_weight and self.generator != "latent_shift":
+            raise ValueError(f"code_prior_weight prices codes of the latent-shift generator's "
+                             f"encoder; generator is {self.generator!r}: set "
+                             f"generator='latent_shift' or code_prior_weight=0")
         cgen.check_average(self.g_average)
         if self.n_classifiers < 1 or (self.n_classifiers > 1 and self.method == "paper"):
             raise ValueError(f"n_classifiers must be 1, or more with method 'critic'; got "
@@ -575,13 +587,18 @@ class Game(NamedTuple):
     weights: object  # α -> losses.Weights
 
 
-def _game(cfg: Config, task: ClassTask, G, c_state, class_params, key, n: int) -> Game:
+def _game(cfg: Config, task: ClassTask, G, g_params, c_state, class_params, key,
+          n: int) -> Game:
     """The game ``cfg.method`` names: "paper" trains C itself as the adversary; "critic" keeps
-    ``class_params`` frozen as the class signal beside a critic initialised with ``key``."""
+    ``class_params`` frozen as the class signal beside a critic initialised with ``key``.
+    ``g_params``: the pre-trained G's (the frozen encoder of ``cfg.code_prior_weight``)."""
     C = nets.Classifier(cfg.c_arch, num_outputs=1)
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
               r1_gamma=cfg.r1_gamma, identity_weight=cfg.identity_weight,
               identity_ratio=cfg.identity_ratio)
+    if cfg.code_prior_weight:
+        kw.update(prior=code_prior(G, g_params, task.train_x[task.train_y == task.target]),
+                  prior_weight=cfg.code_prior_weight)
     x_real = (task.train_x if cfg.critic_real == "all"
               else task.train_x[task.train_y == task.target])
     if cfg.method == "paper":
@@ -597,6 +614,20 @@ def _game(cfg: Config, task: ClassTask, G, c_state, class_params, key, n: int) -
     steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), signal, **kw)
     return Game(steps, critic, x_real, class_params, np.full((n, 1), wanted, np.float32),
                 lambda a: losses.check_weights((1.0 - a, cfg.critic_weight, a)))
+
+
+def code_prior(G, g_params, x_target) -> functools.partial:
+    """``x' -> losses.code_prior_hinge(Enc(x'), bank, scale)``: the bank the codes of the real
+    targets ``x_target`` under G's frozen encoder (``G.encode``), the scale their median
+    nearest-neighbour distance (``losses.code_scale``)."""
+    bank = train.make_predict(G, method="encode")(g_params, x_target)
+    return functools.partial(_code_prior, G, jax.lax.stop_gradient(g_params), jnp.asarray(bank),
+                             losses.code_scale(bank))
+
+
+def _code_prior(G, g_params, bank, scale, x_cf):
+    return losses.code_prior_hinge(G.apply({"params": g_params}, x_cf, method="encode"), bank,
+                                   scale)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -681,7 +712,8 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     with stages("oracle_and_im_autoencoders",
                 "training the two oracles and the IM1/IM2 autoencoders"):
         judges = _train_judges(task, cfg, keys, progress)
-    game = _game(cfg, task, G, c_state, class_params, keys["d_init"], len(x_orig))
+    game = _game(cfg, task, G, g_state.params, c_state, class_params, keys["d_init"],
+                 len(x_orig))
     # G₀ = G after pre-training (the reconstruction, or the identity for residual generators):
     # the reference of the residuals Δ = x' - G₀(x) and of ``proximity_ref``.
     g_predict = train.make_predict(G)
