@@ -83,7 +83,7 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
                     t_c: float = 1.0, critic: str = "bce", r1_gamma: float = 0.0,
                     identity_weight: float = 0.0, identity_ratio: float = 0.8,
                     prior: Callable[[jax.Array], jax.Array] | None = None,
-                    prior_weight: float = 0.0) -> CGenSteps:
+                    prior_weight: float = 0.0, erase_weight: float = 0.0) -> CGenSteps:
     """Build the jitted generator / discriminator steps of cGen.
 
     Args:
@@ -108,6 +108,9 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
         ``losses.code_prior_hinge`` of a frozen encoder's codes against real targets'), added
         to ``L_g`` times ``prior_weight`` and logged inside ``l_g`` as the identity price is.
       prior_weight: its weight, a finite number >= 0 (0: the prior is not used).
+      erase_weight: weight of ``losses.erased`` (the original's ink taken away, a one-sided
+        L1) added to ``L_g`` (0: none), for edits that should only add (a 0 made an 8 keeps its
+        stroke); logged inside ``l_g``.
 
     Returns:
       ``CGenSteps``. Weights are traced arguments: changing them does not recompile.
@@ -122,6 +125,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
     check_identity(identity_weight, identity_ratio)
     if not (np.isfinite(prior_weight) and prior_weight >= 0):
         raise ValueError(f"prior_weight must be a finite number >= 0, got {prior_weight}")
+    if not (np.isfinite(erase_weight) and erase_weight >= 0):
+        raise ValueError(f"erase_weight must be a finite number >= 0, got {erase_weight}")
     if prior_weight and prior is None:
         raise ValueError("prior_weight is set but no prior is given: pass prior=fn(x_cf)")
 
@@ -137,6 +142,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
             l_g = l_g + identity_weight * losses.identity_hinge(x, x_cf, identity_ratio)
         if prior_weight:
             l_g = l_g + prior_weight * prior(x_cf)
+        if erase_weight:
+            l_g = l_g + erase_weight * jnp.mean(jax.vmap(losses.erased)(x, x_cf))
         logits = c_apply(c_params, x_cf)
         l_c = jnp.mean(jax.vmap(losses.d_c, in_axes=(0, None, None))(logits, t_c, kind_c))
         if p_apply is None:

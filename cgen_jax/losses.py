@@ -90,6 +90,13 @@ def d_p(pred: jax.Array, goal: jax.Array) -> jax.Array:
     return jnp.mean((pred - jnp.reshape(goal, pred.shape)) ** 2)
 
 
+def erased(x: jax.Array, x_cf: jax.Array) -> jax.Array:
+    """The ink a counterfactual takes away (one instance): mean_i relu(x_i - x'_i), the
+    one-sided half of the L1 distance that prices darkening the original's bright pixels (a
+    digit's stroke) and not adding new ones. Scalar float32."""
+    return jnp.mean(jax.nn.relu(x - x_cf))
+
+
 def identity_hinge(x: jax.Array, x_cf: jax.Array, ratio: float = 0.8) -> jax.Array:
     """The price of a counterfactual that could be taken for another input (a batch).
 

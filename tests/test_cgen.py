@@ -262,11 +262,12 @@ def test_identity_price_against_a_loop_and_in_the_generator_loss(key, batch):
             classification.get_config("mnist", "tiny", **kw)
 
 
-def test_code_prior_against_a_loop_in_the_loss_and_in_the_classification_game(key, batch):
+def test_code_prior_and_erase_price_against_loops_in_the_loss_and_the_game(key, batch):
     """losses.code_prior_hinge is mean_i relu(min_j D(z'_i, b_j) / s - 1) (checked against a
     loop) and code_scale the bank's median nearest-other distance; the engine adds
-    prior_weight times the prior to L_g; the classification game builds it from G's encoder
-    and the real targets; bad weights and a prior without the latent-shift G are refused."""
+    prior_weight times the prior, and erase_weight times the ink taken away, to L_g; the
+    classification game builds the prior from G's encoder and the real targets; bad weights
+    and a prior without the latent-shift G are refused."""
     z = np.asarray(jax.random.normal(key, (6, 5)))
     bank = np.asarray(jax.random.normal(jax.random.fold_in(key, 1), (9, 5)))
     nn = [min(np.mean((z[i] - bank[j]) ** 2) for j in range(9)) for i in range(6)]
@@ -285,8 +286,16 @@ def test_code_prior_against_a_loop_in_the_loss_and_in_the_classification_game(ke
             for kw in ({}, {"prior": prior, "prior_weight": 2.0}))
     extra = 2.0 * jnp.mean(g_plain(G_P, batch["x"]))
     np.testing.assert_allclose(b["l_g"], a["l_g"] + extra, rtol=1e-5)
+    # The erase price: the original's ink taken away, a one-sided L1.
+    c = cgen.make_cgen_steps(g_plain, c_plain, erase_weight=0.5).parts(G_P, batch, c_params=C_P,
+                                                                      weights=w)
+    x, x_cf = np.asarray(batch["x"]), np.asarray(g_plain(G_P, batch["x"]))
+    np.testing.assert_allclose(c["l_g"], a["l_g"] + 0.5 * np.mean(np.maximum(x - x_cf, 0)),
+                               rtol=1e-5)
+    assert float(losses.erased(x[0], np.clip(x[0] + 0.3, 0, 1))) == 0.0  # adding ink is free
     for kw, match in (({"prior": prior, "prior_weight": -1.0}, "prior_weight must be"),
-                      ({"prior_weight": 1.0}, "no prior is given")):
+                      ({"prior_weight": 1.0}, "no prior is given"),
+                      ({"erase_weight": np.inf}, "erase_weight must be")):
         with pytest.raises(ValueError, match=match):
             cgen.make_cgen_steps(g_plain, c_plain, **kw)
     # The game's prior: G's encoder on x' against the real targets' codes.
@@ -300,6 +309,8 @@ def test_code_prior_against_a_loop_in_the_loss_and_in_the_classification_game(ke
     assert float(fn(x[:8])) == 0.0
     with pytest.raises(ValueError, match="code_prior_weight must be"):
         classification.get_config("mnist", "tiny", code_prior_weight=-0.5)
+    with pytest.raises(ValueError, match="erase_weight must be"):
+        classification.get_config("mnist", "tiny", erase_weight=-0.5)
     with pytest.raises(ValueError, match="latent-shift generator"):
         classification.get_config("mnist", "tiny", code_prior_weight=1.0)
     cfg = classification.get_config("mnist", "improved", code_prior_weight=1.0)

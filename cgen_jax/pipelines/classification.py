@@ -106,6 +106,9 @@ class Config:
     # codes of the training targets, scaled by their own median nearest-neighbour distance),
     # with this weight (0: not).
     code_prior_weight: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
+    # L_g also prices the original's ink taken away (losses.erased, a one-sided L1) with this
+    # weight (0: not): a 0 made an 8 should keep its stroke and only add.
+    erase_weight: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
     g_average: float | None = None  # G's params averaged over rounds with this decay
     # The second oracle (a ResNet, nets.ResNetClassifier) and its training augmentation.
     oracle2_widths: tuple[int, ...] = (16, 32, 64)
@@ -166,9 +169,9 @@ class Config:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
         cgen.check_identity(self.identity_weight, self.identity_ratio)
-        if not (np.isfinite(self.code_prior_weight) and self.code_prior_weight >= 0):
-            raise ValueError(f"code_prior_weight must be a finite number >= 0, got "
-                             f"{self.code_prior_weight}")
+        for f in ("code_prior_weight", "erase_weight"):
+            if not (np.isfinite(getattr(self, f)) and getattr(self, f) >= 0):
+                raise ValueError(f"{f} must be a finite number >= 0, got {getattr(self, f)}")
         if self.code_prior_weight and self.generator != "latent_shift":
             raise ValueError(f"code_prior_weight prices codes of the latent-shift generator's "
                              f"encoder; generator is {self.generator!r}: set "
@@ -595,7 +598,7 @@ def _game(cfg: Config, task: ClassTask, G, g_params, c_state, class_params, key,
     C = nets.Classifier(cfg.c_arch, num_outputs=1)
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
               r1_gamma=cfg.r1_gamma, identity_weight=cfg.identity_weight,
-              identity_ratio=cfg.identity_ratio)
+              identity_ratio=cfg.identity_ratio, erase_weight=cfg.erase_weight)
     if cfg.code_prior_weight:
         kw.update(prior=code_prior(G, g_params, task.train_x[task.train_y == task.target]),
                   prior_weight=cfg.code_prior_weight)
