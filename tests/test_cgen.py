@@ -416,13 +416,15 @@ def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidat
     with pytest.raises(ValueError, match=r"alpha_select value must be a number in \[0, 1\]"):
         cl.get_config("mnist", "improved", alpha_select=(0.5, 1.7))
     # a preset's α still wins where no selection is asked for, and old configs' specs hold
-    assert cl.get_config("mnist", "improved").alpha_select == ()
+    assert cl.get_config("mnist", "quick").alpha_select == ()
     from cgen_jax.io import _asdict
-    assert "alpha_select" not in _asdict(cl.get_config("mnist", "improved"))
-    # the GPU presets choose α; a given α replaces their choice
-    for dataset in ("mnist", "celeba"):
-        assert cl.get_config(dataset, "improved_gpu").alpha_select == (0.5, 0.6, 0.7)
-        cfg = cl.get_config(dataset, "improved_gpu", alpha=0.6)
+    assert "alpha_select" not in _asdict(cl.get_config("mnist", "quick"))
+    # the improved presets choose α; a given α replaces their choice
+    for dataset, preset, alphas in (("mnist", "improved", (0.7, 0.75, 0.8)),
+                                    ("mnist", "improved_gpu", (0.7, 0.75, 0.8)),
+                                    ("celeba", "improved_gpu", (0.5, 0.6, 0.7))):
+        assert cl.get_config(dataset, preset).alpha_select == alphas
+        cfg = cl.get_config(dataset, preset, alpha=0.6)
         assert cfg.alpha == 0.6 and cfg.alpha_select == ()
     # the same through the CLI's flags
     import argparse
@@ -448,10 +450,12 @@ def test_edit_scale_is_chosen_on_validation_and_is_what_the_run_applies(mnist_di
             cl.get_config("mnist", "tiny", **{"generator": "latent_shift", "method": "critic",
                                               "kind_c": "bce", "report_split": "test",
                                               "edit_scales": (1.0, 2.0), **bad})
-    # one t, not 1, so that what is written must be G at t (a choice could fall on t = 1)
+    # one t, not 1, so that what is written must be G at t (a choice could fall on t = 1);
+    # with MNIST's shape prices, so that the whole run builds and applies them
     cfg = cl.get_config("mnist", "tiny", generator="latent_shift", method="critic",
-                        kind_c="bce", report_split="test", edit_scales=(2.0,),
-                        alpha_select=(0.2, 0.8), sweep_alphas=(0.5,), max_eval=16)
+                        kind_c="bce", report_split="test", sweep_alphas=(0.5,), max_eval=16,
+                        **cl.MNIST_SHAPE | {"edit_scales": (2.0,), "alpha_select": (0.2, 0.8)})
+    assert cfg.code_prior_weight == 1.0 and cfg.erase_weight == 3.0
     res = cl.run(cfg, tmp_path, seed=1, data_dir=mnist_dir, download=False, progress=False,
                  log=lambda m: 0)
     sel = res["alpha_selection"]  # each (α, t) scored on validation
@@ -480,6 +484,24 @@ def test_alpha_figure_shows_the_sweep_or_else_the_selection(monkeypatch, tmp_pat
     cl.plot_alpha_tradeoff({**res, "alpha_sweep": [], "alpha_selection": sel}, tmp_path)
     assert seen[0] == (sweep, "t: validity vs proximity (4 rounds)")
     assert seen[1] == (sel, "t: validity vs proximity (α selection, validation, 8 rounds)")
+
+
+def test_improved_mnist_presets_carry_the_measured_shape_prices():
+    """Both MNIST improved presets: the identity price, the code prior and the erase price at
+    the trials' weights, α and t chosen on validation; the GPU one at the trials' widths."""
+    from cgen_jax.pipelines import classification as cl
+
+    for preset in ("improved", "improved_gpu"):
+        cfg = cl.get_config("mnist", preset)
+        assert (cfg.identity_weight, cfg.code_prior_weight, cfg.erase_weight) == (40.0, 1.0, 3.0)
+        assert cfg.edit_scales == (1.0, 1.125, 1.25, 1.375, 1.5)
+        assert cfg.generator == "latent_shift" and cfg.report_split == "test"
+    gpu = cl.get_config("mnist", "improved_gpu")
+    assert gpu.arch == nets.mnist_arch(32, 64) and gpu.clf_arch == nets.mnist_arch(16, 32)
+    assert (gpu.ae_epochs, gpu.oracle_epochs, gpu.oracle2_epochs) == (30, 10, 10)
+    # the paper preset adds none of them
+    paper = cl.get_config("mnist", "paper")
+    assert (paper.identity_weight, paper.code_prior_weight, paper.erase_weight) == (0, 0, 0)
 
 
 def test_improved_celeba_presets_judge_with_the_normalised_resnet():

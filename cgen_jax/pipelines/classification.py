@@ -220,6 +220,15 @@ IMPROVED_GAME = dict(method="critic", generator="latent_shift", g_pretrain_data=
                      critic_weight=0.1, critic_real="all", g_epochs=1, c_epochs=1, g_lr=3e-4,
                      c_lr=3e-4, c_shift_px=2, g_average=0.8, alpha=0.5, report_split="test")
 
+# MNIST's prices of shape and identity for the improved game (docs/RESULTS.md, "A code prior
+# and an erase price"; each listed in the README): the identity price (w 40), the code prior
+# (w 1: x' should encode near some real eight), the erase price (w 3: keep the zero's ink),
+# with α and the latent shift's factor t chosen on the validation half. Until 2026-12-17 the
+# MNIST improved presets had none of these (α 0.5 as given; improved_gpu chose α among 0.5 /
+# 0.6 / 0.7 with 32-64 networks everywhere, 60 autoencoder epochs and 30-epoch IM autoencoders).
+MNIST_SHAPE = dict(identity_weight=40.0, code_prior_weight=1.0, erase_weight=3.0,
+                   alpha_select=(0.7, 0.75, 0.8), edit_scales=(1.0, 1.125, 1.25, 1.375, 1.5))
+
 # The second oracle of the improved CelebA presets: a stride-2 stem, four stages, GroupNorm
 # and flips; the plain form learns 64-px faces too slowly to judge them (nets.ResNetClassifier).
 CELEBA_ORACLE2 = dict(oracle2_widths=(16, 32, 64, 128), oracle2_stem_stride=2, oracle2_norm=True,
@@ -237,15 +246,19 @@ PRESETS: dict[str, dict[str, Config]] = {
         "paper": Config(nets.mnist_arch(32, 64), nets.mnist_arch(32, 64), ae_epochs=60,
                         clf_epochs=10, oracle_epochs=10, im_ae_epochs=30, rounds=4, **PAPER_GAME,
                         sweep_alphas=(0.0, 0.1, 0.2, 0.4, 0.6, 0.8, 0.9, 0.95, 1.0)),
-        # The improved game, CPU-sized (about 6 min on two cores).
+        # The improved game, CPU-sized (about 13 min on two cores), with MNIST's shape prices.
         "improved": Config(nets.mnist_arch(16, 32), nets.mnist_arch(24, 32), ae_epochs=10,
                            clf_epochs=3, oracle_epochs=4, im_ae_epochs=5, rounds=16,
                            c_noise_std=0.3, sweep_alphas=(0.4, 0.6), sweep_rounds=16,
-                           **IMPROVED_GAME),
-        "improved_gpu": Config(nets.mnist_arch(32, 64), nets.mnist_arch(32, 64), ae_epochs=60,
-                               clf_epochs=10, oracle_epochs=10, im_ae_epochs=30, rounds=16,
-                               c_noise_std=0.3, sweep_alphas=(0.4, 0.6), sweep_rounds=16,
-                               alpha_select=(0.5, 0.6, 0.7), **IMPROVED_GAME),
+                           **IMPROVED_GAME, **MNIST_SHAPE),
+        # The same game at the width of the session-13/15 trials: G's autoencoder 32-64 wide
+        # (30 epochs), C and the critic 16-32, both oracles 10 epochs; no sweep. Measured on
+        # the CPU (40 min there from scratch; docs/RESULTS.md), its GPU run is owed.
+        "improved_gpu": Config(nets.mnist_arch(32, 64), nets.mnist_arch(24, 32), ae_epochs=30,
+                               clf_arch=nets.mnist_arch(16, 32), clf_epochs=3,
+                               oracle_epochs=10, oracle2_epochs=10, im_ae_epochs=5, rounds=16,
+                               c_noise_std=0.3, sweep_alphas=(), sweep_rounds=16,
+                               **IMPROVED_GAME, **MNIST_SHAPE),
         "tiny": Config(nets.mnist_arch(4, 8), nets.mnist_arch(4, 8), batch_size=32,
                        ae_epochs=1, clf_epochs=1, oracle_epochs=1, im_ae_epochs=1, rounds=1,
                        g_epochs=1, sweep_alphas=(0.2, 0.8), sweep_rounds=1, n_figure=4,
@@ -296,12 +309,12 @@ PRESETS: dict[str, dict[str, Config]] = {
 def add_alpha_arguments(p) -> None:
     """``--alpha`` and ``--alpha-select`` on an experiment's argparse parser."""
     p.add_argument("--alpha", type=float, default=None,
-                   help="classifier weight α (default: the preset's, 0.8; MNIST improved: "
-                        "0.5; improved_gpu and CelebA improved choose it, and a given --alpha "
-                        "replaces the choice)")
+                   help="classifier weight α (default: the preset's, 0.8; the improved "
+                        "presets choose it on validation, and a given --alpha replaces the "
+                        "choice)")
     p.add_argument("--alpha-select", type=float, nargs="+", default=None, metavar="ALPHA",
                    help="choose α among these on the validation split (the report on the test "
-                        "split, as improved_gpu and CelebA improved do); the chosen α and every "
+                        "split, as the improved presets do); the chosen α and every "
                         "candidate's scores go to results.json")
 
 
