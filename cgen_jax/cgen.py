@@ -110,10 +110,12 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
       prior_weight: its weight, a finite number >= 0 (0: the prior is not used).
       erase_weight: weight of ``losses.erased`` (the original's ink taken away, a one-sided
         L1) added to ``L_g`` (0: none), for edits that should only add (a 0 made an 8 keeps its
-        stroke); logged inside ``l_g``.
+        stroke); logged inside ``l_g``. Both weights, like ``identity_weight``, are fixed when
+        the steps are built.
 
     Returns:
-      ``CGenSteps``. Weights are traced arguments: changing them does not recompile.
+      ``CGenSteps``. The ``weights`` of each call are traced arguments: changing them does not
+      recompile.
     """
     for name, k, ok in (("kind_g", kind_g, ("mse", "bce", "l1+l2")),
                         ("kind_c", kind_c, ("mse", "bce", "hinge")),
@@ -127,7 +129,7 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
         raise ValueError(f"prior_weight must be a finite number >= 0, got {prior_weight}")
     if not (np.isfinite(erase_weight) and erase_weight >= 0):
         raise ValueError(f"erase_weight must be a finite number >= 0, got {erase_weight}")
-    if prior_weight and prior is None:
+    if prior_weight and not callable(prior):
         raise ValueError("prior_weight is set but no prior is given: pass prior=fn(x_cf)")
 
     def parts_of(g_params, c_params, p_params, batch) -> losses.LossParts:

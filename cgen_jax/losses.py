@@ -152,9 +152,12 @@ def code_scale(bank: np.ndarray) -> float:
     if b.ndim != 2 or len(b) < 2:
         raise ValueError(f"code_scale: the bank must be codes [M, d] with M >= 2, got shape "
                          f"{b.shape}; encode more real target images")
-    d = (np.sum(b * b, 1)[:, None] + np.sum(b * b, 1)[None, :] - 2.0 * b @ b.T) / b.shape[1]
-    np.fill_diagonal(d, np.inf)
-    return float(np.median(np.maximum(d.min(1), 0.0)))
+    sq, nearest = np.sum(b * b, 1), np.empty(len(b))
+    for i in range(0, len(b), 1024):  # rows in blocks: memory O(1024 · M), not O(M²)
+        d = (sq[i:i + 1024, None] + sq[None, :] - 2.0 * b[i:i + 1024] @ b.T) / b.shape[1]
+        d[np.arange(len(d)), np.arange(i, i + len(d))] = np.inf
+        nearest[i:i + len(d)] = d.min(1)
+    return float(np.median(np.maximum(nearest, 0.0)))
 
 
 class LossParts(NamedTuple):

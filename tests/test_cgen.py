@@ -279,6 +279,9 @@ def test_code_prior_and_erase_price_against_loops_in_the_loss_and_the_game(key, 
     assert float(losses.code_prior_hinge(bank[:3], bank, s)) == 0.0  # real codes: no price
     with pytest.raises(ValueError, match="M >= 2"):
         losses.code_scale(bank[:1])
+    big = np.asarray(jax.random.normal(key, (2100, 3)))  # more rows than one block
+    full = ((big[:, None] - big[None]) ** 2).mean(-1) + np.diag(np.full(2100, np.inf))
+    np.testing.assert_allclose(losses.code_scale(big), np.median(full.min(1)), rtol=1e-6)
     prior = lambda x_cf: jnp.mean(x_cf)  # noqa: E731
     w = losses.classification_weights(0.8)
     a, b = (cgen.make_cgen_steps(g_plain, c_plain, **kw).parts(G_P, batch, c_params=C_P,
@@ -313,8 +316,17 @@ def test_code_prior_and_erase_price_against_loops_in_the_loss_and_the_game(key, 
         classification.get_config("mnist", "tiny", erase_weight=-0.5)
     with pytest.raises(ValueError, match="latent-shift generator"):
         classification.get_config("mnist", "tiny", code_prior_weight=1.0)
-    cfg = classification.get_config("mnist", "improved", code_prior_weight=1.0)
-    assert cfg.code_prior_weight == 1.0
+    cfg = classification.get_config("mnist", "quick", generator="latent_shift",
+                                    code_prior_weight=0.5)
+    assert cfg.code_prior_weight == 0.5
+    with pytest.raises(ValueError, match="real targets' codes lie 0.0 apart"):
+        classification.code_prior(g, params, np.repeat(x[:1], 3, axis=0))  # one code, thrice
+    # a task with one training target: refused before any training
+    y = np.array([0] * 11 + [8])
+    task = classification.ClassTask("t", x, y, x, y, 0, 8, 10, tuple(map(str, range(10))))
+    classification._check_task(task, classification.get_config("mnist", "tiny"))
+    with pytest.raises(ValueError, match="needs at least 2 training '8' images"):
+        classification._check_task(task, cfg)
 
 
 def test_masked_residual_generator_starts_near_identity(key):

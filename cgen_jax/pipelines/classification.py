@@ -416,6 +416,10 @@ def _check_task(task: ClassTask, cfg: Config) -> None:
             if not np.any(y == c):
                 raise ValueError(f"{task.name}: no {task.class_names[c]!r} images in the {split} "
                                  "split; check the labels or the class choice")
+    if cfg.code_prior_weight and np.sum(task.train_y == task.target) < 2:
+        raise ValueError(f"{task.name}: the code prior needs at least 2 training "
+                         f"{task.class_names[task.target]!r} images; add some or set "
+                         f"code_prior_weight=0")
 
 
 # ----------------------------------------------------------------------------- stages
@@ -637,8 +641,12 @@ def code_prior(G, g_params, x_target) -> functools.partial:
     targets ``x_target`` under G's frozen encoder (``G.encode``), the scale their median
     nearest-neighbour distance (``losses.code_scale``)."""
     bank = train.make_predict(G, method="encode")(g_params, x_target)
-    return functools.partial(_code_prior, G, jax.lax.stop_gradient(g_params), jnp.asarray(bank),
-                             losses.code_scale(bank))
+    scale = losses.code_scale(bank)
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"code_prior: the real targets' codes lie {scale} apart (duplicates or a "
+                         f"collapsed encoder); pre-train G longer or set code_prior_weight=0")
+    # g_params are closure constants of the jitted steps: no gradient reaches them
+    return functools.partial(_code_prior, G, g_params, jnp.asarray(bank), scale)
 
 
 def _code_prior(G, g_params, bank, scale, x_cf):

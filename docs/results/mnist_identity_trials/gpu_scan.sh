@@ -9,7 +9,7 @@ nvidia-smi --query-gpu=name --format=csv,noheader > $OUT/gpu.txt
 t() { (timeout ${T:-500} python3 -u docs/results/celeba_game_size_trials/trial.py "$@" > /tmp/tr/$1.log 2>&1; echo "rc $?" >> /tmp/tr/$1.log; python3 -c "
 import json; r=json.load(open('/tmp/tr/$1/results.json')); sel=[(s['alpha'],s.get('edit_scale'),round(s['validity_both'],3),round(s['identity_retrieval_pixel'],2),round(s['residual_universality'],3)) for s in r.get('alpha_selection',[])]
 print('$1', json.dumps({k: (round(v,3) if isinstance(v,float) else v) for k,v in r.items() if k in ('alpha','edit_scale','validity','validity_oracle2','validity_both','identity_retrieval_pixel','residual_universality','transplant_validity','collapsed','holes','stroke_kept')}), 'real', json.dumps(r['real_target_images']), 'sel', sel, 'time', sum(r['timings_s'].values()))" >> $OUT/summary.txt 2>>$OUT/err.txt) & }
-S='"edit_scales":[1.0,1.125,1.25,1.5],"alpha_select":[0.7,0.75,0.8],"sweep_alphas":[],"arch":["mnist",32,64],"ae_epochs":30,"clf_arch":["mnist",16,32]'
+S='"identity_weight":0.0,"code_prior_weight":0.0,"erase_weight":0.0,"edit_scales":[],"edit_scales":[1.0,1.125,1.25,1.5],"alpha_select":[0.7,0.75,0.8],"sweep_alphas":[],"arch":["mnist",32,64],"ae_epochs":30,"clf_arch":["mnist",16,32]'
 O='"oracle_epochs":10,"oracle2_epochs":10'
 for s in 0 1 2 3 4 5; do
 t Wid10_s$s mnist improved "{$S,$O,\"identity_weight\":10.0,\"seed\":$s}"
