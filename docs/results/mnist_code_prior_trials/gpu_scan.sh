@@ -12,7 +12,7 @@ import json; r=json.load(open('/tmp/tr/$1/results.json')); sel=[(s['alpha'],s.ge
 print('$1', json.dumps({k: (round(v,3) if isinstance(v,float) else v) for k,v in r.items() if k in ('alpha','edit_scale','validity','validity_oracle2','validity_both','identity_retrieval_pixel','identity_retrieval_latent','residual_universality','transplant_validity','collapsed','holes','stroke_kept')}), 'real', json.dumps(r['real_target_images']), 'sel', sel, 'time', sum(r['timings_s'].values()))" >> $OUT/summary.txt 2>>$OUT/err.txt) & }
 S='"edit_scales":[1.0,1.125,1.25,1.375,1.5],"alpha_select":[0.7,0.75,0.8],"sweep_alphas":[],"arch":["mnist",32,64],"ae_epochs":30,"clf_arch":["mnist",16,32]'
 O='"oracle_epochs":10,"oracle2_epochs":10,"identity_weight":40.0,"code_prior_weight":1.0,"erase_weight":3.0'
-for s in 0 1 2 3 4 5; do
+for s in ${SEEDS:-0 1 2 3 4 5}; do
 t P1i40e3_s$s mnist improved "{$S,$O,\"seed\":$s}"
 done
 wait
