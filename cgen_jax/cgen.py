@@ -125,10 +125,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
     if not r1_gamma >= 0:
         raise ValueError(f"r1_gamma must be >= 0, got {r1_gamma}")
     check_identity(identity_weight, identity_ratio)
-    if not (np.isfinite(prior_weight) and prior_weight >= 0):
-        raise ValueError(f"prior_weight must be a finite number >= 0, got {prior_weight}")
-    if not (np.isfinite(erase_weight) and erase_weight >= 0):
-        raise ValueError(f"erase_weight must be a finite number >= 0, got {erase_weight}")
+    check_price("prior_weight", prior_weight)
+    check_price("erase_weight", erase_weight)
     if prior_weight and not callable(prior):
         raise ValueError("prior_weight is set but no prior is given: pass prior=fn(x_cf)")
 
@@ -261,11 +259,17 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
     return g_state, c_state, history
 
 
+def check_price(name: str, weight: float) -> None:
+    """One-line ``ValueError`` unless a price's weight in ``L_g`` (``make_cgen_steps``) is a
+    finite number >= 0."""
+    if not (np.isfinite(weight) and weight >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {weight}")
+
+
 def check_identity(identity_weight: float, identity_ratio: float) -> None:
     """One-line ``ValueError`` unless the identity price's weight (``make_cgen_steps``) is a
     finite number >= 0 and its ratio lies in (0, 1]."""
-    if not (np.isfinite(identity_weight) and identity_weight >= 0):
-        raise ValueError(f"identity_weight must be a finite number >= 0, got {identity_weight}")
+    check_price("identity_weight", identity_weight)
     if not 0 < identity_ratio <= 1:
         raise ValueError(f"identity_ratio must be in (0, 1], got {identity_ratio}")
 

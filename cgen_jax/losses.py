@@ -116,8 +116,7 @@ def identity_hinge(x: jax.Array, x_cf: jax.Array, ratio: float = 0.8) -> jax.Arr
     b = x.shape[0]
     if b < 2:
         return jnp.zeros((), jnp.float32)
-    a, o = x_cf.reshape(b, -1), x.reshape(b, -1)
-    d = (jnp.sum(a * a, 1)[:, None] + jnp.sum(o * o, 1)[None, :] - 2.0 * a @ o.T) / a.shape[1]
+    d = _mean_sq_dist(x_cf.reshape(b, -1), x.reshape(b, -1))
     own = jnp.diagonal(d)
     other = jnp.min(jnp.where(jnp.eye(b, dtype=bool), jnp.inf, d), axis=1)
     return jnp.mean(jax.nn.relu(own - ratio * other))
@@ -140,9 +139,13 @@ def code_prior_hinge(z_cf: jax.Array, bank: jax.Array, scale) -> jax.Array:
     Returns:
       scalar float32.
     """
-    d = (jnp.sum(z_cf * z_cf, 1)[:, None] + jnp.sum(bank * bank, 1)[None, :]
-         - 2.0 * z_cf @ bank.T) / z_cf.shape[1]
-    return jnp.mean(jax.nn.relu(jnp.min(d, axis=1) / scale - 1.0))
+    return jnp.mean(jax.nn.relu(jnp.min(_mean_sq_dist(z_cf, bank), axis=1) / scale - 1.0))
+
+
+def _mean_sq_dist(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``D_ij = mean_k (a_ik - b_jk)²`` for rows a [N, d], b [M, d]: [N, M], in the expanded
+    form (one matrix product)."""
+    return (jnp.sum(a * a, 1)[:, None] + jnp.sum(b * b, 1)[None, :] - 2.0 * a @ b.T) / a.shape[1]
 
 
 def code_scale(bank: np.ndarray) -> float:

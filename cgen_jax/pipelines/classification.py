@@ -169,9 +169,8 @@ class Config:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
         cgen.check_identity(self.identity_weight, self.identity_ratio)
-        for f in ("code_prior_weight", "erase_weight"):
-            if not (np.isfinite(getattr(self, f)) and getattr(self, f) >= 0):
-                raise ValueError(f"{f} must be a finite number >= 0, got {getattr(self, f)}")
+        cgen.check_price("code_prior_weight", self.code_prior_weight)
+        cgen.check_price("erase_weight", self.erase_weight)
         if self.code_prior_weight and self.generator != "latent_shift":
             raise ValueError(f"code_prior_weight prices codes of the latent-shift generator's "
                              f"encoder; generator is {self.generator!r}: set "
@@ -616,11 +615,10 @@ def _game(cfg: Config, task: ClassTask, G, g_params, c_state, class_params, key,
     kw = dict(kind_g=cfg.kind_g, kind_c=cfg.kind_c, critic=cfg.critic_loss,
               r1_gamma=cfg.r1_gamma, identity_weight=cfg.identity_weight,
               identity_ratio=cfg.identity_ratio, erase_weight=cfg.erase_weight)
+    x_target = task.train_x[task.train_y == task.target]
     if cfg.code_prior_weight:
-        kw.update(prior=code_prior(G, g_params, task.train_x[task.train_y == task.target]),
-                  prior_weight=cfg.code_prior_weight)
-    x_real = (task.train_x if cfg.critic_real == "all"
-              else task.train_x[task.train_y == task.target])
+        kw.update(prior=code_prior(G, g_params, x_target), prior_weight=cfg.code_prior_weight)
+    x_real = task.train_x if cfg.critic_real == "all" else x_target
     if cfg.method == "paper":
         return Game(cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), **kw),
                     train.with_new_optimizer(c_state, cfg.c_lr), x_real, None, None,
