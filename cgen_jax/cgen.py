@@ -261,9 +261,10 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
 
 def check_price(name: str, weight: float) -> None:
     """One-line ``ValueError`` unless a price's weight in ``L_g`` (``make_cgen_steps``) is a
-    finite number >= 0."""
-    if not (np.isfinite(weight) and weight >= 0):
-        raise ValueError(f"{name} must be a finite number >= 0, got {weight}")
+    finite number >= 0 (a string, None, a bool or an array is refused the same way)."""
+    if (isinstance(weight, bool) or not isinstance(weight, (int, float, np.number))
+            or not (np.isfinite(weight) and weight >= 0)):
+        raise ValueError(f"{name} must be a finite number >= 0, got {weight!r}")
 
 
 def check_identity(identity_weight: float, identity_ratio: float) -> None:

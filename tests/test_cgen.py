@@ -254,12 +254,15 @@ def test_identity_price_against_a_loop_and_in_the_generator_loss(key, batch):
     np.testing.assert_allclose(b["l_c"], a["l_c"], rtol=1e-6)
     for kw, match in (({"identity_weight": -1.0}, "identity_weight must be"),
                       ({"identity_weight": np.nan}, "identity_weight must be"),
+                      ({"identity_weight": "40"}, "identity_weight must be"),  # not a TypeError
                       ({"identity_ratio": 0.0}, "identity_ratio must be in"),
                       ({"identity_ratio": 1.5}, "identity_ratio must be in")):
         with pytest.raises(ValueError, match=match):
             cgen.make_cgen_steps(g_plain, c_plain, **kw)
         with pytest.raises(ValueError, match=match):  # the experiments' Config, at once
             classification.get_config("mnist", "tiny", **kw)
+    with pytest.raises(ValueError, match="identity_weight must be"):  # get_config: None = default
+        cgen.make_cgen_steps(g_plain, c_plain, identity_weight=None)
 
 
 def test_code_prior_and_erase_price_against_loops_in_the_loss_and_the_game(key, batch):
