@@ -15,6 +15,16 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(
     Path(tempfile.gettempdir())
     / f"cgen_jax_tests_xla_cache_{os.environ.get('PYTEST_XDIST_TESTRUNUID', os.getpid())}"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+# A size limit turns on JAX's file lock around every read and write of an entry (the `filelock`
+# package): without it two workers compiling the same program could read an entry half
+# written by the other, a segfault (seen once in a full run here, 2026-12-17).
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 << 30))
+# LLVM at -O1 instead of -O2 for the test run: the tiny test programs spend far longer being
+# compiled than run (a tiny CelebA run from nothing: 163 s -> 108 s on two cores, its rerun on
+# the warm cache unchanged at ~24 s); a user's own XLA_FLAGS level wins.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_backend_optimization_level=1").strip()
 
 import jax  # noqa: E402  (after the cache's settings)
 import pytest  # noqa: E402
