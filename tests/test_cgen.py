@@ -587,3 +587,41 @@ def test_mnist_report_half_is_disjoint_fixed_and_used_by_test_split():
     np.testing.assert_array_equal(got, a.test_x[a.test_y == 0])
     with pytest.raises(ValueError, match="report_split='test' but the task has no test split"):
         cl._report_originals(plain, cfg)
+
+
+def test_the_game_adds_its_prices_to_l_g_and_trains_only_the_shift(key):
+    """``_game`` with the identity price, the code prior and the erase price on: G's loss is the
+    plain game's plus each weight times its price (computed here apart), and one generator step
+    moves the latent shift alone: no gradient reaches the frozen encoder or decoder, the code
+    prior's included."""
+    cl = classification
+    x = np.asarray(jax.random.uniform(key, (16,) + ARCH.image_shape))
+    y = np.array([0, 8] * 8)
+    task = cl.ClassTask("t", x, y, x, y, 0, 8, 10, tuple(map(str, range(10))))
+    g = nets.LatentShiftGenerator(ARCH, hidden=16)
+    g_state = train.create_autoencoder_state(g, key, x, 1e-3)
+    moved = {**g_state.params, "shift": jax.tree.map(lambda a: a + 0.05, g_state.params["shift"])}
+    g_state = g_state.replace(params=moved)
+    prices = dict(identity_weight=1.5, code_prior_weight=2.0, erase_weight=0.5)
+    plain = cl.get_config("mnist", "tiny", generator="latent_shift")
+    priced = dataclasses.replace(plain, **prices)
+    c = train.create_state(nets.Classifier(plain.c_arch, num_outputs=1), key, x[:1], 1e-3)
+    k = jax.random.fold_in(key, 7)
+    a, b = (cl._game(cfg, task, g, moved, c, None, k, len(x)) for cfg in (plain, priced))
+    batch = {"x": x[y == 0]}
+    w = a.weights(0.8)
+    pa, pb = (gm.steps.parts(moved, batch, c_params=c.params, weights=w) for gm in (a, b))
+    x0, x_cf = batch["x"], np.asarray(nets.apply_fn(g)(moved, batch["x"]))
+    want = (1.5 * losses.identity_hinge(x0, x_cf, plain.identity_ratio)
+            + 2.0 * cl.code_prior(g, moved, x[y == 8])(x_cf)
+            + 0.5 * np.mean(np.maximum(x0 - x_cf, 0.0)))
+    assert float(want) > 0
+    np.testing.assert_allclose(pb["l_g"], pa["l_g"] + want, rtol=1e-4)
+    np.testing.assert_allclose(pb["l_c"], pa["l_c"], rtol=1e-6)
+    stepped, _ = b.steps.generator(g_state, batch, c_params=c.params, weights=w)
+    for part in ("encoder", "decoder"):
+        for before, after in zip(jax.tree.leaves(moved[part]),
+                                 jax.tree.leaves(stepped.params[part])):
+            np.testing.assert_array_equal(before, after)
+    assert any(float(jnp.max(jnp.abs(u - v))) > 0 for u, v in
+               zip(jax.tree.leaves(moved["shift"]), jax.tree.leaves(stepped.params["shift"])))
