@@ -2,7 +2,7 @@
 G's pre-trained autoencoder (a trial's resume checkpoint, fit_0 = the autoencoder's) against
 the bank of training glasses codes and its scale (losses.code_scale), as classification.code_prior.
   python prior_activity.py /tmp/cpu3/C_cp1_s0/resume/fit_0"""
-import sys, numpy as np, jax, orbax.checkpoint as ocp
+import sys, numpy as np, orbax.checkpoint as ocp
 from cgen_jax import nets, losses, train
 from cgen_jax.pipelines import classification as c
 cfg = c.get_config("celeba", "improved", attribute="Eyeglasses")
