@@ -134,6 +134,14 @@ def load_images(folder: Path, files: list[str], crop: int, size: int, progress: 
     return out
 
 
+def image_cache_path(folder: Path, files: list[str], crop: int, image_size: int) -> Path:
+    """Where ``load_celeba`` keeps the decoded uint8 images of ``folder`` (keyed by the folder,
+    its file list, the crop and the size)."""
+    key = hashlib.sha1(
+        f"{folder.resolve()}|{crop}|{image_size}|{'|'.join(files)}".encode()).hexdigest()[:16]
+    return cache_root() / f"celeba_{image_size}px_{key}.npy"
+
+
 def load_celeba(
     data_dir: str | os.PathLike | None = None,
     *,
@@ -162,10 +170,7 @@ def load_celeba(
     if attribute not in attrs.names:
         raise DataError(f"unknown CelebA attribute {attribute!r}; choose one of "
                         f"{', '.join(attrs.names)}")
-    key = hashlib.sha1(
-        f"{folder.resolve()}|{crop}|{image_size}|{'|'.join(attrs.files)}".encode()
-    ).hexdigest()[:16]
-    cache_path = cache_root() / f"celeba_{image_size}px_{key}.npy"
+    cache_path = image_cache_path(folder, attrs.files, crop, image_size)
     images = None
     if cache and cache_path.is_file():
         try:

@@ -7,8 +7,8 @@ travel as lossless WebP (33 MB), and are put back bit for bit into the device's 
   here:   python faces_webp.py pack SRC_CELEBA_DIR .devdata/celeba_subset
   there:  python faces_webp.py unpack .devdata/celeba_subset
 """
-import hashlib
 import io
+import pathlib
 import shutil
 import sys
 
@@ -16,16 +16,13 @@ import numpy as np
 from PIL import Image
 
 from cgen_jax.data import celeba as cd
-from cgen_jax.data.common import cache_root
 
 LISTS = ("list_attr_celeba.txt", "list_eval_partition.txt")
 
 
 def cache_path(folder):
-    """The loader's cache file for ``folder`` at 64 px (as load_celeba keys it)."""
-    attrs = cd.read_attributes(folder)
-    key = hashlib.sha1(f"{folder.resolve()}|148|64|{'|'.join(attrs.files)}".encode()).hexdigest()
-    return cache_root() / f"celeba_64px_{key[:16]}.npy"
+    """The loader's cache file for ``folder`` at 64 px (crop 148, as load_celeba keys it)."""
+    return cd.image_cache_path(folder, cd.read_attributes(folder).files, 148, 64)
 
 
 def pack(src, dst):
@@ -38,7 +35,6 @@ def pack(src, dst):
         b = io.BytesIO()
         Image.fromarray(im).save(b, "WEBP", lossless=True, quality=50, method=2)
         blobs.append(np.frombuffer(b.getvalue(), np.uint8))
-    import pathlib
     dst = pathlib.Path(dst)
     dst.mkdir(parents=True, exist_ok=True)
     for f in LISTS:
@@ -49,7 +45,6 @@ def pack(src, dst):
 
 
 def unpack(folder):
-    import pathlib
     folder = pathlib.Path(folder)
     z = np.load(folder / "faces_webp.npz")
     data, off = z["data"], z["offsets"]
