@@ -19,12 +19,15 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 # package): without it two workers compiling the same program could read an entry half
 # written by the other, a segfault (seen once in a full run here, 2026-12-17).
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 << 30))
-# LLVM at -O1 instead of -O2 for the test run: the tiny test programs spend far longer being
-# compiled than run (a tiny CelebA run from nothing: 163 s -> 108 s on two cores, its rerun on
-# the warm cache unchanged at ~24 s); a user's own XLA_FLAGS level wins.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + " --xla_backend_optimization_level=1").strip()
+# The tiny test programs spend far longer being compiled than run, so the test run compiles
+# for speed of compiling (a flag the user's own XLA_FLAGS sets wins):
+# - LLVM at -O1 instead of -O2 (a tiny CelebA run from nothing: 163 s -> 108 s on two cores);
+# - XLA:CPU's older loop emitters instead of its fusion emitters (the Husky scene's MJX step:
+#   11 s -> 5.4 s to compile, the same 2.5 ms to run; the tiny CelebA run 87 s -> 72 s).
+for _flag, _value in (("xla_backend_optimization_level", "1"),
+                      ("xla_cpu_use_fusion_emitters", "false")):
+    if _flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --{_flag}={_value}".strip()
 
 import jax  # noqa: E402  (after the cache's settings)
 import pytest  # noqa: E402

@@ -408,6 +408,9 @@ def test_paper_presets_are_the_papers_game_and_nothing_added():
         cl.get_config("mnist", "tiny", n_classifiers=3)  # tiny MNIST plays the paper game
     with pytest.raises(ValueError, match="c_shift_px must be >= 0"):
         cl.get_config("mnist", "tiny", c_shift_px=-1)
+    with pytest.raises(ValueError, match="max_train must be an integer >= 2 or None"):
+        cl.get_config("mnist", "tiny", max_train=1)
+    assert cl.get_config("mnist", "paper").max_train is None  # the full presets train on all
 
 
 def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidates():

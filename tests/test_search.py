@@ -181,8 +181,8 @@ def test_sharded_over_eight_cpu_devices_equals_one_device():
                                        np.asarray(one.parts.l_cgen), rtol=1e-5)
         print("OK")
     """)
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=8",
-           "JAX_PLATFORMS": "cpu"}
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS":  # conftest's compile flags kept
+           f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=8"}
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0 and "OK" in r.stdout, r.stderr[-2000:]

@@ -121,6 +121,9 @@ class Config:
     im_ae_steps: int | None = None  # IM autoencoders: this many steps each (None: epochs)
     n_figure: int = 10
     max_eval: int | None = None  # cap on held-out originals evaluated (None = all)
+    # Train on the first this many training images only (None = all): the tiny presets' cap,
+    # which keeps a smoke run's epochs short; the classes stay as the split orders them.
+    max_train: int | None = dataclasses.field(default=None, metadata=OMIT_DEFAULT)
     # The originals evaluated: "val" (the split tuning looks at) or "test" (CelebA's official
     # test partition; MNIST: half of the validation split, drawn once with a fixed seed, that
     # tuning never sees; the other half is then the validation split).
@@ -182,6 +185,9 @@ class Config:
         if self.oracle2_epochs is not None and self.oracle2_epochs < 1:
             raise ValueError(f"oracle2_epochs must be a positive integer or None, got "
                              f"{self.oracle2_epochs}")
+        if self.max_train is not None and self.max_train < 2:
+            raise ValueError(f"max_train must be an integer >= 2 or None (all), got "
+                             f"{self.max_train}")
         if self.oracle2_stem_stride < 1:
             raise ValueError(f"oracle2_stem_stride must be >= 1, got {self.oracle2_stem_stride}")
         if self.clf_arch is not None and self.clf_arch.image_shape != self.arch.image_shape:
@@ -262,7 +268,7 @@ PRESETS: dict[str, dict[str, Config]] = {
                        ae_epochs=1, clf_epochs=1, oracle_epochs=1, im_ae_epochs=1, rounds=1,
                        g_epochs=1, sweep_alphas=(0.2, 0.8), sweep_rounds=1, n_figure=4,
                        max_eval=32, kind_g="bce", c_noise_std=0.3, oracle2_widths=(4, 8),
-                       im_ae_steps=20),
+                       im_ae_steps=20, max_train=2000),
     },
     "celeba": {
         "quick": Config(nets.rgb64_arch(8, 64), nets.rgb64_arch(16, 64), "celeba", ae_epochs=6,
@@ -299,7 +305,7 @@ PRESETS: dict[str, dict[str, Config]] = {
                        clf_arch=nets.rgb64_arch(6, 8, "matmul"),
                        critic_real="all", oracle2_widths=(4, 8), oracle2_flip=True,
                        oracle2_stem_stride=2, oracle2_norm=True,
-                       im_ae_steps=20),
+                       im_ae_steps=20, max_train=640),
     },
 }
 
@@ -718,6 +724,9 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
       the results dictionary written to ``results.json``.
     """
     task = task or load_task(cfg, data_dir, seed=seed, download=download, progress=progress)
+    if cfg.max_train is not None:
+        task = task._replace(train_x=task.train_x[: cfg.max_train],
+                             train_y=task.train_y[: cfg.max_train])
     _check_task(task, cfg)
     stages = Stages(task.name, log)
     root = jax.random.key(seed)
