@@ -8,7 +8,8 @@ kept; those in view are matched to the parsed ones (``verify.match_objects``: Hu
 count obstacles **added, removed and moved**. A frame that cannot be realised as a scene is
 counted with the reason, never dropped: the deck's edges or the equipment moved (the pixels'
 deck classes disagree with the deck at that pose), an obstacle on the sea, the equipment or the
-robot, a blob too large for one obstacle, more obstacles than the scene has slots.
+robot, obstacles that overlap, a blob too large for one obstacle, more obstacles than the scene
+has slots.
 
 The real controller (the predictor in the MPC loop, rendering what the rebuilt scene looks
 like) is then driven from the scenario's pose for ``horizon_s`` (5 s), in one batched MJX
@@ -50,6 +51,9 @@ class HuskyVerifyConfig:
         may differ from the deck seen at the scenario's pose.
       match_m: a parsed obstacle within this of an original one of the same kind is that one;
       move_m: ... and it moved if displaced further than this.
+      overlap_m: two obstacles' footprints (cone discs, barrier rectangles) may overlap by
+        this much (the parse's precision: coverage-weighted centroids place a blob within a
+        fraction of a pixel, 0.16 m at 64 px) before the deck counts as unrealisable.
       horizon_s: the closed loop's length from the scenario's pose.
       improve_m: the counterfactual scene improves the drive when the mean waypoint error to
         the goal falls by more than this.
@@ -62,6 +66,7 @@ class HuskyVerifyConfig:
     deck_tolerance: float = 0.1
     match_m: float = 1.0
     move_m: float = 0.35
+    overlap_m: float = 0.1
     horizon_s: float = 5.0
     improve_m: float = 0.1
 
@@ -228,6 +233,38 @@ def _in_view(cfg: hk.HuskyConfig, pose, xy: np.ndarray, reach: float = 0.0) -> n
     return np.all(np.abs(p) <= cfg.view_m / 2 + reach, axis=-1)
 
 
+def overlapping(scene_cfg: hk.HuskyConfig, cones: np.ndarray, barriers: np.ndarray,
+                slack_m: float = 0.0) -> str:
+    """The first pair of obstacles (deck frame) whose footprints overlap by more than
+    ``slack_m``, described, else "": cones are discs of ``cone_radius_m``, barriers
+    ``barrier_half_m`` rectangles turned by their yaw (``barriers`` [M, 3]: x, y, yaw).
+
+    Cones against cones by centre distance, a cone against a barrier by its centre's distance
+    to the rectangle, barriers against each other by separating axes (their own four)."""
+    r = scene_cfg.cone_radius_m
+    cones = np.asarray(cones, np.float64).reshape(-1, 2)
+    barriers = np.asarray(barriers, np.float64).reshape(-1, 3)
+    half = np.asarray(scene_cfg.barrier_half_m, np.float64)
+    if len(cones) > 1:
+        d = np.linalg.norm(cones[:, None] - cones[None], axis=-1) + np.diag([np.inf] * len(cones))
+        if d.min() < 2 * r - slack_m:
+            return "two cones overlap"
+    axes = np.stack([np.stack([np.cos(barriers[:, 2]), np.sin(barriers[:, 2])], -1),
+                     np.stack([-np.sin(barriers[:, 2]), np.cos(barriers[:, 2])], -1)], 1)
+    for b in range(len(barriers)):  # axes[b]: [2 (the rectangle's x, y), 2]
+        local = (cones - barriers[b, :2]) @ axes[b].T
+        if len(cones) and np.min(np.linalg.norm(local - np.clip(local, -half, half),
+                                                axis=-1)) < r - slack_m:
+            return "a cone overlaps a barrier"
+        for c in range(b + 1, len(barriers)):
+            gap = barriers[c, :2] - barriers[b, :2]
+            sep = [abs(gap @ u) - (half @ np.abs(axes[b] @ u) + half @ np.abs(axes[c] @ u))
+                   for u in (*axes[b], *axes[c])]
+            if max(sep) < -slack_m:
+                return "two barriers overlap"
+    return ""
+
+
 def rebuild(scene_cfg: hk.HuskyConfig, original: hk.Layout, pose: np.ndarray, parse: HuskyParse,
             cfg: HuskyVerifyConfig = HuskyVerifyConfig()) -> tuple[hk.Layout | None, dict, str]:
     """The deck the parsed frame depicts, seen from ``pose``: the original layout's obstacles
@@ -281,6 +318,9 @@ def rebuild(scene_cfg: hk.HuskyConfig, original: hk.Layout, pose: np.ndarray, pa
                                              scene_cfg.barrier_half_m[1]))
             if np.any(near):
                 reason = reason or f"a {kind} on the robot"
+    bars = [(*xy, yaw) for xy, yaw in out["barrier"]]
+    reason = reason or overlapping(scene_cfg, [xy for xy, _ in out["cone"]], bars,
+                                   cfg.overlap_m)
     if reason:
         return None, mods, reason
     cone_xy = np.zeros((n, 2), np.float32)

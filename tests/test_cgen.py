@@ -472,6 +472,7 @@ def test_edit_scale_is_chosen_on_validation_and_is_what_the_run_applies(mnist_di
     # with MNIST's shape prices, so that the whole run builds and applies them
     cfg = cl.get_config("mnist", "tiny", generator="latent_shift", method="critic",
                         kind_c="bce", report_split="test", sweep_alphas=(0.5,), max_eval=16,
+                        g_lr=3e-3,  # the tiny run's few G steps (max_train) move δ visibly
                         **cl.MNIST_SHAPE | {"edit_scales": (2.0,), "alpha_select": (0.2, 0.8)})
     assert cfg.code_prior_weight == 1.0 and cfg.erase_weight == 3.0
     res = cl.run(cfg, tmp_path, seed=1, data_dir=mnist_dir, download=False, progress=False,

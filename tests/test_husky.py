@@ -161,3 +161,42 @@ def test_obstacle_weight_marks_obstacle_pixels_and_unit_weights_are_the_plain_el
     plain = losses.single_elbo_parts(x[0], r, m, lv)
     ones = losses.single_elbo_parts(x[0], r, m, lv, jnp.ones((4, 4, 1)))
     np.testing.assert_allclose(plain[0], ones[0], rtol=1e-5)
+
+
+def test_overlapping_obstacles_are_found_by_their_footprints():
+    cfg = hk.HuskyConfig()  # cone radius 0.25 m, barrier half extents 0.7 x 0.15 m
+    none = np.zeros((0, 3))
+    assert vh.overlapping(cfg, [[0, 0], [0.45, 0]], none) == "two cones overlap"
+    assert vh.overlapping(cfg, [[0, 0], [0.55, 0]], none) == ""
+    bar = np.array([[0.0, 0.0, 0.0]])  # along x
+    assert vh.overlapping(cfg, [[0.8, 0.0]], bar) == "a cone overlaps a barrier"  # at its end
+    assert vh.overlapping(cfg, [[0.0, 0.45]], bar) == ""  # beside its long side
+    turned = np.array([[0.0, 0.0, np.pi / 2]])  # along y: now the cone at y 0.45 touches it
+    assert vh.overlapping(cfg, [[0.0, 0.45]], turned) == "a cone overlaps a barrier"
+    cross = np.array([[0, 0, 0], [0.5, 0.5, np.pi / 2]])  # a T: the second's end on the first
+    assert vh.overlapping(cfg, np.zeros((0, 2)), cross) == "two barriers overlap"
+    side_by_side = np.array([[0, 0, 0], [1.4, 0, 0]])  # end to end, touching: allowed
+    assert vh.overlapping(cfg, np.zeros((0, 2)), side_by_side) == ""
+    diagonal = np.array([[0, 0, np.pi / 4], [1.3, 0, -np.pi / 4]])  # a V, 10 cm apart: clear
+    assert vh.overlapping(cfg, np.zeros((0, 2)), diagonal) == ""
+    assert vh.overlapping(cfg, [[0, 0], [0.45, 0]], none, slack_m=0.1) == ""  # within slack
+
+
+def test_a_cone_parsed_onto_a_barrier_is_unrealisable(frames):
+    scene, _, layouts, poses = frames
+    for i in range(len(poses)):
+        lay = _one(layouts, i)
+        view = vh._in_view(scene.cfg, poses[i], lay.barrier_xy) & lay.barrier_mask
+        if view.any():
+            break
+    else:
+        pytest.skip("no frame with a barrier in view")
+    j = int(np.nonzero(view)[0][0])
+    robot = lambda xy: vh.world_to_robot(poses[i], np.asarray(xy)[None])  # noqa: E731
+    bar = np.concatenate([robot(lay.barrier_xy[j]), [[lay.barrier_yaw[j] - poses[i][2]]]], 1)
+    seen = vh.HuskyParse(cones=robot(lay.barrier_xy[j]), barriers=bar, deck_mismatch=0.0)
+    new, _, reason = vh.rebuild(scene.cfg, lay, poses[i], seen)
+    assert new is None and reason == "a cone overlaps a barrier"
+    alone = vh.HuskyParse(cones=np.zeros((0, 2)), barriers=bar, deck_mismatch=0.0)
+    new, mods, reason = vh.rebuild(scene.cfg, lay, poses[i], alone)
+    assert reason == "" and new is not None and mods["moved"] == 0
