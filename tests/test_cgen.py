@@ -455,6 +455,12 @@ def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidat
     assert cl.get_config("celeba", "improved_gpu", **over).alpha_select == (0.5, 0.6, 0.7)
     over = cl.alpha_overrides(p.parse_args(["--alpha-select", "0.4", "0.8"]))
     assert cl.get_config("celeba", "improved_gpu", **over).alpha_select == (0.4, 0.8)
+    assert cl.get_config("mnist", "improved", **over).select_min_retrieval == 0.9
+    over = cl.alpha_overrides(p.parse_args(["--select-min-retrieval", "0.95"]))
+    assert cl.get_config("mnist", "improved", **over).select_min_retrieval == 0.95
+    with pytest.raises(ValueError, match=r"select_min_retrieval must be in \[0, 1\]"):
+        cl.get_config("mnist", "improved", **cl.alpha_overrides(
+            p.parse_args(["--select-min-retrieval", "95"])))
 
 
 def test_edit_scale_is_chosen_on_validation_and_is_what_the_run_applies(mnist_dir, tmp_path):

@@ -312,7 +312,8 @@ PRESETS: dict[str, dict[str, Config]] = {
 
 
 def add_alpha_arguments(p) -> None:
-    """``--alpha`` and ``--alpha-select`` on an experiment's argparse parser."""
+    """``--alpha``, ``--alpha-select`` and ``--select-min-retrieval`` on an experiment's
+    argparse parser."""
     p.add_argument("--alpha", type=float, default=None,
                    help="classifier weight α (default: the preset's, 0.8; the improved "
                         "presets choose it on validation, and a given --alpha replaces the "
@@ -321,12 +322,17 @@ def add_alpha_arguments(p) -> None:
                    help="choose α among these on the validation split (the report on the test "
                         "split, as the improved presets do); the chosen α and every "
                         "candidate's scores go to results.json")
+    p.add_argument("--select-min-retrieval", type=float, default=None, metavar="R",
+                   help="the selection keeps only candidates whose validation identity "
+                        "retrieval@1 is at least R (default 0.9; e.g. 0.95 for a margin over "
+                        "the 0.9 bar the report is held to)")
 
 
 def alpha_overrides(args) -> dict:
     """The ``get_config`` overrides that ``add_alpha_arguments``' flags give."""
     return {"alpha": args.alpha,
-            "alpha_select": None if args.alpha_select is None else tuple(args.alpha_select)}
+            "alpha_select": None if args.alpha_select is None else tuple(args.alpha_select),
+            "select_min_retrieval": args.select_min_retrieval}
 
 
 def get_config(dataset: str, preset: str, **overrides) -> Config:
