@@ -90,8 +90,9 @@ def controller(preset: str):
     return scene, pr.apply_fn(cfg.controller), params
 
 
-def verify_rate(scene: hk.HuskyScene, predict, params, n: int) -> dict:
-    """Scenes per second of ``verify_husky`` on ``n`` unmodified frames (compile excluded)."""
+def verify_rate(scene: hk.HuskyScene, predict, params, n: int, repeat: int = 3) -> dict:
+    """Scenes per second of ``verify_husky`` on ``n`` unmodified frames: the best of
+    ``repeat`` timed calls after one that compiles (as ``_time``)."""
     keys = jax.random.split(jax.random.key(7), n)
     layouts = hk.sample_layouts(scene, keys, "cones+barriers")
     poses = jax.vmap(lambda k, lay: scene.pose(scene.reset(k, lay)))(keys, layouts)
@@ -101,10 +102,13 @@ def verify_rate(scene: hk.HuskyScene, predict, params, n: int) -> dict:
     layouts, poses = jax.device_get(layouts), np.asarray(poses)
     run = lambda: vh.verify_husky(scene, predict, params, frames, layouts, poses, goals)  # noqa: E731
     out = run()  # compile
-    t0 = time.perf_counter()
-    run()
-    t = time.perf_counter() - t0
-    return {"scenes": n, "scenes_per_s": n / t, "realisable": float(out["realisable"].mean())}
+    t = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        run()
+        t = min(t, time.perf_counter() - t0)
+    return {"scenes": n, "scenes_per_s": n / t, "timed_calls": repeat,
+            "realisable": float(out["realisable"].mean())}
 
 
 def c_loop(scene: hk.HuskyScene, layouts, actions: np.ndarray) -> float:
