@@ -102,16 +102,17 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
       identity_weight: weight of the identity price ``losses.identity_hinge`` added to
         ``L_g`` (0: none): each counterfactual should stay nearer its own original than
         ``identity_ratio`` times its distance to any other original of the batch.
-      identity_ratio: ρ in (0, 1] of that price (squared per-pixel distances). The price is
-        logged inside ``l_g``; like ``r1_gamma`` it is fixed when the steps are built.
+      identity_ratio: ρ in (0, 1] of that price (squared per-pixel distances). The weighted
+        price is inside ``l_g``; the generator step also logs it unweighted as
+        ``price_identity``. Like ``r1_gamma`` it is fixed when the steps are built.
       prior: a price on the counterfactuals alone, ``(x' [B, H, W, C]) -> scalar`` (e.g.
         ``losses.code_prior_hinge`` of a frozen encoder's codes against real targets'), added
-        to ``L_g`` times ``prior_weight`` and logged inside ``l_g`` as the identity price is.
+        to ``L_g`` times ``prior_weight`` and logged as ``price_prior``.
       prior_weight: its weight, a finite number >= 0 (0: the prior is not used).
       erase_weight: weight of ``losses.erased`` (the original's ink taken away, a one-sided
         L1) added to ``L_g`` (0: none), for edits that should only add (a 0 made an 8 keeps its
-        stroke); logged inside ``l_g``. Both weights, like ``identity_weight``, are fixed when
-        the steps are built.
+        stroke); logged as ``price_erase``. Both weights, like ``identity_weight``, are fixed
+        when the steps are built.
 
     Returns:
       ``CGenSteps``. The ``weights`` of each call are traced arguments: changing them does not
@@ -130,7 +131,9 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
     if prior_weight and not callable(prior):
         raise ValueError("prior_weight is set but no prior is given: pass prior=fn(x_cf)")
 
-    def parts_of(g_params, c_params, p_params, batch) -> losses.LossParts:
+    def parts_of(g_params, c_params, p_params, batch) -> tuple[losses.LossParts, dict]:
+        """The loss parts (``l_g`` with the weighted prices in it) and each price unweighted,
+        those of nonzero weight only."""
         x = as_float(batch["x"])
         x_cf = g_apply(g_params, x)
         chex.assert_equal_shape((x, x_cf))
@@ -138,34 +141,41 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
         l_g = jnp.mean(d_g(x, x_cf, kind_g))
         if "x_ref" in batch:
             l_g = 0.5 * (l_g + jnp.mean(d_g(as_float(batch["x_ref"]), x_cf, kind_g)))
+        prices = {}
         if identity_weight:
-            l_g = l_g + identity_weight * losses.identity_hinge(x, x_cf, identity_ratio)
+            prices["price_identity"] = losses.identity_hinge(x, x_cf, identity_ratio)
         if prior_weight:
-            l_g = l_g + prior_weight * prior(x_cf)
+            prices["price_prior"] = prior(x_cf)
         if erase_weight:
-            l_g = l_g + erase_weight * jnp.mean(jax.vmap(losses.erased)(x, x_cf))
+            prices["price_erase"] = jnp.mean(jax.vmap(losses.erased)(x, x_cf))
+        for name, w in (("price_identity", identity_weight), ("price_prior", prior_weight),
+                        ("price_erase", erase_weight)):
+            if name in prices:
+                l_g = l_g + w * prices[name]
         logits = c_apply(c_params, x_cf)
         l_c = jnp.mean(jax.vmap(losses.d_c, in_axes=(0, None, None))(logits, t_c, kind_c))
         if p_apply is None:
             l_p = jnp.zeros_like(l_g)
         else:
             l_p = jnp.mean(jax.vmap(losses.d_p)(p_apply(p_params, x_cf), batch["t_r"]))
-        return losses.LossParts(l_g, l_c, l_p, jnp.zeros_like(l_g))
+        return losses.LossParts(l_g, l_c, l_p, jnp.zeros_like(l_g)), prices
 
     @jax.jit
     def generator_step(g_state: TrainState, batch, *, c_params, p_params=None,
                        weights: losses.Weights):
         def loss_fn(g_params):
-            parts = parts_of(g_params, c_params, p_params, batch)
+            parts, prices = parts_of(g_params, c_params, p_params, batch)
             parts = losses.weighted(parts, weights)
-            return parts.l_cgen, parts
+            return parts.l_cgen, (parts, prices)
 
-        (_, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(g_state.params)
-        return g_state.apply_gradients(grads=grads), parts._asdict()
+        (_, (parts, prices)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            g_state.params)
+        return g_state.apply_gradients(grads=grads), parts._asdict() | prices
 
     @jax.jit
     def loss_parts(g_params, batch, *, c_params, p_params=None, weights: losses.Weights):
-        return losses.weighted(parts_of(g_params, c_params, p_params, batch), weights)._asdict()
+        parts, prices = parts_of(g_params, c_params, p_params, batch)
+        return losses.weighted(parts, weights)._asdict() | prices
 
     @jax.jit
     def discriminator_step(c_state: TrainState, batch, key, *, g_params, x_real):
@@ -217,7 +227,8 @@ def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_ori
 
     Returns:
       ``(g_state, c_state, history)``, history one dict per round with the generator's mean
-      ``l_g, l_c, l_p, l_cgen`` and the discriminator's mean ``c_loss, c_acc, c_real, c_fake``.
+      ``l_g, l_c, l_p, l_cgen`` (and the unweighted ``price_*`` of the steps' prices) and the
+      discriminator's mean ``c_loss, c_acc, c_real, c_fake``.
     """
     weights = losses.check_weights(weights)
     check_images(x_orig, "train_cgen: x_orig", allow_uint8=True)

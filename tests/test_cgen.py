@@ -628,7 +628,13 @@ def test_the_game_adds_its_prices_to_l_g_and_trains_only_the_shift(key):
     assert float(want) > 0
     np.testing.assert_allclose(pb["l_g"], pa["l_g"] + want, rtol=1e-4)
     np.testing.assert_allclose(pb["l_c"], pa["l_c"], rtol=1e-6)
-    stepped, _ = b.steps.generator(g_state, batch, c_params=c.params, weights=w)
+    # each price is also logged apart, unweighted; the plain game logs none
+    assert not any(k.startswith("price_") for k in pa)
+    np.testing.assert_allclose(1.5 * pb["price_identity"] + 2.0 * pb["price_prior"]
+                               + 0.5 * pb["price_erase"], want, rtol=1e-4)
+    np.testing.assert_allclose(pb["price_erase"], np.mean(np.maximum(x0 - x_cf, 0.0)), rtol=1e-5)
+    stepped, logged = b.steps.generator(g_state, batch, c_params=c.params, weights=w)
+    assert {"price_identity", "price_prior", "price_erase"} <= set(logged)
     for part in ("encoder", "decoder"):
         for before, after in zip(jax.tree.leaves(moved[part]),
                                  jax.tree.leaves(stepped.params[part])):
