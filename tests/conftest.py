@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -24,10 +26,26 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 << 30))
 # - LLVM at -O1 instead of -O2 (a tiny CelebA run from nothing: 163 s -> 108 s on two cores);
 # - XLA:CPU's older loop emitters instead of its fusion emitters (the Husky scene's MJX step:
 #   11 s -> 5.4 s to compile, the same 2.5 ms to run; the tiny CelebA run 87 s -> 72 s).
-for _flag, _value in (("xla_backend_optimization_level", "1"),
-                      ("xla_cpu_use_fusion_emitters", "false")):
-    if _flag not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --{_flag}={_value}".strip()
+# An XLA build that does not know a flag aborts the process, so the controller tries them once
+# in a subprocess first (about 2 s); the xdist workers inherit the result.
+_SPEED = [f"--{f}={v}" for f, v in (("xla_backend_optimization_level", "1"),
+                                    ("xla_cpu_use_fusion_emitters", "false"))
+          if f not in os.environ.get("XLA_FLAGS", "")]
+
+
+def _xla_takes(flags: list[str]) -> bool:
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "XLA_FLAGS": " ".join([os.environ.get("XLA_FLAGS", ""), *flags]).strip()}
+    probe = "import jax.numpy as jnp; jnp.zeros(2).block_until_ready()"
+    try:
+        return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
+                              timeout=300).returncode == 0
+    except subprocess.TimeoutExpired:
+        return False
+
+
+if _SPEED and _xla_takes(_SPEED):
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *_SPEED]).strip()
 
 import jax  # noqa: E402  (after the cache's settings)
 import pytest  # noqa: E402
