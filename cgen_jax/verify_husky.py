@@ -52,8 +52,9 @@ class HuskyVerifyConfig:
       match_m: a parsed obstacle within this of an original one of the same kind is that one;
       move_m: ... and it moved if displaced further than this.
       overlap_m: two obstacles' footprints (cone discs, barrier rectangles) may overlap by
-        this much (the parse's precision: coverage-weighted centroids place a blob within a
-        fraction of a pixel, 0.16 m at 64 px) before the deck counts as unrealisable.
+        this much, or by half a pixel where that is more (the parse's precision:
+        coverage-weighted centroids place a blob within a fraction of a pixel; a pixel is
+        0.16 m at 64 px, 0.31 m at 32, 0.63 m at 16), before the deck counts as unrealisable.
       horizon_s: the closed loop's length from the scenario's pose.
       improve_m: the counterfactual scene improves the drive when the mean waypoint error to
         the goal falls by more than this.
@@ -319,8 +320,8 @@ def rebuild(scene_cfg: hk.HuskyConfig, original: hk.Layout, pose: np.ndarray, pa
             if np.any(near):
                 reason = reason or f"a {kind} on the robot"
     bars = [(*xy, yaw) for xy, yaw in out["barrier"]]
-    reason = reason or overlapping(scene_cfg, [xy for xy, _ in out["cone"]], bars,
-                                   cfg.overlap_m)
+    slack = max(cfg.overlap_m, 0.5 * scene_cfg.view_m / scene_cfg.image_size)
+    reason = reason or overlapping(scene_cfg, [xy for xy, _ in out["cone"]], bars, slack)
     if reason:
         return None, mods, reason
     cone_xy = np.zeros((n, 2), np.float32)

@@ -44,8 +44,9 @@ def _xla_takes(flags: list[str]) -> bool:
         return False
 
 
-if _SPEED and _xla_takes(_SPEED):
+if _SPEED and "CGEN_XLA_PROBED" not in os.environ and _xla_takes(_SPEED):
     os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *_SPEED]).strip()
+os.environ["CGEN_XLA_PROBED"] = "1"  # once per test run, whatever the answer
 
 import jax  # noqa: E402  (after the cache's settings)
 import pytest  # noqa: E402

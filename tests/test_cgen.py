@@ -408,8 +408,9 @@ def test_paper_presets_are_the_papers_game_and_nothing_added():
         cl.get_config("mnist", "tiny", n_classifiers=3)  # tiny MNIST plays the paper game
     with pytest.raises(ValueError, match="c_shift_px must be >= 0"):
         cl.get_config("mnist", "tiny", c_shift_px=-1)
-    with pytest.raises(ValueError, match="max_train must be an integer >= 2 or None"):
-        cl.get_config("mnist", "tiny", max_train=1)
+    for bad in (1, 2.5, True):
+        with pytest.raises(ValueError, match="max_train must be an integer >= 2 or None"):
+            cl.get_config("mnist", "tiny", max_train=bad)
     assert cl.get_config("mnist", "paper").max_train is None  # the full presets train on all
 
 
@@ -487,6 +488,8 @@ def test_edit_scale_is_chosen_on_validation_and_is_what_the_run_applies(mnist_di
     assert [(c["alpha"], c["edit_scale"]) for c in sel] == [(0.2, 2.0), (0.8, 2.0)]
     assert (res["alpha"], res["edit_scale"]) == (sel[cl.choose_alpha(sel)]["alpha"], 2.0)
     assert [(c["alpha"], c["edit_scale"]) for c in res["alpha_sweep"]] == [(0.5, 2.0)]
+    # the shape prices are logged per round, apart from l_g
+    assert {"price_identity", "price_prior", "price_erase"} <= set(res["cgen_history"][0])
     # the counterfactuals written are G's at the chosen t, from the saved params
     params = checkpoint.restore(tmp_path / "checkpoints" / "generator")
     npz = np.load(tmp_path / "counterfactuals.npz")
@@ -632,6 +635,10 @@ def test_the_game_adds_its_prices_to_l_g_and_trains_only_the_shift(key):
     assert not any(k.startswith("price_") for k in pa)
     np.testing.assert_allclose(1.5 * pb["price_identity"] + 2.0 * pb["price_prior"]
                                + 0.5 * pb["price_erase"], want, rtol=1e-4)
+    np.testing.assert_allclose(pb["price_identity"], losses.identity_hinge(
+        x0, x_cf, plain.identity_ratio), rtol=1e-5)
+    np.testing.assert_allclose(pb["price_prior"], cl.code_prior(g, moved, x[y == 8])(x_cf),
+                               rtol=1e-5)
     np.testing.assert_allclose(pb["price_erase"], np.mean(np.maximum(x0 - x_cf, 0.0)), rtol=1e-5)
     stepped, logged = b.steps.generator(g_state, batch, c_params=c.params, weights=w)
     assert {"price_identity", "price_prior", "price_erase"} <= set(logged)

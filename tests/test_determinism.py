@@ -22,7 +22,10 @@ def test_mnist_same_seed_same_results(mnist_dir, tmp_path):
     a, b = (json.loads((tmp_path / f"run{i}" / "results.json").read_text()) for i in range(2))
     assert "timings_s" in a and without_timings(a) == without_timings(b)
     # the tiny preset trains on the first max_train training images only
-    assert a["n_train_original"] + a["n_train_target"] < cfg.max_train == 2000
+    y = classification.load_task(cfg, mnist_dir, seed=3, download=False).train_y
+    assert cfg.max_train == 2000 and len(y) > 2000
+    assert (a["n_train_original"], a["n_train_target"]) == (np.sum(y[:2000] == 0),
+                                                            np.sum(y[:2000] == 8))
     sel = a["alpha_selection"]
     assert [c["alpha"] for c in sel] == [0.2, 0.8] and "alpha_select_s" in a["timings_s"]
     assert a["alpha"] == sel[classification.choose_alpha(sel)]["alpha"]

@@ -184,19 +184,36 @@ def test_overlapping_obstacles_are_found_by_their_footprints():
 
 def test_a_cone_parsed_onto_a_barrier_is_unrealisable(frames):
     scene, _, layouts, poses = frames
-    for i in range(len(poses)):
-        lay = _one(layouts, i)
-        view = vh._in_view(scene.cfg, poses[i], lay.barrier_xy) & lay.barrier_mask
-        if view.any():
-            break
-    else:
+    cfg = scene.cfg
+
+    def cone_spot(lay, pose, j, turn):
+        """A cone 0.6 m from barrier j's centre along its length (turn 0; the barrier is 0.7 m
+        long each way, 0.15 wide) or across it (turn 90 degrees), on the walkway and off the
+        robot, else None."""
+        d = np.array([np.cos(lay.barrier_yaw[j] + turn), np.sin(lay.barrier_yaw[j] + turn)])
+        for sign in (1.0, -1.0):
+            at = lay.barrier_xy[j] + sign * 0.6 * d
+            if vh._on_walkway(cfg, at, cfg.cone_radius_m) and np.linalg.norm(
+                    at - pose[:2]) > cfg.robot_half_m[0] + cfg.cone_radius_m + 0.1:
+                return at
+        return None
+
+    cases = [(i, j) for i in range(len(poses)) for j in np.nonzero(
+        vh._in_view(cfg, poses[i], _one(layouts, i).barrier_xy) & _one(layouts, i).barrier_mask)[0]
+        if all(cone_spot(_one(layouts, i), poses[i], j, t) is not None for t in (0, np.pi / 2))]
+    if not cases:
         pytest.skip("no frame with a barrier in view")
-    j = int(np.nonzero(view)[0][0])
+    i, j = cases[0]
+    lay = _one(layouts, i)
     robot = lambda xy: vh.world_to_robot(poses[i], np.asarray(xy)[None])  # noqa: E731
     bar = np.concatenate([robot(lay.barrier_xy[j]), [[lay.barrier_yaw[j] - poses[i][2]]]], 1)
-    seen = vh.HuskyParse(cones=robot(lay.barrier_xy[j]), barriers=bar, deck_mismatch=0.0)
-    new, _, reason = vh.rebuild(scene.cfg, lay, poses[i], seen)
-    assert new is None and reason == "a cone overlaps a barrier"
+    # on the barrier along its length; clear of it across (as it would be, were the rebuilt
+    # barrier turned by 90 degrees: the yaw's convention is tested too)
+    for turn, want in ((0.0, "a cone overlaps a barrier"), (np.pi / 2, "")):
+        seen = vh.HuskyParse(cones=robot(cone_spot(lay, poses[i], j, turn)), barriers=bar,
+                             deck_mismatch=0.0)
+        new, _, reason = vh.rebuild(cfg, lay, poses[i], seen)
+        assert reason == want and (new is None) == bool(want)
     alone = vh.HuskyParse(cones=np.zeros((0, 2)), barriers=bar, deck_mismatch=0.0)
-    new, mods, reason = vh.rebuild(scene.cfg, lay, poses[i], alone)
+    new, mods, reason = vh.rebuild(cfg, lay, poses[i], alone)
     assert reason == "" and new is not None and mods["moved"] == 0

@@ -185,7 +185,9 @@ class Config:
         if self.oracle2_epochs is not None and self.oracle2_epochs < 1:
             raise ValueError(f"oracle2_epochs must be a positive integer or None, got "
                              f"{self.oracle2_epochs}")
-        if self.max_train is not None and self.max_train < 2:
+        if self.max_train is not None and (not isinstance(self.max_train, int)
+                                           or isinstance(self.max_train, bool)
+                                           or self.max_train < 2):
             raise ValueError(f"max_train must be an integer >= 2 or None (all), got "
                              f"{self.max_train}")
         if self.oracle2_stem_stride < 1:
@@ -719,7 +721,8 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     Args:
       cfg: from ``get_config`` / ``PRESETS``.
       seed: the run's one PRNG seed (also the MNIST t10k split's).
-      task: the data and question; by default loaded as ``cfg`` names (``load_task``).
+      task: the data and question; by default loaded as ``cfg`` names (``load_task``). Given
+        or loaded, its training split is cut to ``cfg.max_train`` images when that is set.
 
     Writes ``results.json`` (last, so a crash leaves none), ``counterfactuals.npz``
     (``originals``, ``counterfactuals``: float32 [N, H, W, C] in [0, 1]),
