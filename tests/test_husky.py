@@ -38,14 +38,23 @@ def _render(scene, layout, pose):
 def test_rendered_frames_parse_back_to_their_own_deck(frames):
     scene, images, layouts, poses = frames
     decks = vh.expected_decks(scene, poses)
-    clean, seen = 0, 0
+    clean, seen, yaw_err = 0, 0, []
     for i in range(len(images)):
         parse = vh.parse_husky(images[i], decks[i], scene.cfg)
         lay, mods, reason = vh.rebuild(scene.cfg, _one(layouts, i), poses[i], parse)
         assert reason == "" and lay is not None
         clean += sum(mods.values()) == 0
         seen += len(parse.cones) + len(parse.barriers)
+        # barriers well inside the view parse to their own yaw (mod 180 degrees: a rectangle)
+        orig = _one(layouts, i)
+        for j in np.nonzero(vh._in_view(scene.cfg, poses[i], orig.barrier_xy, -1.0)
+                            & orig.barrier_mask)[0]:
+            at = vh.robot_to_world(poses[i], parse.barriers[:, :2])
+            k = np.argmin(np.linalg.norm(at - orig.barrier_xy[j], axis=1))
+            d = (parse.barriers[k, 2] + poses[i][2] - orig.barrier_yaw[j]) % np.pi
+            yaw_err.append(np.degrees(min(d, np.pi - d)))
     assert clean >= 0.95 * len(images) and seen > 0
+    assert len(yaw_err) >= 10 and max(yaw_err) < 15  # measured: median 2.6, max 10.8 at 32 px
 
 
 def _frame_with_a_cone(frames):
