@@ -117,6 +117,21 @@ def residual_universality(x_cf, x_recon) -> float:
     return float(np.sum(delta.mean(0) ** 2) / den) if den > 0 else 0.0
 
 
+def core_universality(x_cf, x_recon, share: float = 0.25) -> float:
+    """``residual_universality`` within the ``share`` of the image's values (pixels x channels)
+    where the mean edit is strongest: how much one pattern the edit is where it edits most.
+
+    The whole-image number can be brought under its line by edits that differ per input away
+    from the attribute (hair, background) while the attribute itself is one pattern; this one
+    cannot (a glasses run measured 0.50 over the image, 0.72 here)."""
+    if not 0 < share <= 1:
+        raise ValueError(f"share must be in (0, 1], got {share}")
+    delta = _flat(x_cf) - _flat(x_recon)
+    mean = delta.mean(0)
+    core = np.argsort(-(mean**2), kind="stable")[: max(1, int(round(share * mean.size)))]
+    return residual_universality(delta[:, core], np.zeros_like(delta[:, core]))
+
+
 def mean_residual(x_cf, x_recon) -> np.ndarray:
     """mean_n (x'_n - G₀(x_n)), the shared part of the edits, shaped like one image."""
     return (np.asarray(x_cf, np.float64) - np.asarray(x_recon, np.float64)).mean(0)

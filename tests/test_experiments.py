@@ -29,7 +29,8 @@ def _check_outputs(out, h, w, c):
     assert {"l_g", "l_c", "l_p", "l_cgen", "c_acc", "c_real", "c_fake"} <= set(
         res["cgen_history"][0])
     for k in ("validity_oracle2", "validity_both", "identity_retrieval_pixel",
-              "identity_retrieval_latent", "residual_universality", "transplant_validity",
+              "identity_retrieval_latent", "residual_universality", "residual_universality_core",
+              "transplant_validity",
               "diversity", "im1_median", "im2_median"):
         assert np.isfinite(res[k]) and np.isfinite(res["identity_baseline"][k]), k
     assert isinstance(res["collapsed"], bool)

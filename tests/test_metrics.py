@@ -74,6 +74,32 @@ def test_per_input_edits_are_not_collapsed():
     np.testing.assert_allclose(metrics.mean_residual(x_cf, x0), (x_cf - x0).mean(0), atol=1e-6)
 
 
+def test_core_universality_sees_one_pattern_under_per_input_change_elsewhere():
+    """One band on every input plus each input's own change elsewhere: the whole-image
+    universality falls under the 0.6 line, the core one (where the mean edit is) does not;
+    per-input edits stay low on both."""
+    x, x0 = _faces()
+    rng = np.random.default_rng(3)
+    band = np.zeros((8, 8, 3))
+    band[2:4] = -0.4  # the "glasses": the same on every input, a quarter of the values
+    noise = np.zeros_like(x0, np.float64)
+    noise[:, 5:] = rng.normal(0, 0.3, (len(x), 3, 8, 3))  # own change, away from the band
+    delta = band + noise
+    assert metrics.residual_universality(x0 + delta, x0) < 0.6
+    assert metrics.core_universality(x0 + delta, x0) > 0.9
+    # against a loop: the quarter of values with the largest squared mean edit
+    d = delta.reshape(len(x), -1)
+    top = np.argsort(-(d.mean(0) ** 2))[: d.shape[1] // 4]
+    want = np.sum(d[:, top].mean(0) ** 2) / np.mean(np.sum(d[:, top] ** 2, 1))
+    assert metrics.core_universality(x0 + delta, x0) == pytest.approx(want, rel=1e-6)
+    assert metrics.core_universality(x0 + delta, x0, share=1.0) == pytest.approx(
+        metrics.residual_universality(x0 + delta, x0))
+    own = rng.normal(0, 0.3, x0.shape)
+    assert metrics.core_universality(x0 + own, x0) < 0.2
+    with pytest.raises(ValueError, match=r"share must be in \(0, 1\]"):
+        metrics.core_universality(x0, x0, share=0)
+
+
 def test_identity_retrieval_against_a_loop():
     rng = np.random.default_rng(2)
     x, x_cf = rng.random((12, 5)), rng.random((12, 5))

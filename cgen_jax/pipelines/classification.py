@@ -531,6 +531,7 @@ def _evaluate(x, x_cf, x_g0, target: int, judges: Judges) -> dict:
         "identity_retrieval_latent": metrics.identity_retrieval(judges.encode(x),
                                                                 judges.encode(x_cf)),
         "residual_universality": metrics.residual_universality(x_cf, x_g0),
+        "residual_universality_core": metrics.core_universality(x_cf, x_g0),
         "transplant_validity": float(np.mean(judges.oracle_labels(x_moved) == target)),
         "diversity": metrics.diversity(x, x_cf),
     }
