@@ -131,6 +131,9 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
     if prior_weight and not callable(prior):
         raise ValueError("prior_weight is set but no prior is given: pass prior=fn(x_cf)")
 
+    price_weights = {"price_identity": identity_weight, "price_prior": prior_weight,
+                     "price_erase": erase_weight}
+
     def parts_of(g_params, c_params, p_params, batch) -> tuple[losses.LossParts, dict]:
         """The loss parts (``l_g`` with the weighted prices in it) and each price unweighted,
         those of nonzero weight only."""
@@ -148,10 +151,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
             prices["price_prior"] = prior(x_cf)
         if erase_weight:
             prices["price_erase"] = jnp.mean(jax.vmap(losses.erased)(x, x_cf))
-        for name, w in (("price_identity", identity_weight), ("price_prior", prior_weight),
-                        ("price_erase", erase_weight)):
-            if name in prices:
-                l_g = l_g + w * prices[name]
+        for name, price in prices.items():
+            l_g = l_g + price_weights[name] * price
         logits = c_apply(c_params, x_cf)
         l_c = jnp.mean(jax.vmap(losses.d_c, in_axes=(0, None, None))(logits, t_c, kind_c))
         if p_apply is None:

@@ -33,9 +33,11 @@ _SPEED = [f"--{f}={v}" for f, v in (("xla_backend_optimization_level", "1"),
           if f not in os.environ.get("XLA_FLAGS", "")]
 
 
-def _xla_takes(flags: list[str]) -> bool:
-    env = {**os.environ, "JAX_PLATFORMS": "cpu",
-           "XLA_FLAGS": " ".join([os.environ.get("XLA_FLAGS", ""), *flags]).strip()}
+_WITH_SPEED = " ".join([os.environ.get("XLA_FLAGS", ""), *_SPEED]).strip()
+
+
+def _xla_takes(xla_flags: str) -> bool:
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": xla_flags}
     probe = "import jax.numpy as jnp; jnp.zeros(2).block_until_ready()"
     try:
         return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
@@ -44,8 +46,8 @@ def _xla_takes(flags: list[str]) -> bool:
         return False
 
 
-if _SPEED and "CGEN_XLA_PROBED" not in os.environ and _xla_takes(_SPEED):
-    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *_SPEED]).strip()
+if _SPEED and "CGEN_XLA_PROBED" not in os.environ and _xla_takes(_WITH_SPEED):
+    os.environ["XLA_FLAGS"] = _WITH_SPEED
 os.environ["CGEN_XLA_PROBED"] = "1"  # once per test run, whatever the answer
 
 import jax  # noqa: E402  (after the cache's settings)
