@@ -132,13 +132,15 @@ def test_edit_metrics_flag_one_pattern_for_every_scene(key):
     x = arrays["images"].astype(np.float32) / 255.0
     same = x.copy()
     same[:, 30:34, 30:34] = np.asarray(am.PALETTE[2])  # one square pasted at one place
-    assert regression._edit_metrics(x, same)["collapsed"]
+    res = regression._edit_metrics(x, same)
+    assert res["collapsed"] and res["residual_universality_core"] > 0.8
     own = x.copy()
     for i in range(len(x)):  # a square at a place of each scene's own
         r, c = 8 + (7 * i) % 48, 8 + (13 * i) % 48
         own[i, r:r + 4, c:c + 4] = np.asarray(am.PALETTE[2])
     res = regression._edit_metrics(x, own)
     assert not res["collapsed"] and res["identity_retrieval_pixel"] == 1.0
+    assert res["residual_universality_core"] < 0.5
 
 
 def test_cube_generator_starts_as_identity_and_draws_whole_cubes(key):

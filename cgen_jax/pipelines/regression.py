@@ -235,6 +235,7 @@ def _edit_metrics(x, x_cf) -> dict:
     original itself as the reference of the edits Δ = x' - x."""
     res = {"proximity_l1": metrics.proximity_l1(x, x_cf),
            "residual_universality": metrics.residual_universality(x_cf, x),
+           "residual_universality_core": metrics.core_universality(x_cf, x),
            "identity_retrieval_pixel": metrics.identity_retrieval(x, x_cf),
            "diversity": metrics.diversity(x, x_cf)}
     res["collapsed"] = metrics.collapsed(res["residual_universality"],
