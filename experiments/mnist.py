@@ -1,4 +1,4 @@
-"""MNIST counterfactuals (0 -> 8 by default): python experiments/mnist.py --preset quick.
+"""MNIST counterfactuals (0 -> 8 by default): python experiments/mnist.py --preset improved.
 
 Writes DIR/results.json, counterfactuals.png, counterfactuals.npz, alpha_tradeoff.png and
 checkpoints/ (DIR: --out, default runs/mnist_<preset>).
@@ -13,7 +13,8 @@ from cgen_jax.pipelines.common import base_parser, main_guard
 
 
 def main(argv=None) -> int:
-    p = base_parser(__doc__.splitlines()[0], classification.PRESETS["mnist"])
+    p = base_parser(__doc__.splitlines()[0], classification.PRESETS["mnist"],
+                    default="improved")
     classification.add_alpha_arguments(p)
     p.add_argument("--original", type=int, default=None, help="original digit (default 0)")
     p.add_argument("--target", type=int, default=None, help="target digit (default 8)")

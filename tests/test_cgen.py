@@ -400,6 +400,9 @@ def test_paper_presets_are_the_papers_game_and_nothing_added():
         assert (cfg.method, cfg.generator, cfg.proximity_ref) == ("paper", "autoencoder", False)
         assert (cfg.g_average, cfg.g_pretrain_data, cfg.class_loss, cfg.r1_gamma) == (
             None, "original", "probability", 0.0)
+        assert (cfg.critic_loss, cfg.identity_weight, cfg.code_prior_weight, cfg.erase_weight,
+                cfg.alpha_select, cfg.edit_scales) == ("bce", 0.0, 0.0, 0.0, (), ())
+        assert cfg.report_split == "test"  # scored on the improved presets' originals
     with pytest.raises(ValueError, match="generator must be one of"):
         cl.get_config("mnist", "tiny", generator="gan")
     with pytest.raises(ValueError, match="g_average must be a decay in"):
@@ -512,6 +515,44 @@ def test_alpha_figure_shows_the_sweep_or_else_the_selection(monkeypatch, tmp_pat
     cl.plot_alpha_tradeoff({**res, "alpha_sweep": [], "alpha_selection": sel}, tmp_path)
     assert seen[0] == (sweep, "t: validity vs proximity (4 rounds)")
     assert seen[1] == (sel, "t: validity vs proximity (α selection, validation, 8 rounds)")
+
+
+def test_improved_presets_play_the_critic_game():
+    """Every improved preset: the critic game as the README lists its deviations."""
+    from cgen_jax.pipelines import classification as cl
+
+    for dataset in ("mnist", "celeba"):
+        for preset in ("improved", "improved_gpu"):
+            cfg = cl.get_config(dataset, preset)
+            assert (cfg.method, cfg.generator, cfg.g_pretrain_data, cfg.critic_real) == (
+                "critic", "latent_shift", "all", "all")
+            assert (cfg.kind_g, cfg.kind_c, cfg.critic_loss, cfg.r1_gamma) == (
+                "l1+l2", "bce", "hinge", 1.0)
+            assert (cfg.g_lr, cfg.c_lr, cfg.critic_weight, cfg.g_average) == (
+                3e-4, 3e-4, 0.1, 0.8)
+            assert (cfg.g_epochs, cfg.c_epochs, cfg.c_shift_px, cfg.report_split) == (
+                1, 1, 2, "test")
+            assert cfg.im_ae_steps is None  # equal steps, from the whole split's epochs
+
+
+def test_im_autoencoders_take_equal_steps(key):
+    """AE_target, AE_original and AE_all are fitted for the same number of steps, however few
+    images a class has (the IM1 / IM2 comparison the issue asks for)."""
+    rng = np.random.default_rng(0)
+    x = rng.random((150, 28, 28, 1), np.float32)
+    y = np.r_[np.zeros(100), np.full(10, 8), np.ones(40)].astype(np.int32)
+    task = classification.ClassTask("mnist", x, y, x[:20], y[:20], 0, 8, 10,
+                                    tuple(map(str, range(10))), None, None)
+    cfg = dataclasses.replace(classification.get_config("mnist", "tiny"), im_ae_steps=None,
+                              im_ae_epochs=2, batch_size=32)
+    assert classification.im_autoencoder_steps(task, cfg) == 2 * (150 // 32)
+    keys = dict(zip(("im_init", "im_train"), jax.random.split(key)))
+    _, aes, encode, steps = classification.train_im_autoencoders(task, cfg, keys, False)
+    assert steps == {"target": 8, "original": 8, "all": 8}  # 10 eights: 8 steps of 10 images
+    assert aes["target"](x[:3]).shape == (3, 28, 28, 1) and encode(x[:3]).shape[0] == 3
+    cfg = dataclasses.replace(cfg, im_ae_steps=3)
+    assert classification.train_im_autoencoders(task, cfg, keys, False)[3] == dict.fromkeys(
+        ("target", "original", "all"), 3)
 
 
 def test_improved_mnist_presets_carry_the_measured_shape_prices():

@@ -37,6 +37,8 @@ def _check_outputs(out, h, w, c):
     assert res["validity_both"] <= min(res["validity"], res["validity_oracle2"])
     assert res["identity_baseline"]["identity_retrieval_pixel"] == 1.0  # x' = x keeps all
     assert res["oracle"]["oracle2"]["val_accuracy"] > 0
+    steps = res["oracle"]["im_autoencoder_steps"]  # IM1 / IM2: equal steps for the three
+    assert set(steps) == {"target", "original", "all"} and len(set(steps.values())) == 1
     for rep in (res["oracle"], res["oracle"]["oracle2"]):  # per-class recall, by class name
         assert set(rep["val_recall"]) == {res["original_class"], res["target_class"]} or len(
             rep["val_recall"]) == 10

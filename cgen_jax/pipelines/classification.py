@@ -118,7 +118,9 @@ class Config:
     oracle2_norm: bool = dataclasses.field(default=False, metadata=OMIT_DEFAULT)
     # The ResNet oracle's epochs (None: oracle_epochs).
     oracle2_epochs: int | None = dataclasses.field(default=None, metadata=OMIT_DEFAULT)
-    im_ae_steps: int | None = None  # IM autoencoders: this many steps each (None: epochs)
+    # The IM autoencoders' optimisation steps, the same for all three (target class, original
+    # class, all data). None: as many as im_ae_epochs epochs of the whole training split take.
+    im_ae_steps: int | None = None
     n_figure: int = 10
     max_eval: int | None = None  # cap on held-out originals evaluated (None = all)
     # Train on the first this many training images only (None = all): the tiny presets' cap,
@@ -210,9 +212,12 @@ class Config:
 
 # The paper's game as far as the paper gives it (Sec. 3): MSE for d_g and d_c, α = 0.8, one
 # generator epoch then one classifier epoch, Adam at its usual 1e-3 for both, C's pre-training
-# plain. Nothing added; whatever it yields is reported.
+# plain. Nothing added; whatever it yields is reported, on the same test originals as the
+# improved presets' (nothing is tuned, so the split only sets which originals are scored).
 PAPER_GAME = dict(kind_g="mse", kind_c="mse", alpha=0.8, g_epochs=1, c_epochs=1, g_lr=1e-3,
-                  c_lr=1e-3, c_noise_std=0.0, method="paper", generator="autoencoder")
+                  c_lr=1e-3, c_noise_std=0.0, method="paper", generator="autoencoder",
+                  report_split="test")
+# Until 2026-12-17 the paper presets reported on the validation originals.
 # Until 2026-12-15 the "paper" presets added three generator epochs per round, Adam steps of
 # 3e-5 in the alternation and Gaussian noise on C's pre-training images (0.3 MNIST, 0.1
 # CelebA); docs/RESULTS.md keeps those runs under their settings.
@@ -484,23 +489,41 @@ def _train_judges(task: ClassTask, cfg: Config, keys: dict, progress: bool) -> J
         resnet, task, cfg, keys["o2_init"], keys["o2_train"], "oracle 2 (ResNet)", progress,
         cfg.oracle_epochs if cfg.oracle2_epochs is None else cfg.oracle2_epochs, noise_std=0.05,
         shift_px=cfg.oracle2_shift_px, flip=cfg.oracle2_flip)
+    im_params, autoencoders, encode, steps = train_im_autoencoders(task, cfg, keys, progress)
+    report = {**o_report, "oracle2": o2_report, "im_autoencoder_steps": steps}
+    return Judges(o_labels, o2_labels, autoencoders, encode, report,
+                  {"oracle": o_params, "oracle2": o2_params, **im_params})
+
+
+def im_autoencoder_steps(task: ClassTask, cfg: Config) -> int:
+    """The optimisation steps of each IM autoencoder: ``cfg.im_ae_steps``, else those of
+    ``im_ae_epochs`` epochs of the whole training split (full batches), so that AE_target,
+    AE_original and AE_all are fitted equally long however few images a class has."""
+    if cfg.im_ae_steps is not None:
+        return cfg.im_ae_steps
+    return cfg.im_ae_epochs * max(1, len(task.train_x) // min(cfg.batch_size, len(task.train_x)))
+
+
+def train_im_autoencoders(task: ClassTask, cfg: Config, keys: dict, progress: bool):
+    """The IM1 / IM2 autoencoders of the target class, the original class and all training
+    images, each trained ``im_autoencoder_steps`` steps. Returns ``(params, autoencoders,
+    encode, steps)``: params by checkpoint name, name -> reconstruction function, AE_all's
+    encoder and the steps each took (name -> count, read from its optimiser state)."""
     G = nets.Autoencoder(cfg.arch)
     g_predict, g_encode = train.make_predict(G), train.make_predict(G, method="encode")
     data = {"target": task.train_x[task.train_y == task.target],
             "original": task.train_x[task.train_y == task.original], "all": task.train_x}
-    params = {"oracle": o_params, "oracle2": o2_params}
-    autoencoders = {}
+    n_steps = im_autoencoder_steps(task, cfg)
+    params, autoencoders, steps = {}, {}, {}
     for (name, x), k_init, k_train in zip(data.items(), jax.random.split(keys["im_init"], 3),
                                           jax.random.split(keys["im_train"], 3)):
         s = train.create_autoencoder_state(G, k_init, x, cfg.lr)
-        s, _ = train.train_autoencoder(s, x, k_train, epochs=cfg.im_ae_epochs,
-                                       steps=cfg.im_ae_steps, batch_size=cfg.batch_size,
-                                       desc=f"AE_{name}", progress=progress)
-        params[f"ae_{name}"] = s.params
+        s, _ = train.train_autoencoder(s, x, k_train, epochs=cfg.im_ae_epochs, steps=n_steps,
+                                       batch_size=cfg.batch_size, desc=f"AE_{name}",
+                                       progress=progress)
+        params[f"ae_{name}"], steps[name] = s.params, int(s.step)
         autoencoders[name] = functools.partial(g_predict, s.params)
-    report = {**o_report, "oracle2": o2_report}
-    return Judges(o_labels, o2_labels, autoencoders, functools.partial(g_encode, params["ae_all"]),
-                  report, params)
+    return params, autoencoders, functools.partial(g_encode, params["ae_all"]), steps
 
 
 def _validity(x, target: int, judges: Judges) -> dict:

@@ -107,13 +107,13 @@ def resumable(directory: Path, spec: dict):
     shutil.rmtree(directory, ignore_errors=True)
 
 
-def base_parser(description: str, presets: Sequence[str], *, data_dir: bool = True
-                ) -> argparse.ArgumentParser:
-    """A parser with the flags every experiment takes: --preset, --seed, --out, --no-progress,
-    and --data-dir for those that read a dataset."""
+def base_parser(description: str, presets: Sequence[str], *, data_dir: bool = True,
+                default: str = "quick") -> argparse.ArgumentParser:
+    """A parser with the flags every experiment takes: --preset (``default`` when not given),
+    --seed, --out, --no-progress, and --data-dir for those that read a dataset."""
     p = argparse.ArgumentParser(description=description)
-    p.add_argument("--preset", choices=list(presets), default="quick",
-                   help="configuration preset (default: quick)")
+    p.add_argument("--preset", choices=list(presets), default=default,
+                   help=f"configuration preset (default: {default})")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
     p.add_argument("--out", default=None, help="output folder (default: runs/<experiment>)")
     if data_dir:
