@@ -4,7 +4,7 @@
 
 Each RUN_DIR holds ``results.json`` and ``counterfactuals.npz`` of a run made before the IM
 autoencoders took equal steps (until 2026-12-17 each took ``im_ae_epochs`` epochs of its own
-images, so AE_target of the 241 glasses faces took 8 steps where AE_all took 126). The three
+images, so AE_target of the 241 glasses faces took 6 steps where AE_all took 124). The three
 are trained again as a run now trains them (``classification.train_im_autoencoders``, the
 run's seed and keys, the same steps for all), and the saved counterfactuals are scored.
 Prints the old and new means and medians; writes $IM_OUT/<run>.json (default /tmp/im_equal).
