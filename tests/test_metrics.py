@@ -100,6 +100,32 @@ def test_core_universality_sees_one_pattern_under_per_input_change_elsewhere():
         metrics.core_universality(x0, x0, share=0)
 
 
+def test_transplanted_mean_edit_works_for_one_pattern_not_for_per_input_edits():
+    """classification._evaluate's transplant validity, with an oracle that calls any image with
+    a pixel above 0.9 the target: one bright pixel at one place for every input transplants;
+    one at each input's own place does not, though every edit is valid."""
+    from cgen_jax.pipelines import classification as cl
+
+    x = np.random.default_rng(0).random((64, 8, 8, 1)).astype(np.float32) * 0.5
+
+    def labels(z):
+        return (np.asarray(z).reshape(len(z), -1).max(1) > 0.9).astype(np.int64)
+
+    same = lambda z: z  # noqa: E731 (the IM autoencoders and the encoder: stand-ins)
+    judges = cl.Judges(labels, labels, dict.fromkeys(("target", "original", "all"), same),
+                       lambda z: np.asarray(z).reshape(len(z), -1), {}, {})
+    x[:, 3, 4] = 0.0  # so that the one pattern is the same edit, +1, on every input
+    one = x.copy()
+    one[:, 3, 4] = 1.0
+    res = cl._evaluate(x, one, x, 1, judges)
+    assert res["validity_both"] == 1.0 and res["transplant_validity"] == 1.0 and res["collapsed"]
+    own = x.copy()
+    own[np.arange(64), np.arange(64) // 8, np.arange(64) % 8] = 1.0  # 64 places of 64
+    res = cl._evaluate(x, own, x, 1, judges)
+    assert res["validity_both"] == 1.0 and res["transplant_validity"] == 0.0
+    assert not res["collapsed"] and res["identity_retrieval_pixel"] == 1.0
+
+
 def test_identity_retrieval_against_a_loop():
     rng = np.random.default_rng(2)
     x, x_cf = rng.random((12, 5)), rng.random((12, 5))
