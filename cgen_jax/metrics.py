@@ -126,10 +126,10 @@ def core_universality(x_cf, x_recon, share: float = 0.25) -> float:
     cannot (a glasses run measured 0.50 over the image, 0.72 here)."""
     if not 0 < share <= 1:
         raise ValueError(f"share must be in (0, 1], got {share}")
-    delta = _flat(x_cf) - _flat(x_recon)
-    mean = delta.mean(0)
+    x_cf, x_recon = _flat(x_cf), _flat(x_recon)
+    mean = (x_cf - x_recon).mean(0)
     core = np.argsort(-(mean**2), kind="stable")[: max(1, int(round(share * mean.size)))]
-    return residual_universality(delta[:, core], np.zeros_like(delta[:, core]))
+    return residual_universality(x_cf[:, core], x_recon[:, core])
 
 
 def mean_residual(x_cf, x_recon) -> np.ndarray:

@@ -113,6 +113,12 @@ def with_new_optimizer(state: TrainState, lr: float) -> TrainState:
 # --------------------------------------------------------------------------- the loop
 
 
+def batches_per_epoch(n: int, batch_size: int) -> int:
+    """The batches of one epoch over ``n`` examples (``batch_indices``): ``batch_size`` capped at
+    ``n``, the last partial batch dropped."""
+    return n // min(batch_size, n)
+
+
 def batch_indices(key: jax.Array, n: int, batch_size: int) -> Iterator[np.ndarray]:
     """Shuffled index batches of one epoch; the last partial batch is dropped so every batch
     has the same static shape (no recompilation). ``batch_size`` is capped at ``n``."""
@@ -120,7 +126,7 @@ def batch_indices(key: jax.Array, n: int, batch_size: int) -> Iterator[np.ndarra
         raise ValueError("cannot iterate over an empty dataset; check the class filter")
     b = min(batch_size, n)
     perm = np.asarray(jax.random.permutation(key, n))
-    for i in range(n // b):
+    for i in range(batches_per_epoch(n, batch_size)):
         yield perm[i * b:(i + 1) * b]
 
 
@@ -278,7 +284,7 @@ def train_autoencoder(state: TrainState, x: np.ndarray, key: jax.Array, *, epoch
     step = (functools.partial(vae_step, beta_kl=beta_kl, pixel_weight=pixel_weight) if vae
             else ae_step)
     if steps is not None:
-        epochs = -(-steps // max(1, len(x) // min(batch_size, len(x))))
+        epochs = -(-steps // max(1, batches_per_epoch(len(x), batch_size)))
     state, hist = fit(step, state, {"x": x}, key, epochs=epochs, batch_size=batch_size,
                       step_key=vae, max_steps=steps, desc=desc, progress=progress)
     return state, [row["loss"] for row in hist]

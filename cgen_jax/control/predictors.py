@@ -57,7 +57,7 @@ def learning_rate(cfg: PredictorConfig, n_train: int) -> float | optax.Schedule:
     arguments give the same schedule object (and so one optimiser, one compilation)."""
     if cfg.lr_schedule == "constant":
         return cfg.lr
-    steps = max(1, cfg.epochs * (n_train // min(cfg.batch_size, n_train)))
+    steps = max(1, cfg.epochs * train.batches_per_epoch(n_train, cfg.batch_size))
     return optax.cosine_decay_schedule(cfg.lr, steps, alpha=0.05)
 
 

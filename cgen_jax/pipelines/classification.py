@@ -501,7 +501,7 @@ def im_autoencoder_steps(task: ClassTask, cfg: Config) -> int:
     AE_original and AE_all are fitted equally long however few images a class has."""
     if cfg.im_ae_steps is not None:
         return cfg.im_ae_steps
-    return cfg.im_ae_epochs * max(1, len(task.train_x) // min(cfg.batch_size, len(task.train_x)))
+    return cfg.im_ae_epochs * max(1, train.batches_per_epoch(len(task.train_x), cfg.batch_size))
 
 
 def train_im_autoencoders(task: ClassTask, cfg: Config, keys: dict, progress: bool):
@@ -762,12 +762,7 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
                              train_y=task.train_y[: cfg.max_train])
     _check_task(task, cfg)
     stages = Stages(task.name, log)
-    root = jax.random.key(seed)
-    keys = dict(zip(("g_init", "c_init", "o_init", "im_init", "g_pre", "c_pre", "o_train",
-                     "im_train", "cgen", "sweep"), jax.random.split(root, 10)))
-    # Keys of later additions come from a fold of the root, so the ten above stay as they were.
-    keys.update(zip(("o2_init", "o2_train", "d_init"),
-                    jax.random.split(jax.random.fold_in(root, 1), 3)))
+    keys = run_keys(seed)
     x_orig, x_tgt = (task.train_x[task.train_y == c] for c in (task.original, task.target))
     x_eval = _to_numpy_float(_report_originals(task, cfg))
     G, ae_method = _generator(cfg)
@@ -871,6 +866,17 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         f"retrieval {result['identity_retrieval_pixel']:.2f}, collapsed "
         f"{result['collapsed']}; wrote {out_dir}")
     return results
+
+
+def run_keys(seed: int) -> dict:
+    """The PRNG keys of a run of ``seed``, by use (one split of the root, never reused)."""
+    root = jax.random.key(seed)
+    keys = dict(zip(("g_init", "c_init", "o_init", "im_init", "g_pre", "c_pre", "o_train",
+                     "im_train", "cgen", "sweep"), jax.random.split(root, 10)))
+    # Keys of later additions come from a fold of the root, so the ten above stay as they were.
+    keys.update(zip(("o2_init", "o2_train", "d_init"),
+                    jax.random.split(jax.random.fold_in(root, 1), 3)))
+    return keys
 
 
 def choose_alpha(candidates: list[dict], min_retrieval: float = 0.9) -> int:

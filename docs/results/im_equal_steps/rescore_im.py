@@ -11,7 +11,6 @@ Prints the old and new means and medians; writes $IM_OUT/<run>.json (default /tm
 """
 import dataclasses, json, os, sys
 
-import jax
 import numpy as np
 
 from cgen_jax import metrics, nets
@@ -38,9 +37,7 @@ for src in sys.argv[1:]:
     if cfg.max_train is not None:
         task = task._replace(train_x=task.train_x[: cfg.max_train],
                              train_y=task.train_y[: cfg.max_train])
-    root = jax.random.key(saved["seed"])
-    keys = dict(zip(("g_init", "c_init", "o_init", "im_init", "g_pre", "c_pre", "o_train",
-                     "im_train", "cgen", "sweep"), jax.random.split(root, 10)))
+    keys = c.run_keys(saved["seed"])
     _, aes, _, steps = c.train_im_autoencoders(task, cfg, keys, False)
     arr = np.load(os.path.join(src, "counterfactuals.npz"))
     x_cf = arr["counterfactuals"]

@@ -41,10 +41,7 @@ task = c.load_task(cfg, None, seed=seed, progress=False)
 if cfg.max_train is not None:
     task = task._replace(train_x=task.train_x[: cfg.max_train],
                          train_y=task.train_y[: cfg.max_train])
-root = jax.random.key(seed)
-keys = dict(zip(("g_init", "c_init", "o_init", "im_init", "g_pre", "c_pre", "o_train",
-                 "im_train", "cgen", "sweep"), jax.random.split(root, 10)))
-keys.update(zip(("o2_init", "o2_train", "d_init"), jax.random.split(jax.random.fold_in(root, 1), 3)))
+keys = c.run_keys(seed)
 ck = os.path.join(src, "checkpoints")
 x1 = task.train_x[:1]
 
