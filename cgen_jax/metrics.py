@@ -183,6 +183,24 @@ def stroke_kept(x, x_cf, *, threshold: float = 0.5) -> float:
     return float(np.mean((s & s_cf).sum(1) / np.maximum(s.sum(1), 1)))
 
 
+def outline_kept(x, x_cf, *, tol_px: int = 1, threshold: float = 0.5) -> np.ndarray:
+    """Per image [N]: the share of the original's stroke pixels (above ``threshold``) that lie
+    within ``tol_px`` pixels (8-neighbourhood) of a stroke pixel of the counterfactual: is the
+    zero's outline still drawn where it was, up to the 1-px moves and thinning that
+    ``stroke_kept`` counts as erased (a boundary match with a tolerance); 0 for an original with
+    no stroke, as ``stroke_kept``. Images [N, H, W, 1]."""
+    from scipy import ndimage  # noqa: PLC0415 (only the MNIST runs need it)
+    x, x_cf = np.asarray(x), np.asarray(x_cf)
+    if x.shape != x_cf.shape or x.ndim != 4 or x.shape[-1] != 1:
+        raise ValueError(f"outline_kept takes two grey batches [N, H, W, 1] of one shape, got "
+                         f"{x.shape} and {x_cf.shape}")
+    s, s_cf = x[..., 0] > threshold, x_cf[..., 0] > threshold
+    if tol_px:
+        near = ndimage.generate_binary_structure(2, 2)[None]  # 3x3 within each image
+        s_cf = ndimage.binary_dilation(s_cf, near, iterations=tol_px)
+    return (s & s_cf).sum((1, 2)) / np.maximum(s.sum((1, 2)), 1)
+
+
 # A run is called collapsed when its counterfactuals share one edit, lost their identity or
 # lost their variety; each threshold is far from what a per-input edit gives (tests/test_metrics).
 COLLAPSE_THRESHOLDS = {"residual_universality_max": 0.6, "identity_retrieval_min": 0.5,

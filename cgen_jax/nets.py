@@ -346,11 +346,15 @@ class LatentShiftGenerator(nn.Module):
 
     ``edit_scale`` t multiplies the shift, ``Dec(z + t·δ(z)) - Dec(z)``: the same params at
     another t give a weaker or stronger edit along the same decoded path (1: as trained).
+
+    ``add_only``: ``x' = max(x, clip(x + edit))``, so the edit only adds (ink on MNIST): every
+    pixel of the original is kept at least as bright, and nothing of it can be erased.
     """
 
     arch: ConvArch
     hidden: int = 256
     edit_scale: float = 1.0
+    add_only: bool = False
 
     def setup(self):
         self.encoder = Encoder(self.arch)
@@ -377,7 +381,8 @@ class LatentShiftGenerator(nn.Module):
         return dec.apply(frozen, z + self.edit_scale * self.shift(z)) - dec.apply(frozen, z)
 
     def __call__(self, x: jax.Array) -> jax.Array:
-        return jnp.clip(x + self.edit(x), 0.0, 1.0)
+        x_cf = jnp.clip(x + self.edit(x), 0.0, 1.0)
+        return jnp.maximum(x, x_cf) if self.add_only else x_cf
 
 
 class ResNetClassifier(nn.Module):

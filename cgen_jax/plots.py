@@ -56,6 +56,25 @@ def counterfactual_grid(originals: np.ndarray, counterfactuals: np.ndarray, path
     return write_figure(fig, path)
 
 
+def stroke_overlay(originals: np.ndarray, counterfactuals: np.ndarray, path, *,
+                   title: str = "", threshold: float = 0.5) -> Path:
+    """Grey images [N, H, W, 1]: originals, counterfactuals, and a map of the strokes (pixels
+    above ``threshold``): white kept, red the original's erased, green added."""
+    n = len(originals)
+    fig, axes = _figure(3, n, (1.2 * n, 3.9))
+    for j in range(n):
+        s, s_cf = originals[j, ..., 0] > threshold, counterfactuals[j, ..., 0] > threshold
+        rgb = np.zeros(s.shape + (3,), np.float32)
+        rgb[s & s_cf], rgb[s & ~s_cf], rgb[~s & s_cf] = (1, 1, 1), (1, 0, 0), (0, 1, 0)
+        for i, img in enumerate((originals[j], counterfactuals[j], rgb)):
+            _show(axes[i, j], img)
+    for i, lab in enumerate(("original", "counterfactual", "kept / erased / added")):
+        axes[i, 0].set_ylabel(lab, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return write_figure(fig, path)
+
+
 def alpha_tradeoff(sweep: list[dict], path, *, title: str = "") -> Path:
     """Validity (oracle; and by both oracles where the points have ``validity_both``) against
     proximity (mean L2) for each α of a sweep, annotated with α (and t, where given)."""

@@ -369,6 +369,24 @@ def test_latent_shift_generator_starts_as_identity_and_trains_only_its_shift(key
                                   nets.apply_fn(g)(moved, x))
 
 
+def test_add_only_latent_shift_keeps_every_pixel_and_still_learns(key):
+    """add_only: x' = max(x, clip(x + edit)): never darker than x anywhere, equal to the signed
+    form where that adds, and a gradient reaches the shift from its zero start."""
+    x = np.asarray(jax.random.uniform(key, (4,) + ARCH.image_shape))
+    g = nets.LatentShiftGenerator(ARCH, hidden=16, add_only=True)
+    params = train.create_autoencoder_state(g, key, x, 1e-3).params
+    np.testing.assert_array_equal(nets.apply_fn(g)(params, x), x)  # δ = 0: x' = x
+    moved = {**params, "shift": jax.tree.map(lambda a: a + 0.05, params["shift"])}
+    signed = np.asarray(nets.apply_fn(g.clone(add_only=False))(moved, x))
+    added = np.asarray(nets.apply_fn(g)(moved, x))
+    assert (added >= x).all() and (signed < x - 1e-3).any()  # the signed form erases here
+    np.testing.assert_allclose(added, np.maximum(x, signed), atol=1e-6)
+    grads = jax.grad(lambda p: jnp.sum(nets.apply_fn(g)(p, x)))(params)  # at δ = 0
+    assert float(sum(jnp.sum(jnp.abs(v)) for v in jax.tree.leaves(grads["shift"]))) > 0.0
+    with pytest.raises(ValueError, match="add_only is a form of the latent-shift"):
+        classification.get_config("mnist", "tiny", add_only=True)
+
+
 def test_class_margin_signal_is_the_logit_shortfall():
     from cgen_jax.pipelines.classification import _Shortfall
 
@@ -459,9 +477,10 @@ def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidat
     assert cl.get_config("celeba", "improved_gpu", **over).alpha_select == (0.5, 0.6, 0.7)
     over = cl.alpha_overrides(p.parse_args(["--alpha-select", "0.4", "0.8"]))
     assert cl.get_config("celeba", "improved_gpu", **over).alpha_select == (0.4, 0.8)
-    assert cl.get_config("mnist", "improved", **over).select_min_retrieval == 0.9
-    over = cl.alpha_overrides(p.parse_args(["--select-min-retrieval", "0.95"]))
-    assert cl.get_config("mnist", "improved", **over).select_min_retrieval == 0.95
+    assert cl.get_config("celeba", "improved", **over).select_min_retrieval == 0.9
+    assert cl.get_config("mnist", "improved", **over).select_min_retrieval == 0.95  # MNIST's
+    over = cl.alpha_overrides(p.parse_args(["--select-min-retrieval", "0.97"]))
+    assert cl.get_config("mnist", "improved", **over).select_min_retrieval == 0.97
     with pytest.raises(ValueError, match=r"select_min_retrieval must be in \[0, 1\]"):
         cl.get_config("mnist", "improved", **cl.alpha_overrides(
             p.parse_args(["--select-min-retrieval", "95"])))
@@ -484,7 +503,7 @@ def test_edit_scale_is_chosen_on_validation_and_is_what_the_run_applies(mnist_di
                         kind_c="bce", report_split="test", sweep_alphas=(0.5,), max_eval=16,
                         g_lr=3e-3,  # the tiny run's few G steps (max_train) move δ visibly
                         **cl.MNIST_SHAPE | {"edit_scales": (2.0,), "alpha_select": (0.2, 0.8)})
-    assert cfg.code_prior_weight == 1.0 and cfg.erase_weight == 3.0
+    assert cfg.code_prior_weight == 1.0 and cfg.erase_weight == 10.0
     res = cl.run(cfg, tmp_path, seed=1, data_dir=mnist_dir, download=False, progress=False,
                  log=lambda m: 0)
     sel = res["alpha_selection"]  # each (α, t) scored on validation
@@ -556,13 +575,16 @@ def test_im_autoencoders_take_equal_steps(key):
 
 
 def test_improved_mnist_presets_carry_the_measured_shape_prices():
-    """Both MNIST improved presets: the identity price, the code prior and the erase price at
-    the trials' weights, α and t chosen on validation; the GPU one at the trials' widths."""
+    """Both MNIST improved presets: the identity price (with its 0.6 margin), the code prior and
+    the erase price at the trials' weights, α and t chosen on validation with a retrieval floor
+    of 0.95; the GPU one at the trials' widths."""
     from cgen_jax.pipelines import classification as cl
 
     for preset in ("improved", "improved_gpu"):
         cfg = cl.get_config("mnist", preset)
-        assert (cfg.identity_weight, cfg.code_prior_weight, cfg.erase_weight) == (40.0, 1.0, 3.0)
+        assert (cfg.identity_weight, cfg.identity_ratio, cfg.code_prior_weight,
+                cfg.erase_weight, cfg.select_min_retrieval) == (40.0, 0.6, 1.0, 10.0, 0.95)
+        assert not cfg.add_only
         assert cfg.edit_scales == (1.0, 1.125, 1.25, 1.375, 1.5)
         assert cfg.generator == "latent_shift" and cfg.report_split == "test"
     gpu = cl.get_config("mnist", "improved_gpu")

@@ -53,8 +53,13 @@ def _check_outputs(out, h, w, c):
             assert set(d["holes"]) == {"0", "1", "2", "3+"}
             assert sum(d["holes"].values()) == pytest.approx(1.0)
         assert res["identity_baseline"]["stroke_kept"] == 1.0 and 0 <= res["stroke_kept"] <= 1
+        assert res["identity_baseline"]["outline_kept"] == 1.0
+        assert res["identity_baseline"]["outline_kept_share"] == 1.0
+        assert res["stroke_kept"] <= res["outline_kept"] <= 1 and 0 <= res["outline_kept_other"] <= 1
+        assert (out / "strokes.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     else:
-        assert "holes" not in res and "stroke_kept" not in res
+        assert "holes" not in res and "stroke_kept" not in res and "outline_kept" not in res
+        assert not (out / "strokes.png").exists()
     assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []  # no temp
     arr = np.load(out / "counterfactuals.npz")
     assert arr["originals"].shape == arr["counterfactuals"].shape == (res["n"], h, w, c)

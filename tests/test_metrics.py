@@ -171,3 +171,25 @@ def test_holes_and_stroke_of_drawn_digits():
     np.testing.assert_allclose(kept, half.sum() / zero.sum())
     with pytest.raises(ValueError, match="grey images"):
         metrics.hole_counts(np.zeros((2, 8, 8, 3)))
+
+
+def test_outline_kept_forgives_a_one_pixel_move_not_an_erased_half():
+    """outline_kept: the original's stroke within 1 px of the counterfactual's. A ring moved
+    by one pixel keeps all of it (stroke_kept counts most as erased); half the ring erased
+    keeps half (and the row the tolerance reaches); a ring drawn elsewhere keeps none; an
+    empty original 0, as stroke_kept."""
+    zero = _ring(14, 14, 9, 6)[None, ..., None]
+    moved = np.roll(zero, 1, axis=2)
+    half = zero.copy()
+    half[:, :14] = 0.0
+    far = _ring(14, 14, 4, 2)[None, ..., None]  # inside the ring, 2 px clear of it
+    x = np.concatenate([zero, zero, zero, zero, np.zeros_like(zero)])
+    x_cf = np.concatenate([zero, moved, half, far, far])
+    kept = metrics.outline_kept(x, x_cf)
+    np.testing.assert_allclose(kept[[0, 1, 3, 4]], [1.0, 1.0, 0.0, 0.0])
+    assert half.sum() / zero.sum() <= kept[2] < 0.6
+    assert metrics.stroke_kept(zero, moved) < 0.8  # exact pixels: the move reads as erasure
+    np.testing.assert_allclose(metrics.outline_kept(x, x_cf, tol_px=0)[:4].mean(),
+                               metrics.stroke_kept(x[:4], x_cf[:4]))
+    with pytest.raises(ValueError, match="outline_kept takes two grey batches"):
+        metrics.outline_kept(x, x_cf[:2])

@@ -109,6 +109,9 @@ class Config:
     # L_g also prices the original's ink taken away (losses.erased, a one-sided L1) with this
     # weight (0: not): a 0 made an 8 should keep its stroke and only add.
     erase_weight: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
+    # The latent-shift G only: edits that only add, x' = max(x, clip(x + edit)) (a 0 made an 8
+    # keeps every pixel of its stroke; nets.LatentShiftGenerator.add_only).
+    add_only: bool = dataclasses.field(default=False, metadata=OMIT_DEFAULT)
     g_average: float | None = None  # G's params averaged over rounds with this decay
     # The second oracle (a ResNet, nets.ResNetClassifier) and its training augmentation.
     oracle2_widths: tuple[int, ...] = (16, 32, 64)
@@ -176,6 +179,9 @@ class Config:
         cgen.check_identity(self.identity_weight, self.identity_ratio)
         cgen.check_price("code_prior_weight", self.code_prior_weight)
         cgen.check_price("erase_weight", self.erase_weight)
+        if self.add_only and self.generator != "latent_shift":
+            raise ValueError(f"add_only is a form of the latent-shift generator; generator is "
+                             f"{self.generator!r}: set generator='latent_shift' or add_only=False")
         if self.code_prior_weight and self.generator != "latent_shift":
             raise ValueError(f"code_prior_weight prices codes of the latent-shift generator's "
                              f"encoder; generator is {self.generator!r}: set "
@@ -233,12 +239,17 @@ IMPROVED_GAME = dict(method="critic", generator="latent_shift", g_pretrain_data=
                      c_lr=3e-4, c_shift_px=2, g_average=0.8, alpha=0.5, report_split="test")
 
 # MNIST's prices of shape and identity for the improved game (docs/RESULTS.md, "A code prior
-# and an erase price"; each listed in the README): the identity price (w 40), the code prior
-# (w 1: x' should encode near some real eight), the erase price (w 3: keep the zero's ink),
-# with α and the latent shift's factor t chosen on the validation half. Until 2026-12-17 the
-# MNIST improved presets had none of these (α 0.5 as given; improved_gpu chose α among 0.5 /
-# 0.6 / 0.7 with 32-64 networks everywhere, 60 autoencoder epochs and 30-epoch IM autoencoders).
-MNIST_SHAPE = dict(identity_weight=40.0, code_prior_weight=1.0, erase_weight=3.0,
+# and an erase price" and "Session 19"; each listed in the README): the identity price (w 40,
+# margin ρ 0.6: each counterfactual nearer its own zero than 0.6 times any other's), the code
+# prior (w 1: x' should encode near some real eight), the erase price (w 10: keep the zero's
+# ink), with α and the latent shift's factor t chosen on the validation half among candidates
+# with retrieval ≥ 0.95 there (a margin over the 0.9 bar: validation's 0.91 fell to 0.84 on
+# the held-out half). Until 2026-12-17 (session 18) ρ was 0.8, the erase price 3 and the
+# selection's retrieval floor 0.9; before that the MNIST improved presets had none of these
+# (α 0.5 as given; improved_gpu chose α among 0.5 / 0.6 / 0.7 with 32-64 networks everywhere,
+# 60 autoencoder epochs and 30-epoch IM autoencoders).
+MNIST_SHAPE = dict(identity_weight=40.0, identity_ratio=0.6, code_prior_weight=1.0,
+                   erase_weight=10.0, select_min_retrieval=0.95,
                    alpha_select=(0.7, 0.75, 0.8), edit_scales=(1.0, 1.125, 1.25, 1.375, 1.5))
 
 # The second oracle of the improved CelebA presets: a stride-2 stem, four stages, GroupNorm
@@ -561,6 +572,11 @@ def _evaluate(x, x_cf, x_g0, target: int, judges: Judges) -> dict:
     if x.shape[-1] == 1:  # digits: the strokes' shape, judged by no network
         res["holes"] = metrics.hole_shares(x_cf)
         res["stroke_kept"] = metrics.stroke_kept(x, x_cf)
+        # the outline within 1 px: per zero, its share ≥ 0.9; chance: against another zero's
+        kept = metrics.outline_kept(x, x_cf)
+        res["outline_kept"] = float(kept.mean())
+        res["outline_kept_share"] = float(np.mean(kept >= 0.9))
+        res["outline_kept_other"] = float(metrics.outline_kept(x, np.roll(x_cf, 1, 0)).mean())
     res["collapsed"] = metrics.collapsed(res["residual_universality"],
                                          res["identity_retrieval_pixel"], res["diversity"])
     return res
@@ -576,7 +592,7 @@ def _generator(cfg: Config):
     if cfg.generator == "masked_residual":
         return nets.MaskedResidualGenerator(cfg.arch), "propose"
     if cfg.generator == "latent_shift":
-        return nets.LatentShiftGenerator(cfg.arch), "reconstruct"
+        return nets.LatentShiftGenerator(cfg.arch, add_only=cfg.add_only), "reconstruct"
     return nets.Autoencoder(cfg.arch), None
 
 
@@ -945,5 +961,11 @@ def _write_outputs(out: Path, cfg: Config, task: ClassTask, results: dict, x_eva
               f"{results['validity_both']:.3f}, identity kept "
               f"{results['identity_retrieval_pixel']:.3f})"
               + ("  COLLAPSED" if results["collapsed"] else ""))
+    if "outline_kept" in results:  # digits: which strokes were kept, erased, added
+        plots.stroke_overlay(
+            x_eval[:k], x_cf[:k], out / "strokes.png",
+            title=f"strokes kept (white), erased (red), added (green): stroke kept "
+                  f"{results['stroke_kept']:.2f}, outline within 1 px {results['outline_kept']:.2f}"
+                  f" (another original's {results['outline_kept_other']:.2f})")
     plot_alpha_tradeoff(results, out / "alpha_tradeoff.png")
     write_json(out / "results.json", results)
