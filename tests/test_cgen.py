@@ -508,7 +508,8 @@ def test_edit_scale_is_chosen_on_validation_and_is_what_the_run_applies(mnist_di
                  log=lambda m: 0)
     sel = res["alpha_selection"]  # each (α, t) scored on validation
     assert [(c["alpha"], c["edit_scale"]) for c in sel] == [(0.2, 2.0), (0.8, 2.0)]
-    assert (res["alpha"], res["edit_scale"]) == (sel[cl.choose_alpha(sel)]["alpha"], 2.0)
+    chosen = sel[cl.choose_alpha(sel, cfg.select_min_retrieval)]  # the run's floor, 0.95
+    assert (res["alpha"], res["edit_scale"]) == (chosen["alpha"], 2.0)
     assert [(c["alpha"], c["edit_scale"]) for c in res["alpha_sweep"]] == [(0.5, 2.0)]
     # the shape prices are logged per round, apart from l_g
     assert {"price_identity", "price_prior", "price_erase"} <= set(res["cgen_history"][0])
@@ -576,16 +577,18 @@ def test_im_autoencoders_take_equal_steps(key):
 
 def test_improved_mnist_presets_carry_the_measured_shape_prices():
     """Both MNIST improved presets: the identity price (with its 0.6 margin), the code prior and
-    the erase price at the trials' weights, α and t chosen on validation with a retrieval floor
-    of 0.95; the GPU one at the trials' widths."""
+    the erase price at the trials' weights (10 for the CPU preset, 3 for the GPU one), α and t
+    chosen on validation with a retrieval floor of 0.95 (t up to 1.5, the GPU one's up to 2);
+    the GPU one at the trials' widths."""
     from cgen_jax.pipelines import classification as cl
 
-    for preset in ("improved", "improved_gpu"):
+    for preset, erase, t_max in (("improved", 10.0, 1.5), ("improved_gpu", 3.0, 2.0)):
         cfg = cl.get_config("mnist", preset)
         assert (cfg.identity_weight, cfg.identity_ratio, cfg.code_prior_weight,
-                cfg.erase_weight, cfg.select_min_retrieval) == (40.0, 0.6, 1.0, 10.0, 0.95)
+                cfg.erase_weight, cfg.select_min_retrieval) == (40.0, 0.6, 1.0, erase, 0.95)
         assert not cfg.add_only
-        assert cfg.edit_scales == (1.0, 1.125, 1.25, 1.375, 1.5)
+        assert cfg.edit_scales[:5] == (1.0, 1.125, 1.25, 1.375, 1.5)
+        assert max(cfg.edit_scales) == t_max
         assert cfg.generator == "latent_shift" and cfg.report_split == "test"
     gpu = cl.get_config("mnist", "improved_gpu")
     assert gpu.arch == nets.mnist_arch(32, 64) and gpu.clf_arch == nets.mnist_arch(16, 32)

@@ -251,6 +251,11 @@ IMPROVED_GAME = dict(method="critic", generator="latent_shift", g_pretrain_data=
 MNIST_SHAPE = dict(identity_weight=40.0, identity_ratio=0.6, code_prior_weight=1.0,
                    erase_weight=10.0, select_min_retrieval=0.95,
                    alpha_select=(0.7, 0.75, 0.8), edit_scales=(1.0, 1.125, 1.25, 1.375, 1.5))
+# The GPU preset's wide G (32-64) can edit more gently at a given t, so its t reaches 2, and its
+# erase price stays 3: at 10 its seed 1 was flagged (universality 0.61), at 3 none of the three
+# (CPU stand-ins on cached pre-training; docs/RESULTS.md, "Session 19").
+MNIST_GPU_SHAPE = MNIST_SHAPE | dict(erase_weight=3.0,
+                                     edit_scales=(1.0, 1.125, 1.25, 1.375, 1.5, 1.75, 2.0))
 
 # The second oracle of the improved CelebA presets: a stride-2 stem, four stages, GroupNorm
 # and flips; the plain form learns 64-px faces too slowly to judge them (nets.ResNetClassifier).
@@ -281,7 +286,7 @@ PRESETS: dict[str, dict[str, Config]] = {
                                clf_arch=nets.mnist_arch(16, 32), clf_epochs=3,
                                oracle_epochs=10, oracle2_epochs=10, im_ae_epochs=5, rounds=16,
                                c_noise_std=0.3, sweep_alphas=(), sweep_rounds=16,
-                               **IMPROVED_GAME, **MNIST_SHAPE),
+                               **IMPROVED_GAME, **MNIST_GPU_SHAPE),
         "tiny": Config(nets.mnist_arch(4, 8), nets.mnist_arch(4, 8), batch_size=32,
                        ae_epochs=1, clf_epochs=1, oracle_epochs=1, im_ae_epochs=1, rounds=1,
                        g_epochs=1, sweep_alphas=(0.2, 0.8), sweep_rounds=1, n_figure=4,
@@ -342,8 +347,9 @@ def add_alpha_arguments(p) -> None:
                         "candidate's scores go to results.json")
     p.add_argument("--select-min-retrieval", type=float, default=None, metavar="R",
                    help="the selection keeps only candidates whose validation identity "
-                        "retrieval@1 is at least R (default 0.9; e.g. 0.95 for a margin over "
-                        "the 0.9 bar the report is held to)")
+                        "retrieval@1 is at least R (default: the preset's, 0.9, MNIST's "
+                        "improved presets 0.95, a margin over the 0.9 bar the report is held "
+                        "to)")
 
 
 def alpha_overrides(args) -> dict:
