@@ -178,9 +178,9 @@ def hole_shares(x, **kw) -> dict:
 def stroke_kept(x, x_cf, *, threshold: float = 0.5) -> float:
     """mean_n |S(x_n) ∩ S(x'_n)| / |S(x_n)|, S the pixels above ``threshold``: how much of each
     original's stroke (a zero's outline) the counterfactual still draws; 1 where nothing was
-    erased, whatever was added (0 for an original with no stroke)."""
-    s, s_cf = _flat(x) > threshold, _flat(x_cf) > threshold
-    return float(np.mean((s & s_cf).sum(1) / np.maximum(s.sum(1), 1)))
+    erased, whatever was added (0 for an original with no stroke): ``outline_kept`` with no
+    tolerance, averaged. Images [N, H, W, 1]."""
+    return float(outline_kept(x, x_cf, tol_px=0, threshold=threshold).mean())
 
 
 def outline_kept(x, x_cf, *, tol_px: int = 1, threshold: float = 0.5) -> np.ndarray:

@@ -284,7 +284,7 @@ def train_autoencoder(state: TrainState, x: np.ndarray, key: jax.Array, *, epoch
     step = (functools.partial(vae_step, beta_kl=beta_kl, pixel_weight=pixel_weight) if vae
             else ae_step)
     if steps is not None:
-        epochs = -(-steps // max(1, batches_per_epoch(len(x), batch_size)))
+        epochs = -(-steps // batches_per_epoch(len(x), batch_size))
     state, hist = fit(step, state, {"x": x}, key, epochs=epochs, batch_size=batch_size,
                       step_key=vae, max_steps=steps, desc=desc, progress=progress)
     return state, [row["loss"] for row in hist]

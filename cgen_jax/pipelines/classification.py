@@ -518,7 +518,7 @@ def im_autoencoder_steps(task: ClassTask, cfg: Config) -> int:
     AE_original and AE_all are fitted equally long however few images a class has."""
     if cfg.im_ae_steps is not None:
         return cfg.im_ae_steps
-    return cfg.im_ae_epochs * max(1, train.batches_per_epoch(len(task.train_x), cfg.batch_size))
+    return cfg.im_ae_epochs * train.batches_per_epoch(len(task.train_x), cfg.batch_size)
 
 
 def train_im_autoencoders(task: ClassTask, cfg: Config, keys: dict, progress: bool):

@@ -1,6 +1,6 @@
 """One run's counterfactuals judged by oracles trained 4 epochs (the earlier presets) and 10 (this trial), same keys."""
 # usage: TRIAL_ROOT=/tmp/cpu python THIS NAME SEED, after run_trial.sh has run NAME
-import sys, dataclasses, numpy as np, jax
+import sys, dataclasses, numpy as np
 from cgen_jax import nets
 from cgen_jax.pipelines import classification as c
 name, seed = sys.argv[1], int(sys.argv[2])
@@ -9,9 +9,7 @@ out = os.path.join(os.environ.get("TRIAL_ROOT", "/tmp/cpu"), name)  # a trial ru
 npz = np.load(f"{out}/counterfactuals.npz"); x, xcf = npz["originals"], npz["counterfactuals"]
 base = c.get_config("mnist", "improved", arch=dataclasses.replace(nets.mnist_arch(32, 64), conv="matmul"), clf_arch=nets.mnist_arch(16, 32))
 task = c.load_task(base, seed=seed)
-root = jax.random.key(seed)
-keys = dict(zip(("g_init", "c_init", "o_init", "im_init", "g_pre", "c_pre", "o_train", "im_train", "cgen", "sweep"), jax.random.split(root, 10)))
-keys.update(zip(("o2_init", "o2_train", "d_init"), jax.random.split(jax.random.fold_in(root, 1), 3)))
+keys = c.run_keys(seed)
 x8 = np.asarray(c._to_numpy_float(c._report_originals(task, base, 8)))
 for ep in (4, 10):
     cfg = dataclasses.replace(base, oracle_epochs=ep, oracle2_epochs=ep, im_ae_epochs=1, im_ae_steps=1)

@@ -12,8 +12,7 @@ cfg = c.get_config("mnist", "improved", arch=dataclasses.replace(nets.mnist_arch
 for k in ("class_loss", "class_margin", "oracle_epochs", "oracle2_epochs"):
     cfg = dataclasses.replace(cfg, **{k: r["config"][k]})
 task = c.load_task(cfg, seed=seed)
-root = jax.random.key(seed)
-keys = dict(zip(("g_init", "c_init", "o_init", "im_init", "g_pre", "c_pre", "o_train", "im_train", "cgen", "sweep"), jax.random.split(root, 10)))
+keys = c.run_keys(seed)
 c_state, _ = c._pretrain_classifier(task, cfg, keys["c_init"], keys["c_pre"], False)
 C = nets.Classifier(cfg.c_arch, num_outputs=1)
 G = nets.LatentShiftGenerator(cfg.arch)
