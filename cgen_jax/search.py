@@ -164,6 +164,11 @@ class SearchResult(NamedTuple):
       best_step: the step whose z is returned (K: the final z).
       converged: the loss settled (see ``SearchConfig.converge_window``).
       diverged: a loss or gradient turned non-finite, or |z| exceeded ``max_z_norm``.
+      objective: what the search minimised, at ``z`` (for a space with a projection: of the
+        projected z); objective0: the same at ``z0``; price: the space's own prices in it
+        (0 in the latent space).
+      restart: which of ``batch_search``'s restarts this is (0: the start z0);
+      restart_objective: [R] every restart's final objective (inf: diverged).
     """
 
     x_cf: jax.Array
@@ -177,6 +182,11 @@ class SearchResult(NamedTuple):
     best_step: jax.Array
     converged: jax.Array
     diverged: jax.Array
+    objective: jax.Array
+    objective0: jax.Array
+    price: jax.Array
+    restart: jax.Array | None = None
+    restart_objective: jax.Array | None = None
 
 
 def _one(apply: Apply, params, x: jax.Array) -> jax.Array:
@@ -194,158 +204,246 @@ def _net(apply: Apply, params, x: jax.Array, cfg: SearchConfig) -> jax.Array:
     return _one(apply, params, x.astype(low)).astype(jnp.float32)
 
 
+# ----------------------------------------------------------------------------- search spaces
+@dataclasses.dataclass(frozen=True)
+class LatentSpace:
+    """The paper's search space: ``z`` a VAE latent, x' = D(z) (or the decoded change applied
+    to the original: ``SearchConfig.form``), the critic in the objective.
+
+    A search space is a hashable object with the methods below (``sim.husky_space.SceneSpace``
+    is the other one): ``start`` gives z0 (and what ``render`` needs besides z), ``render``
+    maps z to the counterfactual image (``frac`` in [0, 1] is the search's progress, for
+    spaces that anneal), ``price`` adds the space's own prices to the objective, and a space
+    with ``has_hard`` also scores the *projected* z (``hard=True``): the best z and the
+    result are then chosen and reported on that."""
+
+    decode: Apply
+    encode: Apply
+    uses_critic = True  # the critic's L_c is part of the objective
+    has_hard = False  # z is its own projection
+
+    def image(self, x):
+        return x
+
+    def start(self, gen, x, key, jitter, cfg: SearchConfig):
+        mean, logvar = jax.tree.map(lambda a: a[0], self.encode(gen, x[None]))
+        z0 = mean + jitter * cfg.init_scale * jnp.exp(0.5 * logvar) * jax.random.normal(
+            key, mean.shape, mean.dtype)
+        base = _net(self.decode, gen, z0, cfg) if cfg.form == "residual" else None
+        return z0, base
+
+    def render(self, gen, x, z, base, frac, cfg: SearchConfig, hard: bool = False):
+        x_cf = _net(self.decode, gen, z, cfg)
+        if cfg.form == "residual":
+            delta = x_cf - base
+            if cfg.edit_colours is not None:
+                basis = jnp.asarray(cfg.edit_colours, jnp.float32).T  # [C, K]
+                delta = delta @ (basis @ jnp.linalg.pinv(basis))  # projector onto their span
+            x_cf = jnp.clip(x + delta, 0.0, 1.0)
+        return x_cf
+
+    def price(self, gen, x, z, base, frac, hard: bool = False):
+        return jnp.float32(0.0)
+
+
+def as_space(decode, encode=None):
+    """``decode`` itself when it is a search space, else ``LatentSpace(decode, encode)``."""
+    if hasattr(decode, "start") and hasattr(decode, "render"):
+        return decode
+    if encode is None:
+        raise ValueError("a latent search needs encode=(vae_params, x) -> (mean, logvar); or "
+                         "pass a search space (e.g. sim.husky_space.SceneSpace) as decode")
+    return LatentSpace(decode, encode)
+
+
+def _evaluate(space, critic: Apply, predict: Apply, params: SearchParams, cfg: SearchConfig,
+              x, goal, aux, z, frac, hard: bool = False, with_critic: bool | None = None):
+    """(objective, weighted ``LossParts``, price, x', P(x')) of ``z`` for one (x, goal).
+
+    The objective is ``α·L_g + β·L_c + γ·L_p + price`` with L_c in it only for spaces that
+    use the critic; ``parts.l_cgen`` is the paper's weighted sum, L_c included whenever the
+    critic was evaluated (``with_critic``: default ``space.uses_critic``)."""
+    with_critic = space.uses_critic if with_critic is None else with_critic
+    x_cf = space.render(params.generator, x, z, aux, frac, cfg, hard)
+    l_g = losses.d_g(space.image(x), x_cf, cfg.kind_g)
+    l_c = (losses.d_c(_net(critic, params.critic, x_cf, cfg), 1.0, cfg.kind_c) if with_critic
+           else jnp.float32(0.0))
+    pred = _net(predict, params.predictor, x_cf, cfg)
+    l_p = losses.d_p(jnp.reshape(pred, (-1,)) / cfg.p_unit, goal / cfg.p_unit)
+    parts = losses.weighted(losses.LossParts(l_g, l_c, l_p, l_g), cfg.weights)
+    price = space.price(params.generator, x, z, aux, frac, hard)
+    critic_term = 0.0 if space.uses_critic else cfg.beta * parts.l_c
+    return parts.l_cgen - critic_term + price, parts, price, x_cf, pred
+
+
 def loss_parts(decode: Apply, critic: Apply, predict: Apply, params: SearchParams,
                x: jax.Array, goal: jax.Array, z: jax.Array, cfg: SearchConfig,
                base: jax.Array | None = None
                ) -> tuple[losses.LossParts, jax.Array, jax.Array]:
     """The weighted loss parts of latent ``z`` for one ``(x, goal)``; also the counterfactual
     x' (``cfg.form``; "residual" needs ``base = D(z0)``) and P(x')."""
-    x_cf = _net(decode, params.generator, z, cfg)
-    if cfg.form == "residual":
-        delta = x_cf - base
-        if cfg.edit_colours is not None:
-            basis = jnp.asarray(cfg.edit_colours, jnp.float32).T  # [C, K]
-            delta = delta @ (basis @ jnp.linalg.pinv(basis))  # projector onto their span
-        x_cf = jnp.clip(x + delta, 0.0, 1.0)
-    l_g = losses.d_g(x, x_cf, cfg.kind_g)
-    l_c = losses.d_c(_net(critic, params.critic, x_cf, cfg), 1.0, cfg.kind_c)
-    pred = _net(predict, params.predictor, x_cf, cfg)
-    l_p = losses.d_p(jnp.reshape(pred, (-1,)) / cfg.p_unit, goal / cfg.p_unit)
-    parts = losses.weighted(losses.LossParts(l_g, l_c, l_p, l_g), cfg.weights)
+    space = LatentSpace(decode, None)
+    _, parts, _, x_cf, pred = _evaluate(space, critic, predict, params, cfg, x, goal, base, z,
+                                        1.0)
     return parts, x_cf, pred
 
 
-def single_search(decode: Apply, critic: Apply, predict: Apply, params: SearchParams,
-                  x: jax.Array, goal: jax.Array, key: jax.Array, *, cfg: SearchConfig,
-                  encode: Apply) -> SearchResult:
+def single_search(decode, critic: Apply, predict: Apply, params: SearchParams,
+                  x, goal: jax.Array, key: jax.Array, *, cfg: SearchConfig,
+                  encode: Apply | None = None, jitter=None) -> SearchResult:
     """One counterfactual search. Pure; jit and vmap it (``batch_search`` does both).
 
     Args:
-      decode: ``(generator_params, z [1, L]) -> images [1, H, W, C]`` in [0, 1].
+      decode: ``(generator_params, z [1, L]) -> images [1, H, W, C]`` in [0, 1] (with
+        ``encode``: the latent space), or a search space (``LatentSpace``,
+        ``sim.husky_space.SceneSpace``; ``encode`` then unused).
       critic: ``(critic_params, images [1, H, W, C]) -> logits [1, 1]`` ("real" > 0).
       predict: the frozen controller ``(predictor_params, images [1, ...]) -> [1, ...]``.
       params: ``SearchParams``.
-      x: the original image [H, W, C], float in [0, 1].
+      x: the original image [H, W, C], float in [0, 1] (a scene space's instance: its
+        ``SceneInstance``).
       goal: the regression goal t_r, any shape with as many elements as P's output.
-      key: PRNG key (used by ``cfg.init == "sample"``).
+      key: PRNG key (the start's draw: ``cfg.init == "sample"`` or ``jitter``).
       cfg: ``SearchConfig`` (its ``loop`` applies to ``batch_search``; this is one scan).
       encode: ``(generator_params, images [1, ...]) -> (mean [1, L], logvar [1, L])``.
+      jitter: 0 (start at z0 as the space gives it) or 1 (a random start drawn with ``key``);
+        default 1 when ``cfg.init == "sample"``, else 0. ``batch_search``'s restarts set it.
 
     Returns:
       ``SearchResult``.
     """
-    z0, goal, base = _start(decode, params, x, goal, key, cfg, encode)
-    step = functools.partial(_step, decode, critic, predict, params, cfg, x, goal, base)
+    space = as_space(decode, encode)
+    jitter = _jitter(cfg) if jitter is None else jnp.float32(jitter)
+    z0, goal, aux = _start(space, params, x, goal, key, jitter, cfg)
+    step = functools.partial(_step, space, critic, predict, params, cfg, x, goal, aux)
     carry, trace = jax.lax.scan(step, _carry0(cfg, z0), jnp.arange(cfg.steps, dtype=jnp.int32))
-    return _finish(decode, critic, predict, params, cfg, x, goal, base, z0, carry, trace)
+    return _finish(space, critic, predict, params, cfg, x, goal, aux, z0, carry, trace)
+
+
+def _jitter(cfg: SearchConfig):
+    return jnp.float32(cfg.init == "sample")
 
 
 # The search in three pure parts, so that ``batch_search`` can also drive the steps from the
 # host (``SearchConfig.loop``): start (z0), one Adam step, the result.
-def _start(decode, params, x, goal, key, cfg: SearchConfig, encode):
-    mean, logvar = jax.tree.map(lambda a: a[0], encode(params.generator, x[None]))
-    z0 = mean
-    if cfg.init == "sample":
-        z0 = mean + cfg.init_scale * jnp.exp(0.5 * logvar) * jax.random.normal(
-            key, mean.shape, mean.dtype)
+def _start(space, params, x, goal, key, jitter, cfg: SearchConfig):
+    z0, aux = space.start(params.generator, x, key, jitter, cfg)
     goal = jnp.reshape(goal, (-1,)).astype(jnp.float32)
-    base = _net(decode, params.generator, z0, cfg) if cfg.form == "residual" else None
-    return z0, goal, base
+    return z0, goal, aux
 
 
 def _carry0(cfg: SearchConfig, z0):
-    """(z, Adam state, best z, best loss, best step, diverged)."""
+    """(z, Adam state, best z, best objective, best step, diverged)."""
     return (z0, optax.adam(cfg.lr).init(z0), z0, jnp.float32(jnp.inf), jnp.int32(0),
             jnp.bool_(False))
 
 
-def _step(decode, critic, predict, params, cfg: SearchConfig, x, goal, base, carry, i):
+def _where(c, a, b):
+    return jax.tree.map(lambda u, v: jnp.where(c, u, v), a, b)
+
+
+def _sq_norm(z) -> jax.Array:
+    return sum(jnp.sum(jnp.square(a)) for a in jax.tree.leaves(z))
+
+
+def _all_finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(tree)]))
+
+
+def _step(space, critic, predict, params, cfg: SearchConfig, x, goal, aux, carry, i):
+    frac = i.astype(jnp.float32) / max(cfg.steps - 1, 1)
+
     def value(z):
-        parts, _, _ = loss_parts(decode, critic, predict, params, x, goal, z, cfg, base)
-        return parts.l_cgen, parts
+        obj, parts, _, _, _ = _evaluate(space, critic, predict, params, cfg, x, goal, aux, z,
+                                        frac)
+        return obj, parts
 
     z, opt_state, best_z, best_loss, best_step, bad = carry
     (loss, parts), g = jax.value_and_grad(value, has_aux=True)(z)
-    finite = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
-    better = finite & ~bad & (loss < best_loss)
-    best_z = jnp.where(better, z, best_z)
-    best_loss = jnp.where(better, loss, best_loss)
+    finite = jnp.isfinite(loss) & _all_finite(g)
+    score = loss
+    if space.has_hard:  # choose on the projected z: what the result will be
+        score = _evaluate(space, critic, predict, params, cfg, x, goal, aux, z, frac,
+                          hard=True)[0]
+    better = finite & ~bad & jnp.isfinite(score) & (score < best_loss)
+    best_z = _where(better, z, best_z)
+    best_loss = jnp.where(better, score, best_loss)
     best_step = jnp.where(better, i, best_step)
-    updates, new_opt = optax.adam(cfg.lr).update(jnp.where(finite, g, 0.0), opt_state, z)
+    g = jax.tree.map(lambda a: jnp.where(finite, a, 0.0), g)
+    updates, new_opt = optax.adam(cfg.lr).update(g, opt_state, z)
     new_z = optax.apply_updates(z, updates)
     keep = finite & ~bad  # a diverged instance stops where it was last finite
-    z = jnp.where(keep, new_z, z)
-    opt_state = jax.tree.map(lambda n, o: jnp.where(keep, n, o), new_opt, opt_state)
-    bad = bad | ~finite | (jnp.linalg.norm(z) > cfg.max_z_norm)
+    z = _where(keep, new_z, z)
+    opt_state = _where(keep, new_opt, opt_state)
+    bad = bad | ~finite | (jnp.sqrt(_sq_norm(z)) > cfg.max_z_norm)
     return (z, opt_state, best_z, best_loss, best_step, bad), parts
 
 
-def _finish(decode, critic, predict, params, cfg: SearchConfig, x, goal, base, z0, carry,
+def _finish(space, critic, predict, params, cfg: SearchConfig, x, goal, aux, z0, carry,
             trace) -> SearchResult:
-    parts_at = functools.partial(loss_parts, decode, critic, predict, params, x, goal, cfg=cfg,
-                                 base=base)
+    hard = space.has_hard
+    at = functools.partial(_evaluate, space, critic, predict, params, cfg, x, goal, aux,
+                           frac=1.0, hard=hard, with_critic=True)
     z_end, _, best_z, best_loss, best_step, bad = carry
-    end_parts, _, _ = parts_at(z_end)
-    take_end = jnp.isfinite(end_parts.l_cgen) & (end_parts.l_cgen < best_loss) & ~bad
-    z = jnp.where(take_end, z_end, best_z)
+    end_obj = at(z=z_end)[0]
+    take_end = jnp.isfinite(end_obj) & (end_obj < best_loss) & ~bad
+    z = _where(take_end, z_end, best_z)
     best_step = jnp.where(take_end, cfg.steps, best_step)
-    parts, x_cf, pred = parts_at(z)
-    parts0, _, _ = parts_at(z0)
-    pred0 = _one(predict, params.predictor, x)  # the controller on the original
+    obj, parts, price, x_cf, pred = at(z=z)
+    obj0, parts0, _, _, _ = at(z=z0)
+    pred0 = _one(predict, params.predictor, space.image(x))  # the controller on the original
     w = min(cfg.converge_window, cfg.steps)
     last, before = trace.l_cgen[-1], trace.l_cgen[-w]
     converged = ~bad & (jnp.abs(before - last) <= cfg.converge_rtol * jnp.abs(before))
     return SearchResult(x_cf, z, z0, parts, parts0, trace, pred, pred0, best_step, converged,
-                        bad)
+                        bad, obj, obj0, price)
 
 
-_FNS = ("decode", "critic", "predict", "encode", "cfg")
-
-
-@functools.partial(jax.jit, static_argnames=_FNS)
-def _host_start(decode, critic, predict, encode, cfg, params, xs, goals, keys):
-    z0, goals, base = jax.vmap(lambda x, g, k: _start(decode, params, x, g, k, cfg, encode))(
-        xs, goals, keys)
-    return z0, goals, base, jax.vmap(functools.partial(_carry0, cfg))(z0)
+_FNS = ("space", "critic", "predict", "cfg")
 
 
 @functools.partial(jax.jit, static_argnames=_FNS)
-def _host_step(decode, critic, predict, encode, cfg, params, xs, goals, base, carry, i):
-    return jax.vmap(lambda x, g, b, c: _step(decode, critic, predict, params, cfg, x, g, b, c,
-                                             i))(xs, goals, base, carry)
+def _host_start(space, critic, predict, cfg, params, xs, goals, keys, jitter):
+    z0, goals, aux = jax.vmap(lambda x, g, k, j: _start(space, params, x, g, k, j, cfg))(
+        xs, goals, keys, jitter)
+    return z0, goals, aux, jax.vmap(functools.partial(_carry0, cfg))(z0)
 
 
 @functools.partial(jax.jit, static_argnames=_FNS)
-def _host_finish(decode, critic, predict, encode, cfg, params, xs, goals, base, z0, carry,
-                 trace):
-    return jax.vmap(lambda *a: _finish(decode, critic, predict, params, cfg, *a))(
-        xs, goals, base, z0, carry, trace)
+def _host_step(space, critic, predict, cfg, params, xs, goals, aux, carry, i):
+    return jax.vmap(lambda x, g, b, c: _step(space, critic, predict, params, cfg, x, g, b, c,
+                                             i))(xs, goals, aux, carry)
 
 
-def _host_batch(decode, critic, predict, encode, cfg, params, xs, goals, keys):
+@functools.partial(jax.jit, static_argnames=_FNS)
+def _host_finish(space, critic, predict, cfg, params, xs, goals, aux, z0, carry, trace):
+    return jax.vmap(lambda *a: _finish(space, critic, predict, params, cfg, *a))(
+        xs, goals, aux, z0, carry, trace)
+
+
+def _host_batch(space, critic, predict, cfg, params, xs, goals, keys, jitter):
     """The vmapped search with its steps driven from Python: one jitted call per step.
     XLA:CPU runs the input-gradient convolutions inside a while loop (``lax.scan``) about
     2.5x slower than the same step outside one (measured, benchmarks/RESULTS.md)."""
-    fns = (decode, critic, predict, encode, cfg)
-    z0, goals_flat, base, carry = _host_start(*fns, params, xs, goals, keys)
+    fns = (space, critic, predict, cfg)
+    z0, goals_flat, aux, carry = _host_start(*fns, params, xs, goals, keys, jitter)
     trace = []
     for i in range(cfg.steps):
-        carry, parts = _host_step(*fns, params, xs, goals_flat, base, carry, jnp.int32(i))
+        carry, parts = _host_step(*fns, params, xs, goals_flat, aux, carry, jnp.int32(i))
         trace.append(parts)
     trace = jax.tree.map(lambda *a: jnp.stack(a, 1), *trace)
-    return _host_finish(*fns, params, xs, goals_flat, base, z0, carry, trace)
+    return _host_finish(*fns, params, xs, goals_flat, aux, z0, carry, trace)
 
 
-@functools.partial(jax.jit, static_argnames=("decode", "critic", "predict", "encode", "cfg",
+@functools.partial(jax.jit, static_argnames=("space", "critic", "predict", "cfg",
                                              "chunk_size"))
-def _batch(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys):
-    def one(x, goal, key):
-        return single_search(decode, critic, predict, params, x, goal, key, cfg=cfg,
-                             encode=encode)
+def _batch(space, critic, predict, cfg, chunk_size, params, xs, goals, keys, jitter):
+    def one(x, goal, key, j):
+        return single_search(space, critic, predict, params, x, goal, key, cfg=cfg, jitter=j)
 
     if chunk_size is None:
-        return jax.vmap(one)(xs, goals, keys)
-    return jax.lax.map(lambda a: one(*a), (xs, goals, keys), batch_size=chunk_size)
+        return jax.vmap(one)(xs, goals, keys, jitter)
+    return jax.lax.map(lambda a: one(*a), (xs, goals, keys, jitter), batch_size=chunk_size)
 
 
 def check_inputs(xs, goals, n_outputs: int | None = None) -> None:
@@ -364,70 +462,116 @@ def check_inputs(xs, goals, n_outputs: int | None = None) -> None:
                          "pass goals [B, 5, 2] or [B, 10] for the Husky controllers")
 
 
-def batch_search(decode: Apply, critic: Apply, predict: Apply, params: SearchParams, xs,
-                 goals, keys: jax.Array, *, cfg: SearchConfig, encode: Apply,
-                 chunk_size: int | None = None, shard: bool = False) -> SearchResult:
+def _repeat(tree, n: int):
+    return jax.tree.map(lambda a: jnp.repeat(jnp.asarray(a), n, 0), tree)
+
+
+def _pad(tree, pad: int):
+    return jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), tree)
+
+
+def batch_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs,
+                 goals, keys: jax.Array, *, cfg: SearchConfig, encode: Apply | None = None,
+                 chunk_size: int | None = None, shard: bool = False,
+                 restarts: int = 1) -> SearchResult:
     """``single_search`` over a batch of (image, goal) pairs: ``jax.vmap``, jitted once per
     functions / config / chunk size (the functions must be hashable, e.g. ``nets.apply_fn``;
     pass the same objects on every call and a second call of the same shapes does not
     recompile). Params are shared, not batched.
 
     Args:
-      xs: images [B, H, W, C] float in [0, 1]; goals: [B, ...]; keys: [B] PRNG keys.
-      chunk_size: run as ``lax.map`` over chunks of this many instances (peak memory of one
-        chunk) instead of one vmap over all B.
-      shard: split the batch axis over all local devices (``NamedSharding``; B is padded to a
-        multiple of the device count and the padding dropped from the result).
+      decode: a decoder with ``encode`` (the latent space) or a search space (see
+        ``single_search``).
+      xs: images [B, H, W, C] float in [0, 1] (a scene space: a batch of its instances);
+        goals: [B, ...]; keys: [B] PRNG keys.
+      chunk_size: run as ``lax.map`` over chunks of this many searches (peak memory of one
+        chunk) instead of one vmap over all of them.
+      shard: split the batch axis over all local devices (``NamedSharding``; the batch is
+        padded to a multiple of the device count and the padding dropped from the result).
+      restarts: searches per instance, batched with the instances: the first from the
+        space's z0, the others from random starts (each instance's key split); the one with
+        the lowest final objective is returned (``SearchResult.restart`` says which).
 
     Returns:
       ``SearchResult`` with a leading batch axis B.
     """
+    space = as_space(decode, encode)
+    images = space.image(xs)
     n_out = None
-    if np.ndim(xs) == 4:
+    if np.ndim(images) == 4:
         try:
             n_out = jax.eval_shape(predict, params.predictor, jax.ShapeDtypeStruct(
-                (1, *np.shape(xs)[1:]), jnp.float32))
+                (1, *np.shape(images)[1:]), jnp.float32))
         except (ValueError, TypeError) as e:
             first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
-            raise ValueError(f"images {tuple(np.shape(xs)[1:])} do not fit the predictor "
+            raise ValueError(f"images {tuple(np.shape(images)[1:])} do not fit the predictor "
                              f"({first}); resize them to the networks' input") from None
-    check_inputs(xs, goals, None if n_out is None else int(np.prod(n_out.shape[1:])))
-    b = len(xs)
+    check_inputs(images, goals, None if n_out is None else int(np.prod(n_out.shape[1:])))
+    if hasattr(space, "check"):
+        space.check(xs)
+    b = len(images)
     if len(keys) != b:
         raise ValueError(f"need one key per instance: {b} images, {len(keys)} keys")
     if chunk_size is not None and chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size}")
-    xs = jnp.asarray(xs, jnp.float32)
+    if not (isinstance(restarts, (int, np.integer)) and restarts >= 1):
+        raise ValueError(f"restarts must be a positive integer, got {restarts!r}")
+    xs = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32) if jnp.issubdtype(
+        jnp.asarray(a).dtype, jnp.floating) else jnp.asarray(a), xs)
     goals = jnp.asarray(goals, jnp.float32)
+    jitter = jnp.full((b,), _jitter(cfg))
+    if restarts > 1:  # instance-major: search b·R + r is restart r of instance b
+        keys = jax.vmap(lambda k: jax.random.split(k, restarts))(keys).reshape(-1)
+        xs, goals = _repeat(xs, restarts), _repeat(goals, restarts)
+        jitter = jnp.tile(jnp.arange(restarts) > 0, b).astype(jnp.float32)
+        jitter = jnp.maximum(jitter, _jitter(cfg))
+    out = _sharded(space, critic, predict, cfg, chunk_size, params, xs, goals, keys, jitter,
+                   shard)
+    return out if restarts == 1 else best_restart(out, restarts)
+
+
+def best_restart(out: SearchResult, restarts: int) -> SearchResult:
+    """Per instance, the restart with the lowest finite objective (``out``'s batch is
+    instance-major, ``restarts`` searches an instance)."""
+    obj = jnp.where(jnp.isfinite(out.objective) & ~out.diverged, out.objective, jnp.inf)
+    obj = obj.reshape(-1, restarts)
+    pick = jnp.argmin(obj, 1)
+    rows = jnp.arange(obj.shape[0]) * restarts + pick
+    best = jax.tree.map(lambda a: a[rows], out)
+    return best._replace(restart=pick.astype(jnp.int32),
+                         restart_objective=obj)
+
+
+def _sharded(space, critic, predict, cfg, chunk_size, params, xs, goals, keys, jitter, shard):
     if not shard:
-        return _run(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys)
+        return _run(space, critic, predict, cfg, chunk_size, params, xs, goals, keys, jitter)
+    n = len(goals)
     devices = jax.local_devices()
-    pad = -b % len(devices)
+    pad = -n % len(devices)
     if pad:
-        xs, goals, keys = (jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)])
-                           for a in (xs, goals, keys))
+        xs, goals, keys, jitter = _pad((xs, goals, keys, jitter), pad)
     mesh = Mesh(np.asarray(devices), ("batch",))
     batched = NamedSharding(mesh, PartitionSpec("batch"))
-    xs, goals, keys = jax.device_put((xs, goals, keys), batched)
+    xs, goals, keys, jitter = jax.device_put((xs, goals, keys, jitter), batched)
     params = jax.device_put(params, NamedSharding(mesh, PartitionSpec()))
-    out = _run(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys)
-    return jax.tree.map(lambda a: a[:b], out) if pad else out
+    out = _run(space, critic, predict, cfg, chunk_size, params, xs, goals, keys, jitter)
+    return jax.tree.map(lambda a: a[:n], out) if pad else out
 
 
-def _run(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals, keys):
+def _run(space, critic, predict, cfg, chunk_size, params, xs, goals, keys, jitter):
     if cfg.resolved_loop() == "scan":
-        return _batch(decode, critic, predict, encode, cfg, chunk_size, params, xs, goals,
-                      keys)
-    fns = (decode, critic, predict, encode, cfg)
-    b = len(xs)
+        return _batch(space, critic, predict, cfg, chunk_size, params, xs, goals, keys,
+                      jitter)
+    fns = (space, critic, predict, cfg)
+    b = len(goals)
     if chunk_size is None or chunk_size >= b:
-        return _host_batch(*fns, params, xs, goals, keys)
+        return _host_batch(*fns, params, xs, goals, keys, jitter)
     pad = -b % chunk_size  # one chunk shape: one compilation
     if pad:
-        xs, goals, keys = (jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)])
-                           for a in (xs, goals, keys))
-    outs = [_host_batch(*fns, params, xs[i:i + chunk_size], goals[i:i + chunk_size],
-                        keys[i:i + chunk_size]) for i in range(0, b + pad, chunk_size)]
+        xs, goals, keys, jitter = _pad((xs, goals, keys, jitter), pad)
+    cut = lambda t, i: jax.tree.map(lambda a: a[i:i + chunk_size], t)  # noqa: E731
+    outs = [_host_batch(*fns, params, *cut((xs, goals, keys, jitter), i))
+            for i in range(0, b + pad, chunk_size)]
     return jax.tree.map(lambda *a: jnp.concatenate(a)[:b], *outs)
 
 

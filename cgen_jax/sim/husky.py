@@ -392,13 +392,15 @@ class HuskyScene:
                       rd.boxes(front[None], [[0.25 * rx, 0.7 * ry]], pose[2], ROBOT_TOP)]
         return rd.concat(*parts)
 
-    def render_pose(self, layout: Layout, pose: jax.Array, *, size: int | None = None
-                    ) -> jax.Array:
-        """Egocentric top view at ``pose = (x, y, yaw)``. Returns [H, W, 3] float32 in [0, 1]."""
+    def render_pose(self, layout: Layout, pose: jax.Array, *, size: int | None = None,
+                    softness=0.0) -> jax.Array:
+        """Egocentric top view at ``pose = (x, y, yaw)``. Returns [H, W, 3] float32 in [0, 1].
+        A layout's masks may be float opacities and ``softness`` > 0 blurs the edges (the
+        scene search's relaxation, ``render.edge_coverage``); bool masks and 0: exact."""
         size = size or self.cfg.image_size
         cam = rd.egocentric_camera(pose[:2], pose[2], self.cfg.view_m)
         return rd.render(self.shapes(layout, pose), cam, height=size, width=size,
-                         background=SEA)
+                         background=SEA, softness=softness)
 
     def pose(self, state: State) -> jax.Array:
         """(x, y, yaw) of the robot. [3] float32."""

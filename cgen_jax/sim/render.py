@@ -6,6 +6,14 @@ scenes vmaps without recompiling. A pixel's coverage of a shape is ``clip(0.5 - 
 with ``sd`` the shape's signed distance at the pixel centre and ``px`` the pixel size: exact for
 straight edges (a box filter), accurate to a fraction of a pixel for curved ones, and
 differentiable in the shapes' poses on the edge pixels.
+
+For gradient search through the renderer (``sim.husky_space``) two relaxations are built in:
+a shape's ``mask`` may be a float *opacity* in [0, 1] (its coverage is scaled by it), and
+``softness`` σ (in pixels) blurs every edge with a logistic of scale σ before the pixel's box
+filter, so that positions get gradients from pixels beyond the edge's own. The blurred
+coverage has the closed form ``σ·[softplus((½ − d)/σ) − softplus((−½ − d)/σ)]`` with
+``d = sd / px``; it tends to the exact ``clip(½ − d, 0, 1)`` as σ → 0 (the error is at most
+σ·ln 2), and σ = 0 *is* the exact renderer.
 """
 
 from __future__ import annotations
@@ -25,7 +33,8 @@ class Shapes:
       yaw: [N] float32 rotation of the shape's x axis from world x, radians.
       rounding: [N] float32 corner radius (0: sharp box; ``half`` both equal to it: disc).
       rgb: [N, 3] float32 colours in [0, 1].
-      mask: [N] bool; False shapes are not drawn (padding).
+      mask: [N] bool (False shapes are not drawn: padding), or float32 opacity in [0, 1]
+        (a shape's coverage is scaled by it: the search's soft presence).
     """
 
     xy: jax.Array
@@ -45,7 +54,15 @@ def boxes(xy, half, yaw, rgb, mask=None) -> Shapes:
                   yaw=jnp.broadcast_to(jnp.asarray(yaw, jnp.float32), (n,)),
                   rounding=jnp.zeros((n,), jnp.float32),
                   rgb=jnp.broadcast_to(jnp.asarray(rgb, jnp.float32), (n, 3)),
-                  mask=jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool))
+                  mask=_mask(mask, n))
+
+
+def _mask(mask, n: int) -> jax.Array:
+    """``mask`` as given (bool, or float opacity), all-True when None."""
+    if mask is None:
+        return jnp.ones((n,), bool)
+    mask = jnp.asarray(mask)
+    return mask if jnp.issubdtype(mask.dtype, jnp.floating) else mask.astype(bool)
 
 
 def discs(xy, radius, rgb, mask=None) -> Shapes:
@@ -55,7 +72,7 @@ def discs(xy, radius, rgb, mask=None) -> Shapes:
     r = jnp.broadcast_to(jnp.asarray(radius, jnp.float32), (n,))
     return Shapes(xy=xy, half=jnp.stack([r, r], -1), yaw=jnp.zeros((n,), jnp.float32),
                   rounding=r, rgb=jnp.broadcast_to(jnp.asarray(rgb, jnp.float32), (n, 3)),
-                  mask=jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool))
+                  mask=_mask(mask, n))
 
 
 def concat(*parts: Shapes) -> Shapes:
@@ -125,25 +142,39 @@ def signed_distance(p: jax.Array, xy, half, yaw, rounding) -> jax.Array:
     return outside + jnp.minimum(jnp.maximum(ex, ey), 0.0) - rounding
 
 
-def coverage(shapes: Shapes, cam: Camera, height: int, width: int) -> jax.Array:
-    """Per-shape pixel coverage in [0, 1]. Returns [N, H, W] float32 (0 for masked shapes)."""
+def edge_coverage(d: jax.Array, softness=0.0) -> jax.Array:
+    """A pixel's coverage from its centre's signed distance ``d`` in pixels: the box filter
+    ``clip(½ − d, 0, 1)`` (``softness`` 0, a Python number: exact), else that box filter of a
+    logistic edge of scale ``softness`` pixels (traced values welcome; see the module doc)."""
+    if isinstance(softness, (int, float)) and softness == 0:
+        return jnp.clip(0.5 - d, 0.0, 1.0)
+    s = jnp.maximum(jnp.asarray(softness, jnp.float32), 1e-4)
+    return s * (jax.nn.softplus((0.5 - d) / s) - jax.nn.softplus((-0.5 - d) / s))
+
+
+def coverage(shapes: Shapes, cam: Camera, height: int, width: int, softness=0.0) -> jax.Array:
+    """Per-shape pixel coverage in [0, 1], scaled by each shape's opacity (``mask``; 0 for
+    masked shapes). ``softness``: edge blur in pixels (``edge_coverage``). Returns [N, H, W]
+    float32."""
     p = pixel_world_xy(cam, height, width)
     px = cam.extent_m[0] / width
     # Shapes on a leading axis broadcast against the [H, W] pixels (about 2x faster on the CPU
     # than vmapping over shapes).
     sd = signed_distance(p[None], shapes.xy[:, None, None], shapes.half[:, None, None],
                          shapes.yaw[:, None, None], shapes.rounding[:, None, None])
-    return jnp.clip(0.5 - sd / px, 0.0, 1.0) * shapes.mask[:, None, None]
+    opacity = shapes.mask.astype(jnp.float32)[:, None, None]
+    return edge_coverage(sd / px, softness) * opacity
 
 
 def render(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
-           background=(0.0, 0.0, 0.0)) -> jax.Array:
+           background=(0.0, 0.0, 0.0), softness=0.0) -> jax.Array:
     """Draw ``shapes`` in order over ``background``. Returns [H, W, 3] float32 in [0, 1].
+    ``softness`` > 0 blurs the edges (``coverage``); 0 is the exact renderer.
 
     Example:
       >>> img = render(discs([[0., 0.]], 1.0, (1., .5, 0.)), camera([0., 0.], jnp.pi / 2, 4.))
     """
-    alpha = coverage(shapes, cam, height, width)  # [N, H, W]
+    alpha = coverage(shapes, cam, height, width, softness)  # [N, H, W]
     img = jnp.broadcast_to(jnp.asarray(background, jnp.float32), (height, width, 3))
     # "Over" compositing, unrolled over the (few, static) shapes: XLA fuses the chain into one
     # loop over pixels, several times faster on the CPU than a scan or a cumulative product.
