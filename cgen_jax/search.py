@@ -272,6 +272,9 @@ def _evaluate(space, critic: Apply, predict: Apply, params: SearchParams, cfg: S
     l_p = losses.d_p(jnp.reshape(pred, (-1,)) / cfg.p_unit, goal / cfg.p_unit)
     parts = losses.weighted(losses.LossParts(l_g, l_c, l_p, l_g), cfg.weights)
     price = space.price(params.generator, x, z, aux, frac, hard)
+    if hasattr(space, "goal_terms"):  # e.g. the scene space's further views of the goal
+        price = price + space.goal_terms(lambda im: _net(predict, params.predictor, im, cfg),
+                                         params.generator, x, z, goal, frac, cfg, hard)
     critic_term = 0.0 if space.uses_critic else cfg.beta * parts.l_c
     return parts.l_cgen - critic_term + price, parts, price, x_cf, pred
 
@@ -573,6 +576,76 @@ def _run(space, critic, predict, cfg, chunk_size, params, xs, goals, keys, jitte
     outs = [_host_batch(*fns, params, *cut((xs, goals, keys, jitter), i))
             for i in range(0, b + pad, chunk_size)]
     return jax.tree.map(lambda *a: jnp.concatenate(a)[:b], *outs)
+
+
+class RandomResult(NamedTuple):
+    """What ``random_search`` returns, per instance and budget (leading axes [B, N_budgets]):
+    the best z among the first ``budget`` draws, its (projected) objective and the draw's
+    index; ``evaluations`` [N_budgets] the controller evaluations a budget spent per
+    instance."""
+
+    z: object
+    objective: jax.Array
+    index: jax.Array
+    evaluations: np.ndarray
+
+
+@functools.partial(jax.jit, static_argnames=("space", "critic", "predict", "cfg", "budgets"))
+def _random(space, critic, predict, cfg, budgets, params, xs, goals, keys):
+    n = budgets[-1]
+
+    def one(x, goal, key):
+        goal = jnp.reshape(goal, (-1,)).astype(jnp.float32)
+
+        def body(carry, k_i):
+            best_z, best, best_i, i = carry
+            z, aux = space.start(params.generator, x, k_i, jnp.float32(1.0), cfg)
+            obj = _evaluate(space, critic, predict, params, cfg, x, goal, aux, z, 1.0,
+                            hard=space.has_hard)[0]
+            better = jnp.isfinite(obj) & (obj < best)
+            return ((_where(better, z, best_z), jnp.where(better, obj, best),
+                     jnp.where(better, i, best_i), i + 1), None)
+
+        z0, _ = space.start(params.generator, x, key, jnp.float32(0.0), cfg)
+        carry = (z0, jnp.float32(jnp.inf), jnp.int32(-1), jnp.int32(0))
+        out, prev = [], 0
+        for k_b, b in zip(jax.random.split(key, len(budgets)), budgets):
+            carry, _ = jax.lax.scan(body, carry, jax.random.split(k_b, b - prev))
+            out.append(carry[:3])
+            prev = b
+        return jax.tree.map(lambda *a: jnp.stack(a), *out)
+
+    return jax.vmap(one)(xs, goals, keys)
+
+
+def random_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs, goals,
+                  keys: jax.Array, *, cfg: SearchConfig, budgets, encode: Apply | None = None,
+                  evaluations_per_draw: int = 1, chunk_size: int | None = None
+                  ) -> RandomResult:
+    """The black-box baseline at a given budget: for each instance, ``max(budgets)`` draws of
+    the space's random start (a scene space: random local edits of the deck), each scored by
+    the same objective the gradient search minimises (projected where the space projects),
+    the best kept; the best among the first ``b`` draws is reported for every ``b`` in
+    ``budgets`` (one pass). ``evaluations_per_draw``: controller evaluations a draw costs
+    (for the ``evaluations`` field). ``chunk_size``: instances at a time (memory)."""
+    space = as_space(decode, encode)
+    budgets = tuple(sorted({int(b) for b in budgets}))
+    if not budgets or budgets[0] < 1:
+        raise ValueError(f"budgets must be positive draw counts, got {budgets}")
+    goals = jnp.asarray(goals, jnp.float32)
+    b = len(goals)
+    size = b if chunk_size is None else chunk_size
+    outs = []
+    for i in range(0, b, size):
+        cut = lambda t: jax.tree.map(lambda a: a[i:i + size], t)  # noqa: E731
+        part = (cut(xs), goals[i:i + size], keys[i:i + size])
+        m = len(part[1])
+        if m < size:
+            part = _pad(part, size - m)
+        outs.append(jax.tree.map(lambda a: a[:m], _random(space, critic, predict, cfg,
+                                                          budgets, params, *part)))
+    z, obj, idx = jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
+    return RandomResult(z, obj, idx, np.asarray(budgets) * evaluations_per_draw)
 
 
 def pairs(n_scenes: int, goals) -> tuple[np.ndarray, jax.Array]:

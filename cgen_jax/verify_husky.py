@@ -57,7 +57,9 @@ class HuskyVerifyConfig:
         0.16 m at 64 px, 0.31 m at 32, 0.63 m at 16), before the deck counts as unrealisable.
       horizon_s: the closed loop's length from the scenario's pose.
       improve_m: the counterfactual scene improves the drive when the mean waypoint error to
-        the goal falls by more than this.
+        the goal falls by more than this ...
+      improve_frac: ... and, to count as *verified*, by at least this share of the original's
+        error, with no collision the original drive did not have (``judge``).
     """
 
     min_share: float = 0.35
@@ -70,6 +72,7 @@ class HuskyVerifyConfig:
     overlap_m: float = 0.1
     horizon_s: float = 5.0
     improve_m: float = 0.1
+    improve_frac: float = 0.25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -338,9 +341,11 @@ def rebuild(scene_cfg: hk.HuskyConfig, original: hk.Layout, pose: np.ndarray, pa
 
 # ----------------------------------------------------------------------------- execute
 def drive(scene: hk.HuskyScene, predict, params, layouts: hk.Layout, poses: np.ndarray,
-          horizon_s: float = 5.0, key: jax.Array | None = None) -> dict:
+          horizon_s: float = 5.0, key: jax.Array | None = None, with_path: bool = False
+          ) -> dict:
     """The MPC loop from each pose for ``horizon_s`` in one batched rollout. Returns
-    {"points" [N, 5, 2]: positions at +1..+5 s in the starting robot frame, "collided" [N]}.
+    {"points" [N, 5, 2]: positions at +1..+5 s in the starting robot frame, "collided" [N]}
+    (and "path" [N, T + 1, 3], the world poses, with ``with_path``).
     The loop draws nothing at random from a given pose (``key`` only feeds ``reset``, which
     ignores it then); it defaults to ``key(0)``."""
     n = len(poses)
@@ -353,7 +358,10 @@ def drive(scene: hk.HuskyScene, predict, params, layouts: hk.Layout, poses: np.n
     per_s = int(round(1.0 / scene.cfg.control_dt_s))
     idx = per_s * np.arange(1, int(round(horizon_s)) + 1)
     pts = np.stack([world_to_robot(p0, pose_t[i, idx, :2]) for i, p0 in enumerate(poses)])
-    return {"points": pts.astype(np.float32), "collided": np.asarray(out["collisions"]) > 0}
+    res = {"points": pts.astype(np.float32), "collided": np.asarray(out["collisions"]) > 0}
+    if with_path:
+        res["path"] = pose_t.astype(np.float32)
+    return res
 
 
 def goal_errors(points: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -415,6 +423,63 @@ def verify_husky(scene: hk.HuskyScene, predict, params, counterfactuals: np.ndar
     res["collided_before"] = driven["collided"][:n]
     res["collided_after"] = driven["collided"][n:] & ok
     res["improved"] = ok & (err[n:] < err[:n] - cfg.improve_m)
+    res["verified"] = judge(err[:n], err[n:], res["collided_before"], res["collided_after"],
+                            ok, cfg)
     res["driven_before"], res["driven_after"] = driven["points"][:n], driven["points"][n:]
     res["layouts_after"] = stacked
+    return res
+
+
+def judge(err_before, err_after, collided_before, collided_after, realisable,
+          cfg: HuskyVerifyConfig = HuskyVerifyConfig()) -> np.ndarray:
+    """Verified counterfactuals: realisable, the driven mean waypoint error to the goal fell by
+    more than ``improve_m`` and by at least ``improve_frac`` of the original's, and the drive
+    collided only where the original's did. bool [N]."""
+    e0, e1 = np.asarray(err_before, np.float64), np.asarray(err_after, np.float64)
+    ok = np.asarray(realisable, bool) & np.isfinite(e1)
+    with np.errstate(invalid="ignore"):
+        fell = (e1 < e0 - cfg.improve_m) & (e1 <= (1.0 - cfg.improve_frac) * e0)
+    new_collision = np.asarray(collided_after, bool) & ~np.asarray(collided_before, bool)
+    return ok & fell & ~new_collision
+
+
+def verify_decks(scene: hk.HuskyScene, predict, params, layouts_before: hk.Layout,
+                 poses_before, layouts_after: hk.Layout, poses_after, goals,
+                 realisable=None, cfg: HuskyVerifyConfig = HuskyVerifyConfig(), *,
+                 key: jax.Array | None = None) -> dict:
+    """Counterfactual *decks* checked by execution (no image parsing): the controller driven
+    in MJX on the original deck from the original pose and on the counterfactual deck from
+    its (possibly offset) pose, in one batched rollout; each drive's positions at
+    +1 .. +5 s are read in its own starting robot frame (the frame the goal is given in).
+
+    Args:
+      layouts_before / poses_before [N, 3]: the originals; layouts_after / poses_after: the
+        counterfactual decks (hard ``Layout`` batches) and poses; goals [N, 5, 2].
+      realisable: bool [N] (e.g. ``husky_space.check_deck`` passed); default all.
+
+    Returns per-instance arrays: ``error_before`` / ``error_after`` (m, NaN where
+    unrealisable), ``heading_error_before`` / ``_after`` (deg), ``collided_before`` /
+    ``_after``, ``improved`` (fell by more than ``improve_m``), ``verified`` (``judge``),
+    ``driven_before`` / ``driven_after`` [N, 5, 2] and ``path_before`` / ``path_after``
+    [N, T + 1, 3] (world poses, for figures).
+    """
+    pb, pa = np.asarray(poses_before, np.float64), np.asarray(poses_after, np.float64)
+    n = len(pb)
+    ok = np.ones(n, bool) if realisable is None else np.asarray(realisable, bool)
+    both = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]),
+                        layouts_before, layouts_after)
+    driven = drive(scene, predict, params, both, np.concatenate([pb, pa]), cfg.horizon_s, key,
+                   with_path=True)
+    g = np.asarray(goals).reshape(n, 5, 2)
+    err, head = goal_errors(driven["points"], np.concatenate([g, g]))
+    res = {"error_before": err[:n], "error_after": np.where(ok, err[n:], np.nan),
+           "heading_error_before": head[:n],
+           "heading_error_after": np.where(ok, head[n:], np.nan),
+           "collided_before": driven["collided"][:n],
+           "collided_after": driven["collided"][n:] & ok,
+           "driven_before": driven["points"][:n], "driven_after": driven["points"][n:],
+           "path_before": driven["path"][:n], "path_after": driven["path"][n:]}
+    res["improved"] = ok & (err[n:] < err[:n] - cfg.improve_m)
+    res["verified"] = judge(err[:n], err[n:], res["collided_before"], res["collided_after"],
+                            ok, cfg)
     return res

@@ -71,6 +71,12 @@ class SceneSpaceConfig:
       clearance_m: the gap an obstacle keeps from the robot's footprint; walkway_tol_m: how
         far a footprint may reach past the walkway's edge (the drawn decks' barriers reach
         0.01 m past the railing's foot).
+      lookahead_s: the goal's points (seconds ahead) from which the deck is seen again: the
+        controller, placed there heading along the goal, should predict the goal's
+        continuation (``goal_terms``); () for the paper's single view.
+      lookahead_weight: the weight of those views' L_p, relative to the first view's.
+      price_path_m: price a metre the robot's footprint, placed on the goal's points, is off
+        the walkway or within ``clearance_m`` of an obstacle (0: not priced).
       start_edits: the most obstacle edits (add / remove / move) a random start draws.
       start_turn_deg: the spread of a random start's robot turn (uniform, within the bound).
     """
@@ -99,6 +105,9 @@ class SceneSpaceConfig:
     price_plausible_m: float = 1.0
     clearance_m: float = 0.1
     walkway_tol_m: float = 0.05
+    lookahead_s: tuple[int, ...] = (1, 2)
+    lookahead_weight: float = 1.0
+    price_path_m: float = 1.0
     start_edits: int = 3
     start_turn_deg: float = 30.0
 
@@ -119,6 +128,11 @@ class SceneSpaceConfig:
                   "price_pose_deg", "price_plausible_m", "clearance_m", "walkway_tol_m"):
             if not getattr(self, f) >= 0:
                 raise ValueError(f"{f} must be >= 0, got {getattr(self, f)}")
+        if any(not 1 <= k <= 4 for k in self.lookahead_s) or self.lookahead_weight < 0:
+            raise ValueError(f"lookahead_s must be goal points in 1..4 s and lookahead_weight "
+                             f">= 0, got {self.lookahead_s}, {self.lookahead_weight}")
+        if self.price_path_m < 0:
+            raise ValueError(f"price_path_m must be >= 0, got {self.price_path_m}")
         if self.start_edits < 0 or self.start_turn_deg < 0:
             raise ValueError("start_edits and start_turn_deg must be >= 0")
 
@@ -357,9 +371,47 @@ class SceneSpace:
         d = self.deck(x, z, hard)
         return plausibility(self, d) + edit_price(self, x, d, hard)
 
+    def goal_terms(self, net_p, gen, x: SceneInstance, z: DeckVars, goal, frac, cfg,
+                   hard: bool = False):
+        """What the goal asks of the deck beyond the first view, added to the objective:
+        γ · ``lookahead_weight`` · the mean L_p of the views from the goal's points at
+        ``lookahead_s`` (the robot there, heading along the goal; its target the goal's
+        continuation, the same ray in that robot's frame), and the path price (the robot's
+        footprint on the goal's five points off the walkway or near an obstacle)."""
+        c = self.cfg
+        d = self.deck(x, z, hard)
+        g = jnp.reshape(goal, (5, 2))
+        heading = jnp.arctan2(g[0, 1], g[0, 0])
+        poses = jax.vmap(lambda p: _compose(d.pose, p, heading))(g)  # [5, 3] world
+        out = jnp.float32(0.0)
+        if c.price_path_m > 0:
+            out = out + c.price_path_m * jnp.sum(jax.vmap(
+                lambda p: _robot_clearance(self, d, p))(poses))
+        if c.lookahead_s and c.lookahead_weight > 0:
+            target = jnp.stack([jnp.linalg.norm(g, axis=-1), jnp.zeros(5)], -1).reshape(-1)
+            soft = 0.0 if hard else self.softness(frac)
+            lay = d.layout()
+            views = [self.scene.render_pose(lay, poses[k - 1], softness=soft)
+                     for k in c.lookahead_s]
+            l_v = jnp.mean(jnp.stack([losses_d_p(net_p(v), target, cfg.p_unit)
+                                      for v in views]))
+            out = out + cfg.gamma * c.lookahead_weight * l_v
+        return out
+
 
 def _where(c, a, b):
     return jax.tree.map(lambda u, v: jnp.where(c, u, v), a, b)
+
+
+def _compose(pose, local, heading):
+    """The world pose of a robot-frame point ``local`` [2] with robot-frame ``heading``."""
+    cs, sn = jnp.cos(pose[2]), jnp.sin(pose[2])
+    return jnp.stack([pose[0] + cs * local[0] - sn * local[1],
+                      pose[1] + sn * local[0] + cs * local[1], pose[2] + heading])
+
+
+def losses_d_p(pred, target, unit):
+    return jnp.mean((jnp.reshape(pred, (-1,)) / unit - target / unit) ** 2)
 
 
 # ----------------------------------------------------------------------------- prices
@@ -404,14 +456,26 @@ def plausibility(space: SceneSpace, deck: Deck) -> jax.Array:
     overlap = 0.5 * jnp.sum(jnp.where(other, p[:, None] * p[None] * relu(
         radii[:, None] + radii[None] - gap), 0.0))
     one_a_slot = jnp.sum(deck.cone_p * deck.barrier_p)
-    rx, ry = cfg.robot_half_m
+    robot = _robot_clearance(space, deck, deck.pose)
+    return c.price_plausible_m * (off + overlap + robot) + one_a_slot
+
+
+def _robot_clearance(space: SceneSpace, deck: Deck, pose) -> jax.Array:
+    """Metres by which obstacles (presence-weighted) come within ``clearance_m`` of the
+    robot's footprint at ``pose``, plus those of its outline off the walkway."""
+    c = space.cfg
+    rx, ry = space.scene.cfg.robot_half_m
+    cc, cr, bc, br = _discs(space, deck)
+    centres = jnp.concatenate([cc.reshape(-1, 2), bc.reshape(-1, 2)])
+    radii = jnp.concatenate([cr.reshape(-1), br.reshape(-1)])
+    p = jnp.concatenate([jnp.repeat(deck.cone_p, cc.shape[1]),
+                         jnp.repeat(deck.barrier_p, bc.shape[1])])
     zero = jnp.zeros(centres.shape[:-1], jnp.float32)
-    sd_robot = rd.signed_distance(centres, deck.pose[:2], jnp.asarray([rx, ry]),
-                                  zero + deck.pose[2], zero)
-    on_robot = jnp.sum(p * relu(c.clearance_m + radii - sd_robot))
-    corners = _robot_outline(cfg, deck.pose)
-    robot_off = jnp.sum(relu(_sd_walkway(space, corners) + c.clearance_m))
-    return c.price_plausible_m * (off + overlap + on_robot + robot_off) + one_a_slot
+    sd_robot = rd.signed_distance(centres, pose[:2], jnp.asarray([rx, ry]), zero + pose[2],
+                                  zero)
+    on_robot = jnp.sum(p * jax.nn.relu(c.clearance_m + radii - sd_robot))
+    outline = _robot_outline(space.scene.cfg, pose)
+    return on_robot + jnp.sum(jax.nn.relu(_sd_walkway(space, outline) + c.clearance_m))
 
 
 def _robot_outline(cfg: hk.HuskyConfig, pose):
