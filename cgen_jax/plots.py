@@ -383,3 +383,79 @@ def seed_summary(summary: dict, path, *, title: str = "",
     if title:
         fig.suptitle(title, fontsize=9)
     return write_figure(fig, path)
+
+
+def husky_scene_counterfactuals(originals, counterfactuals, pred0, pred, goal, overview0,
+                                overview1, extent, path0, path1, goal_world0, goal_world1,
+                                edits, path, *, captions: Sequence[str] | None = None,
+                                title: str = "") -> Path:
+    """Scene counterfactuals, one pair per column: the egocentric original and counterfactual
+    frames (P's predicted positions yellow, the goal red), then the whole deck before and
+    after with the MJX-driven path (white before, cyan after), the goal ray (red) and the
+    edits (green +: added, red x: removed, orange o: moved).
+
+    Args:
+      originals, counterfactuals: [N, H, W, 3]; pred0, pred, goal: [N, 5, 2] pixel
+        (row, col) points on them.
+      overview0, overview1: [N, h, w, 3] whole-deck renders; extent: their (x0, x1, y0, y1).
+      path0, path1: per pair [T, 2] world positions driven; goal_world0 / 1: [5, 2] world
+        goal points from the original / counterfactual pose; edits: per pair a list of
+        (x, y, "added" | "removed" | "moved").
+    """
+    n = len(originals)
+    fig, axes = _figure(4, n, (2.3 * n, 8.6))
+    marks = {"added": ("+", "lime"), "removed": ("x", "red"), "moved": ("o", "orange")}
+    x0, x1, y0, y1 = extent
+    for j in range(n):
+        for i, (img, p) in enumerate(((originals[j], pred0[j]), (counterfactuals[j], pred[j]))):
+            ax = axes[i, j]
+            _show(ax, img)
+            size = np.asarray(img).shape[0]
+            ax.plot(goal[j][:, 1], goal[j][:, 0], "o", color="red", ms=3)
+            ax.plot(p[:, 1], p[:, 0], "o", color="yellow", ms=3, mec="black", mew=0.3)
+            ax.set_xlim(-0.5, size - 0.5)
+            ax.set_ylim(size - 0.5, -0.5)
+        for i, (img, trail, colour, g) in enumerate(
+                ((overview0[j], path0[j], "white", goal_world0[j]),
+                 (overview1[j], path1[j], "cyan", goal_world1[j])), start=2):
+            ax = axes[i, j]
+            ax.imshow(np.clip(np.asarray(img), 0, 1), extent=(x0, x1, y0, y1), origin="upper")
+            ax.plot(*np.asarray(trail).T, "-", color=colour, lw=1.2)
+            ax.plot(*np.asarray(g).T, "o", color="red", ms=2)
+            if i == 3:
+                for x, y, kind in edits[j]:
+                    m, c = marks[kind]
+                    ax.plot([x], [y], m, color=c, ms=7, mew=1.8, mfc="none")
+            ax.set_xlim(x0, x1)
+            ax.set_ylim(y0, y1)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        if captions is not None:
+            axes[3, j].set_xlabel(captions[j], fontsize=6)
+    for i, label in enumerate(("original view", "counterfactual view", "original deck",
+                               "counterfactual deck")):
+        axes[i, 0].set_ylabel(label, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return write_figure(fig, path)
+
+
+def soft_hard_gap(points: dict, path, *, title: str = "") -> Path:
+    """P's goal error (m) on the relaxed deck at the search's end (x) against the projected
+    deck (y), one panel per label; the diagonal is no gap."""
+    n = len(points)
+    fig, axes = _figure(1, n, (3.0 * n, 3.2))
+    for ax, (label, (soft, hard)) in zip(axes[0], points.items()):
+        soft, hard = np.asarray(soft), np.asarray(hard)
+        top = float(np.nanmax([soft.max(), hard.max(), 0.1])) * 1.05
+        ax.plot([0, top], [0, top], "-", color="grey", lw=0.8)
+        ax.plot(soft, hard, ".", ms=3, alpha=0.6)
+        ax.set_xlim(0, top)
+        ax.set_ylim(0, top)
+        ax.set_title(f"{label}: mean gap {np.mean(hard - soft):+.3f} m", fontsize=8)
+        ax.set_xlabel("relaxed deck: P's goal error (m)", fontsize=7)
+        ax.set_ylabel("projected deck (m)", fontsize=7)
+        ax.tick_params(labelsize=6)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return write_figure(fig, path)

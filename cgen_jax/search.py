@@ -476,7 +476,7 @@ def _pad(tree, pad: int):
 def batch_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs,
                  goals, keys: jax.Array, *, cfg: SearchConfig, encode: Apply | None = None,
                  chunk_size: int | None = None, shard: bool = False,
-                 restarts: int = 1) -> SearchResult:
+                 restarts: int = 1, select: bool = True) -> SearchResult:
     """``single_search`` over a batch of (image, goal) pairs: ``jax.vmap``, jitted once per
     functions / config / chunk size (the functions must be hashable, e.g. ``nets.apply_fn``;
     pass the same objects on every call and a second call of the same shapes does not
@@ -494,11 +494,15 @@ def batch_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs
       restarts: searches per instance, batched with the instances: the first from the
         space's z0, the others from random starts (each instance's key split); the one with
         the lowest final objective is returned (``SearchResult.restart`` says which).
+      select: False returns every restart instead (batch B·R, instance-major), e.g. for a
+        caller that verifies each one.
 
     Returns:
       ``SearchResult`` with a leading batch axis B.
     """
     space = as_space(decode, encode)
+    if hasattr(space, "check"):
+        space.check(xs)
     images = space.image(xs)
     n_out = None
     if np.ndim(images) == 4:
@@ -510,8 +514,6 @@ def batch_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs
             raise ValueError(f"images {tuple(np.shape(images)[1:])} do not fit the predictor "
                              f"({first}); resize them to the networks' input") from None
     check_inputs(images, goals, None if n_out is None else int(np.prod(n_out.shape[1:])))
-    if hasattr(space, "check"):
-        space.check(xs)
     b = len(images)
     if len(keys) != b:
         raise ValueError(f"need one key per instance: {b} images, {len(keys)} keys")
@@ -530,7 +532,9 @@ def batch_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs
         jitter = jnp.maximum(jitter, _jitter(cfg))
     out = _sharded(space, critic, predict, cfg, chunk_size, params, xs, goals, keys, jitter,
                    shard)
-    return out if restarts == 1 else best_restart(out, restarts)
+    if restarts == 1 or not select:
+        return out
+    return best_restart(out, restarts)
 
 
 def best_restart(out: SearchResult, restarts: int) -> SearchResult:
@@ -629,6 +633,8 @@ def random_search(decode, critic: Apply, predict: Apply, params: SearchParams, x
     ``budgets`` (one pass). ``evaluations_per_draw``: controller evaluations a draw costs
     (for the ``evaluations`` field). ``chunk_size``: instances at a time (memory)."""
     space = as_space(decode, encode)
+    if hasattr(space, "check"):
+        space.check(xs)
     budgets = tuple(sorted({int(b) for b in budgets}))
     if not budgets or budgets[0] < 1:
         raise ValueError(f"budgets must be positive draw counts, got {budgets}")

@@ -21,6 +21,10 @@ def main(argv=None) -> int:
     p.add_argument("--controller", choices=[*husky.CONTROLLERS, "all"], default="all",
                    help="the controller whose counterfactuals are searched (default: all)")
     p.add_argument("--steps", type=int, default=None, help="search steps K (default: preset)")
+    p.add_argument("--space", choices=list(husky.SPACES), default="scene",
+                   help="search the deck itself (scene, the default: every counterfactual a "
+                        "deck driven in MJX), the paper's VAE latent (latent), or both on the "
+                        "same pairs")
     args = p.parse_args(argv)
 
     def run():
@@ -31,7 +35,8 @@ def main(argv=None) -> int:
                                                                       steps=args.steps))
         names = tuple(husky.CONTROLLERS) if args.controller == "all" else (args.controller,)
         husky.run(cfg, args.out or f"runs/husky_{args.preset}", seed=args.seed,
-                  controllers=names, progress=not args.no_progress, preset=args.preset)
+                  controllers=names, progress=not args.no_progress, preset=args.preset,
+                  space=args.space)
 
     return main_guard(run)
 

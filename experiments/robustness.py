@@ -30,13 +30,17 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=None,
                    help="run once per seed into DIR/seed_<s> and summarise them in "
                         "DIR/seeds.json and seeds.png (overrides --seed)")
+    p.add_argument("--space", choices=list(robustness.SPACES), default="scene",
+                   help="search the deck itself (scene, the default: every counterfactual a "
+                        "deck driven in MJX), the paper's VAE latent (latent), or both on the "
+                        "same pairs")
     args = p.parse_args(argv)
 
     def run():
         cfg = robustness.get_config(args.preset)
         out = args.out or f"runs/robustness_{args.preset}"
         kw = dict(fresh=args.fresh, progress=not args.no_progress, preset=args.preset,
-                  augment=args.augment)
+                  augment=args.augment, space=args.space)
         if args.seeds:
             summary = robustness.run_seeds(cfg, out, args.seeds, **kw)
             for f, r in summary["findings"].items():

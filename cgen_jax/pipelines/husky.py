@@ -31,6 +31,7 @@ from cgen_jax.control import goals as gl
 from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
 from cgen_jax.io import DataError, to_jsonable, write_json, write_npz
+from cgen_jax.pipelines import husky_scene
 from cgen_jax.pipelines.common import Stages, cached, device_kind, pick
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
@@ -70,6 +71,8 @@ class Config:
     chunk_size: int | None = None  # batch_search in chunks of this many (None: one vmap)
     verify: vh.HuskyVerifyConfig = vh.HuskyVerifyConfig()
     n_figure: int = 8
+    # The scene-space counterfactuals (the default space of husky.py and robustness.py).
+    scene_search: husky_scene.SceneSearchConfig = husky_scene.SceneSearchConfig()
 
     def __post_init__(self):
         if not 0 < self.val_fraction < 1:
@@ -100,12 +103,18 @@ PRESETS = {
     "gpu": Config(hk.HuskyConfig(image_size=64), _controller(64, 32, 12, batch_size=256),
                   nets.rgb_arch(64, 32, 64), nets.rgb_arch(64, 16),
                   search.SearchConfig(steps=500), demos=128, demo_batch=64, vae_epochs=30,
-                  critic_epochs=5, scenes_per_regime=24, n_goals=19),
+                  critic_epochs=5, scenes_per_regime=24, n_goals=19,
+                  scene_search=husky_scene.SceneSearchConfig(
+                      search=search.SearchConfig(steps=300, lr=0.1, p_unit=0.5), restarts=8,
+                      random_budgets=(1.0, 4.0, 16.0))),
     # Tests: every stage, tiny.
     "tiny": Config(hk.HuskyConfig(image_size=16), _controller(16, 4, 1),
                    nets.rgb_arch(16, 4, 8), nets.rgb_arch(16, 4), search.SearchConfig(steps=20),
                    demos=2, demo_batch=2, record_every=10, vae_epochs=1, critic_epochs=1,
-                   batch_size=32, scenes_per_regime=2, n_goals=2, n_figure=3),
+                   batch_size=32, scenes_per_regime=2, n_goals=2, n_figure=3,
+                   scene_search=husky_scene.SceneSearchConfig(
+                       search=search.SearchConfig(steps=4, lr=0.1, p_unit=0.5), restarts=2,
+                       random_budgets=(1.0,))),
 }
 
 
@@ -458,6 +467,7 @@ def summarise(res: dict, v: dict, goals, thetas) -> dict:
                          "goal_error_before": _mean(before[sel]),
                          "goal_error_after": _mean(after[sel]),
                          "verified_improvement_rate": float(v["improved"][sel].mean()),
+                         "verified_rate": float(v["verified"][sel].mean()),
                          "unrealisable_rate": float(1.0 - ok[sel].mean()),
                          "closed_loop_error_before": _mean(v["error_before"][sel]),
                          "realisable": _paired(_select(v, sel), ok[sel])})
@@ -472,6 +482,7 @@ def summarise(res: dict, v: dict, goals, thetas) -> dict:
         "converged_rate": float(np.mean(res["converged"])),
         "diverged_rate": float(np.mean(res["diverged"])),
         "verified_improvement_rate": float(np.mean(v["improved"])),
+        "verified_rate": float(np.mean(v["verified"])),  # fell > 0.1 m and by a quarter
         "unrealisable_rate": float(1.0 - np.mean(v["realisable"])),
         "unrealisable_reasons": reasons,
         "modifications": {k: _mean(v[k]) for k in ("added", "removed", "moved")},
@@ -502,23 +513,31 @@ def _paired(v: dict, ok) -> dict:
 def key_of(seed: int, stage: str) -> jax.Array:
     """The root key of one part of a run: ``prepare``, ``search`` and ``augment`` draw from
     separate streams of the seed (``jax.random.fold_in`` with a fixed number per part)."""
-    parts = {"prepare": 0, "search": 1, "augment": 2}
+    parts = {"prepare": 0, "search": 1, "augment": 2, "scene": 3}
     return jax.random.fold_in(jax.random.key(seed), parts[stage])
+
+
+SPACES = ("scene", "latent", "both")
 
 
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         controllers=tuple(CONTROLLERS), progress: bool = True, log=print,
-        preset: str | None = None) -> dict:
+        preset: str | None = None, space: str = "scene") -> dict:
     """The whole experiment; writes ``out_dir/results.json`` (last) and returns it.
 
     Args:
       controllers: which of a, b, c to search against (all three by default; with one, its
         numbers are also given at the top level of the results).
+      space: "scene" (search the deck itself: ``husky_scene``; every counterfactual a deck
+        driven in MJX), "latent" (the paper's VAE latent, each frame parsed back into a deck)
+        or "both" (the two on the same pairs; the latent numbers under ``"latent"``).
     """
     unknown = sorted(set(controllers) - set(CONTROLLERS))
     if unknown or not controllers:
         raise ValueError(f"unknown controller(s) {unknown or '(none given)'}; choose from "
                          f"{', '.join(CONTROLLERS)}")
+    if space not in SPACES:
+        raise ValueError(f"space must be one of {', '.join(SPACES)}, got {space!r}")
     out = Path(out_dir)
     t_start = time.perf_counter()
     stages = Stages("husky", log)
@@ -533,7 +552,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     lay = jax.tree.map(lambda a: a[scene_idx], sc["layout"])
     poses = sc["pose"][scene_idx]
     k_search, k_verify = jax.random.split(key_of(seed, "search"))
-    results = {"preset": preset, "seed": seed, "device": device_kind(),
+    results = {"preset": preset, "seed": seed, "device": device_kind(), "space": space,
                "n_scenarios": int(len(sc["images"])), "n_goals": cfg.n_goals,
                "goals_deg": [float(t) for t in np.asarray(thetas)],
                "demonstrated_speed_mps": prep.speed,
@@ -542,6 +561,46 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     arrays = {"originals": sc["images"], "scenario_regime": sc["regime"], "scene_index":
               scene_idx, "theta_deg": th, "goals": goals}
     pair_regime = sc["regime"][scene_idx]
+    if space != "latent":
+        k_scene = key_of(seed, "scene")
+        scene_res = {}
+        for name in controllers:
+            k_scene, k_n = jax.random.split(k_scene)
+            sp = search.SearchParams(None, prep.critic_params, prep.controllers[name])
+            rows, scene_res[name] = {}, {}
+            for mode, k in zip(cfg.scene_search.modes, jax.random.split(k_n, 2)):
+                with stages(f"scene_{mode}_{name}", f"controller {name}: {len(xs)} scene "
+                            f"searches ({mode}), the random baseline, every deck in MJX"):
+                    r = husky_scene.counterfactual_decks(
+                        cfg.scene_search, prep.scene, prep.predict, prep.critic, sp, lay,
+                        poses, goals, k, mode=mode, verify=cfg.verify, thetas=th)
+                rows[mode] = husky_scene.summarise(r, th)
+                rows[mode]["by_regime"] = {
+                    rg: husky_scene._outcome(r, pair_regime == rg) for rg in hk.REGIMES}
+                scene_res[name][mode] = r
+                arrays.update({f"{name}_{mode}_counterfactuals": r["image"],
+                               f"{name}_{mode}_verified": r["verified"],
+                               f"{name}_{mode}_pose": r["pose"]})
+                husky_scene.figure(prep.scene, r, husky_scene.pick_examples(r, th),
+                                   out / f"scene_{name}_{mode}.png",
+                                   title=f"controller {name} ({CONTROLLERS[name]}), scene "
+                                         f"counterfactuals ({mode}), driven in MJX")
+                log(f"[husky] controller {name} scene/{mode}: verified "
+                    f"{rows[mode]['verified_rate']:.2f} {rows[mode]['verified_ci']}, "
+                    f"unrealisable {rows[mode]['unrealisable_rate']:.3f}, random "
+                    + str({b: round(x['verified_rate'], 2) for b, x in
+                           rows[mode].get('random', {}).items()}))
+            results["controllers"][name] = {"scene": rows}
+        husky_scene.soft_hard_figure({f"{n} {m}": r for n, d in scene_res.items()
+                                      for m, r in d.items()}, out / "soft_hard_gap.png",
+                                     title="P's goal error, relaxed vs projected deck")
+    if space == "scene":
+        results["timings_s"] = {**stages.timings_s,
+                                "total_s": round(time.perf_counter() - t_start, 3)}
+        results["config"] = dataclasses.asdict(cfg)
+        write_npz(out / "counterfactuals.npz", **arrays)
+        write_json(out / "results.json", results)
+        return results
     recon_x = _reconstructions(prep, sc["images"])  # the same for every controller
     for name in controllers:
         with stages(f"search_{name}", f"controller {name}: {len(xs)} latent searches "
@@ -574,7 +633,10 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
             "modifications": {k: _mean(recon[k]) for k in ("added", "removed", "moved")},
             "verified_improvement_by_goal": {
                 f"{t:g}": float(np.mean(recon["improved"][th == t])) for t in np.unique(th)}}
-        results["controllers"][name] = row
+        if space == "both":
+            results["controllers"][name]["latent"] = row
+        else:
+            results["controllers"][name] = row
         arrays.update({f"{name}_counterfactuals": res["x_cf"], f"{name}_z": res["z"],
                        f"{name}_prediction": res["prediction"],
                        f"{name}_prediction0": res["prediction0"],

@@ -32,7 +32,7 @@ from cgen_jax import verify_husky as vh
 from cgen_jax.control import goals as gl
 from cgen_jax.control import mpc
 from cgen_jax.io import write_json, write_npz
-from cgen_jax.pipelines import husky
+from cgen_jax.pipelines import husky, husky_scene
 from cgen_jax.pipelines.common import Stages, cached, device_kind, pick
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
@@ -155,9 +155,58 @@ def sweep_and_verify(cfg: Config, prep: husky.Prepared, fns: dict, params, sc: d
     return sw, v
 
 
+SPACES = ("scene", "latent", "both")
+
+
+def scene_sweep(cfg: Config, prep: husky.Prepared, params, sc: dict, goals, thetas, key,
+                stages: Stages, name: str) -> dict:
+    """The scene-space counterfactuals of one controller over the scenarios ``sc`` ×
+    ``goals`` [G, 5, 2] (scenario-major pairs), every mode of ``cfg.husky.scene_search``:
+    mode -> ``husky_scene.counterfactual_decks`` result."""
+    n_s, n_g = len(sc["images"]), len(goals)
+    scfg = cfg.husky.scene_search
+    sp = search.SearchParams(None, prep.critic_params, params)
+    lay = jax.tree.map(lambda a: np.repeat(a, n_g, 0), sc["layout"])
+    out = {}
+    for mode, k in zip(scfg.modes, jax.random.split(key, len(scfg.modes))):
+        with stages(f"scene_{mode}_{name}", f"controller {name}: {n_s * n_g} scene searches "
+                    f"({mode}, {scfg.restarts} restarts, {scfg.search.steps} steps), random "
+                    f"baseline x {list(scfg.random_budgets)}, every deck driven in MJX"):
+            out[mode] = husky_scene.counterfactual_decks(
+                scfg, prep.scene, prep.predict, prep.critic, sp, lay,
+                np.repeat(sc["pose"], n_g, 0), np.tile(goals, (n_s, 1, 1)), k, mode=mode,
+                verify=cfg.husky.verify, thetas=np.tile(np.asarray(thetas), n_s))
+    return out
+
+
+def _scene_row(res: dict, n_s: int, n_g: int, sc: dict) -> dict:
+    """The per-controller numbers the findings and the heatmap read, from a scene sweep."""
+    grid = lambda a: np.asarray(a, np.float64).reshape(n_s, n_g)  # noqa: E731
+    parts = {k: grid(v) for k, v in res["parts"].items()}
+    added = grid(res["cones_added"] + res["barriers_added"])
+    removed = grid(res["cones_removed"] + res["barriers_removed"])
+    moved = grid(res["moved"])
+    verified, ok = grid(res["verified"]), grid(res["realisable"])
+    per_scenario = [{
+        "scenario": i, "group": str(sc["group"][i]), "regime": str(sc["regime"][i]),
+        "cf_loss": float(parts["l_cgen"][i].mean()), "cf_loss_g": float(parts["l_g"][i].mean()),
+        "cf_loss_p": float(parts["l_p"][i].mean()), "cf_loss_c": float(parts["l_c"][i].mean()),
+        "modifications_mean": float((added + removed + moved)[i].mean()),
+        "verified_rate": float(verified[i].mean()),
+        "unrealisable_rate": float(1.0 - ok[i].mean())} for i in range(n_s)]
+    return {"cf_loss": float(parts["l_cgen"].mean()), "cf_loss_g": float(parts["l_g"].mean()),
+            "cf_loss_p": float(parts["l_p"].mean()), "cf_loss_c": float(parts["l_c"].mean()),
+            "modifications_mean": float((added + removed + moved).mean()),
+            "modifications": {"added": float(added.mean()), "removed": float(removed.mean()),
+                              "moved": float(moved.mean())},
+            "verified_rate": float(verified.mean()),
+            "verified_improvement_rate": float(verified.mean()),
+            "unrealisable_rate": float(1.0 - ok.mean()), "per_scenario": per_scenario}
+
+
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool = False,
         progress: bool = True, log=print, preset: str | None = None,
-        augment: str | None = None) -> dict:
+        augment: str | None = None, space: str = "scene") -> dict:
     """The whole analysis; writes ``out_dir/results.json`` (last) and returns it.
 
     Args:
@@ -165,9 +214,16 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         removed first); otherwise what a run of the same settings left there is reused.
       augment: "b" or "c": also run the counterfactual data augmentation of that controller
         (``augment``; results under ``"augment"``, figure ``augment.png``).
+      space: where the counterfactuals are searched: "scene" (the deck itself, every one
+        built and driven in MJX), "latent" (the paper's VAE latent, the frame parsed back into
+        a deck) or "both" (the latent path reported beside the scene's on the same pairs).
+        The per-controller headline numbers (and the findings) come from the scene's first
+        mode unless ``space`` is "latent".
     """
     if augment is not None and augment not in ("b", "c"):
         raise ValueError(f"augment is for controller b or c, got {augment!r}")
+    if space not in SPACES:
+        raise ValueError(f"space must be one of {', '.join(SPACES)}, got {space!r}")
     out = Path(out_dir)
     if fresh:
         for sub in ("checkpoints", "data"):
@@ -183,7 +239,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     n_s, n_g = len(sc["images"]), cfg.n_goals
     k_noise, k_search, k_verify = jax.random.split(husky.key_of(seed, "search"), 3)
     fns = husky.search_fns(prep)
-    results = {"preset": preset, "seed": seed, "device": device_kind(),
+    k_scene = husky.key_of(seed, "scene")
+    results = {"preset": preset, "seed": seed, "device": device_kind(), "space": space,
                "n_scenarios": n_s, "n_goals": n_g,
                "goals_deg": [float(t) for t in np.asarray(thetas)],
                "scenario_groups": sc["group"].tolist(),
@@ -193,7 +250,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                                      cfg.husky.controller.noise_std},
                "controllers": {}, "training": prep.reports}
     arrays = {"originals": sc["images"], "goals": goals, "theta_deg": np.asarray(thetas)}
-    noise_rows, heat, cf_examples, search_keys = {}, [], {}, {}
+    noise_rows, heat, cf_examples, search_keys, scene_results = {}, [], {}, {}, {}
     for name in husky.CONTROLLERS:
         params = prep.controllers[name]
         with stages(f"noise_{name}", f"controller {name}: noise baseline, {n_s} scenarios x "
@@ -202,12 +259,42 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
             eta = np.asarray(noise.eta_star)
         k_search, k_s = jax.random.split(k_search)
         k_verify, k_v = jax.random.split(k_verify)
+        k_scene, k_sc = jax.random.split(k_scene)
         search_keys[name] = (k_s, k_v)
+        finite = np.isfinite(eta)
+        row = {"trained_on": husky.CONTROLLERS[name],
+               "noise_eta_star_mean": float(np.mean(eta[finite])) if finite.any() else None,
+               "noise_eta_star_std": float(np.std(eta[finite])) if finite.any() else None,
+               "noise_never_exceeded": float(np.mean(~finite))}
+        noise_rows[name] = (eta, np.asarray(noise.delta))
+        if space != "latent":
+            decks = scene_sweep(cfg, prep, params, sc, goals, thetas, k_sc, stages, name)
+            th = np.tile(np.asarray(thetas), n_s)
+            row["scene"] = {m: husky_scene.summarise(r, th) for m, r in decks.items()}
+            first = decks[cfg.husky.scene_search.modes[0]]
+            row.update(_scene_row(first, n_s, n_g, sc))
+            heat.append([r["cf_loss"] for r in row["per_scenario"]])
+            cf_examples[name] = first["image"].reshape(n_s, n_g, *first["image"].shape[1:])
+            scene_results[name] = decks
+            for m, r in decks.items():
+                arrays.update({f"{name}_{m}_counterfactuals": r["image"],
+                               f"{name}_{m}_verified": r["verified"],
+                               f"{name}_{m}_realisable": r["realisable"],
+                               f"{name}_{m}_pose": r["pose"],
+                               **{f"{name}_{m}_layout_{k}": np.asarray(v) for k, v in
+                                  dataclasses.asdict(r["layout"]).items()}})
+                log(f"[robustness] {name} scene/{m}: verified "
+                    f"{row['scene'][m]['verified_rate']:.2f}, unrealisable "
+                    f"{row['scene'][m]['unrealisable_rate']:.3f}, random at 1x "
+                    + str({b: round(x['verified_rate'], 2) for b, x in
+                           row['scene'][m].get('random', {}).items()}))
+        if space == "scene":
+            results["controllers"][name] = row
+            continue
         sw, v = sweep_and_verify(cfg, prep, fns, params, sc, goals, k_s, k_v, stages, name)
         mods = (v["added"] + v["removed"] + v["moved"]).reshape(n_s, n_g)
         improved = v["improved"].reshape(n_s, n_g)
         realisable = v["realisable"].reshape(n_s, n_g)
-        finite = np.isfinite(eta)
         per_scenario = [{
             "scenario": i, "group": str(sc["group"][i]), "regime": str(sc["regime"][i]),
             "cf_loss": float(np.mean(sw.l_cgen[i])), "cf_loss_g": float(np.mean(sw.l_g[i])),
@@ -217,31 +304,31 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
             "unrealisable_rate": float(1.0 - np.mean(realisable[i])),
             "noise_eta_star_mean": float(np.mean(eta[i][finite[i]])) if finite[i].any() else None,
         } for i in range(n_s)]
-        row = {"trained_on": husky.CONTROLLERS[name],
-               "noise_eta_star_mean": float(np.mean(eta[finite])) if finite.any() else None,
-               "noise_eta_star_std": float(np.std(eta[finite])) if finite.any() else None,
-               "noise_never_exceeded": float(np.mean(~finite)),
-               "cf_loss": float(np.mean(sw.l_cgen)), "cf_loss_g": float(np.mean(sw.l_g)),
+        latent = {"cf_loss": float(np.mean(sw.l_cgen)), "cf_loss_g": float(np.mean(sw.l_g)),
                "cf_loss_p": float(np.mean(sw.l_p)), "cf_loss_c": float(np.mean(sw.l_c)),
                "modifications_mean": float(np.mean(mods)),
                "modifications": {k: float(np.mean(v[k])) for k in ("added", "removed",
                                                                      "moved")},
                "verified_improvement_rate": float(np.mean(improved)),
+               "verified_rate": float(np.mean(v["verified"])),
                "unrealisable_rate": float(1.0 - np.mean(realisable)),
                "converged_rate": float(np.mean(sw.converged)),
                "diverged_rate": float(np.mean(sw.diverged)),
                "per_scenario": per_scenario}
+        if space == "latent":
+            row.update(latent)
+            heat.append([r["cf_loss"] for r in per_scenario])
+            cf_examples[name] = np.asarray(sw.x_cf)
+        else:
+            row["latent"] = latent
         results["controllers"][name] = row
-        noise_rows[name] = (eta, np.asarray(noise.delta))
-        heat.append([r["cf_loss"] for r in per_scenario])
-        cf_examples[name] = np.asarray(sw.x_cf)
         arrays.update({f"{name}_counterfactuals": np.asarray(sw.x_cf),
                        f"{name}_l_cgen": np.asarray(sw.l_cgen), f"{name}_eta_star": eta,
                        f"{name}_improved": improved, f"{name}_realisable": realisable})
-        log(f"[robustness] {name}: η* {row['noise_eta_star_mean']}, cf loss "
-            f"{row['cf_loss']:.4f} (L_g {row['cf_loss_g']:.4f}, L_p {row['cf_loss_p']:.4f}), "
-            f"verified {row['verified_improvement_rate']:.2f}, unrealisable "
-            f"{row['unrealisable_rate']:.2f}")
+        log(f"[robustness] {name} latent: η* {row['noise_eta_star_mean']}, cf loss "
+            f"{latent['cf_loss']:.4f} (L_g {latent['cf_loss_g']:.4f}, L_p "
+            f"{latent['cf_loss_p']:.4f}), verified {latent['verified_rate']:.2f}, "
+            f"unrealisable {latent['unrealisable_rate']:.2f}")
     results["noise_paired"] = {  # the same scenarios and draws for every controller
         f"{u}-{v}": paired_difference(noise_rows[u][0], noise_rows[v][0])
         for u, v in (("a", "b"), ("a", "c"), ("b", "c"))}
@@ -268,6 +355,19 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                               title=f"scenarios (top) and their counterfactuals per controller, "
                                     f"goal {float(np.asarray(thetas)[mid]):+.0f}°",
                               col_titles=labels)
+    for name, decks in scene_results.items():
+        for m, r in decks.items():
+            th = np.tile(np.asarray(thetas), n_s)
+            husky_scene.figure(prep.scene, r, husky_scene.pick_examples(r, th),
+                               out / f"scene_{name}_{m}.png",
+                               title=f"controller {name} ({husky.CONTROLLERS[name]}), scene "
+                                     f"counterfactuals, {m}: original (rows 1, 3) and "
+                                     f"counterfactual (rows 2, 4); driven in MJX")
+    if scene_results:
+        husky_scene.soft_hard_figure({f"{n} {m}": r for n, d in scene_results.items()
+                                      for m, r in d.items()}, out / "soft_hard_gap.png",
+                                     title="P's goal error on the relaxed deck at the end of "
+                                           "the search vs on the projected deck")
     write_npz(out / "counterfactuals.npz", **arrays)
     write_json(out / "results.json", results)
     return results

@@ -93,7 +93,7 @@ class SceneSpaceConfig:
     barrier_lateral_m: tuple[float, float] = (0.45, 0.8)
     barrier_turn_deg: float = 45.0
     pose_xy_m: float = 0.5
-    pose_yaw_deg: float = 30.0
+    pose_yaw_deg: float = 45.0
     logit0: float = 4.0
     softness: tuple[float, float] = (2.0, 0.05)
     anneal_frac: float = 0.75
@@ -105,7 +105,7 @@ class SceneSpaceConfig:
     price_plausible_m: float = 1.0
     clearance_m: float = 0.1
     walkway_tol_m: float = 0.05
-    lookahead_s: tuple[int, ...] = (1, 2)
+    lookahead_s: tuple[int, ...] = ()
     lookahead_weight: float = 1.0
     price_path_m: float = 1.0
     start_edits: int = 3
@@ -668,6 +668,17 @@ def check_deck(scene_cfg: hk.HuskyConfig, layout: hk.Layout, pose, *,
     rh = np.asarray(scene_cfg.robot_half_m)
     if np.max(_sd_walkway_np(scene_cfg, _rect_corners(pose[:2], rh, pose[2]))) > walkway_tol_m:
         return "the robot off the walkway"
+    # The walkway is not convex: an equipment corner can poke into a rectangle's side while
+    # the rectangle's own corners stay on the walkway.
+    hx, hy = scene_cfg.deck_half_m
+    w = scene_cfg.walkway_m
+    kinks = np.array([[sx * (hx - w), sy * (hy - w)] for sx in (-1, 1) for sy in (-1, 1)])
+    for what, xy, h, yaw in [("a barrier", b[:2], half, b[2]) for b in bars] + [
+            ("the robot", pose[:2], rh, pose[2])]:
+        local = (kinks - xy) @ np.array([[np.cos(yaw), -np.sin(yaw)],
+                                         [np.sin(yaw), np.cos(yaw)]])
+        if np.any(np.all(np.abs(local) < h - walkway_tol_m, axis=-1)):
+            return f"{what} off the walkway (on the equipment)"
     reason = overlapping(scene_cfg, cones, bars)
     if reason:
         return reason

@@ -1,0 +1,366 @@
+"""Scene-space Husky counterfactuals, end to end for one controller: search the deck itself,
+project it, check it exactly, drive it in MJX, and beside it the random baseline at equal
+budget.
+
+``counterfactual_decks`` runs ``search.batch_search`` over ``sim.husky_space.SceneSpace``
+(restarts batched with the instances), projects every result to a hard deck and pose
+(``husky_space.project_batch``), tests it (``husky_space.check_deck``: an unrealisable deck is
+counted with its reason, never dropped), and drives the controller in MJX on the original and
+on the counterfactual deck from its (possibly offset) pose (``verify_husky.verify_decks``).
+The random baseline (``search.random_search``: random local edits of the same deck, scored by
+the same objective) gets budgets of multiples of the gradient search's controller
+evaluations and is driven the same way. ``summarise`` turns one such result into the numbers
+of ``results.json``; ``figure`` draws it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cgen_jax import plots, search
+from cgen_jax import verify_husky as vh
+from cgen_jax.sim import husky as hk
+from cgen_jax.sim import husky_space as hs
+
+MODES = ("pose", "environment")  # the robot's pose offset on / obstacle edits only
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSearchConfig:
+    """How the scene counterfactuals are searched and compared.
+
+    Attributes:
+      space: what may change and its prices (``husky_space.SceneSpaceConfig``); the
+        "environment" mode is the same with the robot's pose fixed.
+      search: the gradient search (steps, Adam's step, L_p's unit; α, β, γ the paper's).
+      restarts: searches per pair, batched with the pairs (the first from the original deck,
+        the others from random local edits of it).
+      random_budgets: the random baseline's budgets, as multiples of the controller
+        evaluations one gradient search of a pair spends (all restarts); 0: no baseline.
+      modes: which of "pose" and "environment" to run.
+      chunk_size: searches at a time (None: one vmap over all of them).
+    """
+
+    space: hs.SceneSpaceConfig = hs.SceneSpaceConfig()
+    search: search.SearchConfig = search.SearchConfig(steps=150, lr=0.1, p_unit=0.5)
+    restarts: int = 4
+    random_budgets: tuple[float, ...] = (1.0, 4.0)
+    modes: tuple[str, ...] = MODES
+    chunk_size: int | None = None
+
+    def __post_init__(self):
+        if self.restarts < 1:
+            raise ValueError(f"restarts must be >= 1, got {self.restarts}")
+        if any(b < 0 for b in self.random_budgets):
+            raise ValueError(f"random_budgets must be >= 0, got {self.random_budgets}")
+        bad = sorted(set(self.modes) - set(MODES))
+        if bad or not self.modes:
+            raise ValueError(f"unknown mode(s) {bad or '(none)'}; choose from "
+                             f"{', '.join(MODES)}")
+
+    def space_for(self, mode: str) -> hs.SceneSpaceConfig:
+        return self.space if mode == "pose" else self.space.environment_only
+
+    @property
+    def evaluations_per_step(self) -> int:
+        """Controller evaluations of one step of one search: the relaxed deck's views
+        (forward and backward) and the projected deck's (forward), each view the first one
+        and the goal's further ones."""
+        return 2 * (1 + len(self.space.lookahead_s))
+
+    @property
+    def evaluations_per_pair(self) -> int:
+        return self.search.steps * self.restarts * self.evaluations_per_step
+
+
+@functools.lru_cache(maxsize=16)
+def scene_space(scene: hk.HuskyScene, cfg: hs.SceneSpaceConfig) -> hs.SceneSpace:
+    """One ``SceneSpace`` per (scene, config): the jitted searches are compiled once for it."""
+    return hs.SceneSpace(scene, cfg)
+
+
+def _np(tree):
+    return jax.tree.map(np.asarray, jax.device_get(tree))
+
+
+def _edits(before: hk.Layout, after: hk.Layout, pose0, pose1) -> dict:
+    """Per-pair edit counts between two hard deck batches and poses."""
+    b, a = _np(before), _np(after)
+    both_c, both_b = b.cone_mask & a.cone_mask, b.barrier_mask & a.barrier_mask
+    move_c = np.where(both_c, np.linalg.norm(a.cone_xy - b.cone_xy, axis=-1), 0.0)
+    move_b = np.where(both_b, np.linalg.norm(a.barrier_xy - b.barrier_xy, axis=-1), 0.0)
+    turn = np.degrees(np.asarray(pose1)[:, 2] - np.asarray(pose0)[:, 2])
+    return {"cones_added": (~b.cone_mask & a.cone_mask).sum(-1),
+            "cones_removed": (b.cone_mask & ~a.cone_mask).sum(-1),
+            "barriers_added": (~b.barrier_mask & a.barrier_mask).sum(-1),
+            "barriers_removed": (b.barrier_mask & ~a.barrier_mask).sum(-1),
+            "moved": hs.moved_count(b, a), "moved_m": move_c.sum(-1) + move_b.sum(-1),
+            "robot_turn_deg": turn,
+            "robot_shift_m": np.linalg.norm(np.asarray(pose1)[:, :2] - np.asarray(pose0)[:, :2],
+                                            axis=-1)}
+
+
+def _project_and_drive(space, scene, predict, params, xs, z, layouts, poses, goals, vcfg,
+                       key) -> dict:
+    pj = _np(hs.project_batch(space, xs, z))
+    reasons = hs.check_decks(scene.cfg, pj["layout"], pj["pose"],
+                             walkway_tol_m=space.cfg.walkway_tol_m)
+    ok = np.array([not r for r in reasons])
+    v = vh.verify_decks(scene, predict, params, layouts, poses, pj["layout"], pj["pose"],
+                        goals, ok, vcfg, key=key)
+    return {"layout": pj["layout"], "pose": pj["pose"], "image": pj["image"],
+            "reason": reasons, "realisable": ok, **v,
+            **_edits(layouts, pj["layout"], poses, pj["pose"])}
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _soft_predictions(space, predict, params, xs, z):
+    """P on the relaxed deck at the search's end (its last softness): the soft side of the
+    soft -> hard gap."""
+    img = jax.vmap(lambda x, zz: space.render(None, x, zz, None, 1.0, None))(xs, z)
+    return predict(params, img), img
+
+
+def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, critic,
+                         params: search.SearchParams, layouts: hk.Layout, poses, goals, key,
+                         *, mode: str = "pose", verify: vh.HuskyVerifyConfig =
+                         vh.HuskyVerifyConfig(), random: bool = True, thetas=None) -> dict:
+    """Scene counterfactuals of one controller over N (deck, pose, goal) instances.
+
+    Args:
+      predict, critic: the controllers' predictor and the shared critic (apply functions);
+        params: ``SearchParams(None, critic_params, controller_params)``.
+      layouts: hard ``Layout`` batch [N, ...]; poses [N, 3]; goals [N, 5, 2].
+      mode: "pose" (the robot's pose may be offset) or "environment" (obstacles only).
+      random: also run the random baseline (``cfg.random_budgets``).
+      thetas: [N] the goals' angles (degrees), kept for the figures and per-goal numbers.
+
+    Returns a dict of NumPy arrays: the search (``objective``, ``objective0``, ``parts``
+    (weighted, the paper's L_cgen in ``parts["l_cgen"]``), ``prediction`` / ``prediction0``
+    on the projected / original frame, ``prediction_soft``, ``restart``), the projected
+    decks and their drives (``_project_and_drive``: ``layout``, ``pose``, ``image``,
+    ``reason``, ``realisable``, ``verified``, errors, edits, paths) and, with ``random``,
+    ``random`` {budget multiple: the same for the random baseline's best draw}; timings in
+    ``search_s`` / ``verify_s`` / ``random_s``, costs in ``evaluations_per_pair``.
+    """
+    space = scene_space(scene, cfg.space_for(mode))
+    layouts = _np(layouts)
+    poses = np.asarray(poses, np.float32)
+    goals = np.asarray(goals, np.float32)
+    n = len(poses)
+    k_search, k_drive, k_rand = jax.random.split(key, 3)
+    xs = hs.instances(space, jax.tree.map(jnp.asarray, layouts), poses)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(search.batch_search(
+        space, critic, predict, params, xs, goals, jax.random.split(k_search, n),
+        cfg=cfg.search, restarts=cfg.restarts, chunk_size=cfg.chunk_size))
+    t_search = time.perf_counter() - t0
+    soft_pred, _ = _soft_predictions(space, predict, params.predictor, xs, out.z)
+    t0 = time.perf_counter()
+    res = _project_and_drive(space, scene, predict, params.predictor, xs, out.z, layouts,
+                             poses, goals, verify, k_drive)
+    res.update(objective=np.asarray(out.objective), objective0=np.asarray(out.objective0),
+               price=np.asarray(out.price),
+               parts={k: np.asarray(v) for k, v in out.parts._asdict().items()},
+               parts0={k: np.asarray(v) for k, v in out.parts0._asdict().items()},
+               prediction=np.asarray(out.prediction).reshape(n, 5, 2),
+               prediction0=np.asarray(out.prediction0).reshape(n, 5, 2),
+               prediction_soft=np.asarray(soft_pred).reshape(n, 5, 2),
+               restart=None if out.restart is None else np.asarray(out.restart),
+               search_s=t_search, verify_s=time.perf_counter() - t0, mode=mode,
+               evaluations_per_pair=cfg.evaluations_per_pair,
+               original_image=np.asarray(xs.image), goals=goals, layout_before=layouts,
+               pose_before=poses, theta=(np.zeros(n) if thetas is None else
+                                         np.asarray(thetas, np.float64)))
+    if random and any(b > 0 for b in cfg.random_budgets):
+        per_draw = 1 + len(space.cfg.lookahead_s)
+        draws = {b: max(1, int(round(b * cfg.evaluations_per_pair / per_draw)))
+                 for b in cfg.random_budgets if b > 0}
+        t0 = time.perf_counter()
+        rr = search.random_search(space, critic, predict, params, xs, goals,
+                                  jax.random.split(k_rand, n), cfg=cfg.search,
+                                  budgets=tuple(draws.values()),
+                                  evaluations_per_draw=per_draw,
+                                  chunk_size=cfg.chunk_size)
+        order = sorted(draws, key=draws.get)
+        res["random"] = {}
+        for j, b in enumerate(order):
+            z_b = jax.tree.map(lambda a, j=j: a[:, j], rr.z)
+            r = _project_and_drive(space, scene, predict, params.predictor, xs, z_b, layouts,
+                                   poses, goals, verify, k_drive)
+            r.update(objective=np.asarray(rr.objective[:, j]), draws=draws[b],
+                     evaluations_per_pair=int(rr.evaluations[j]))
+            res["random"][b] = r
+        res["random_s"] = time.perf_counter() - t0
+    return res
+
+
+# ----------------------------------------------------------------------------- numbers
+def _mean(a) -> float | None:
+    a = np.asarray(a, np.float64)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else None
+
+
+def rate_ci(x, *, z: float = 1.96) -> list[float] | None:
+    """Wilson's 95 % interval of a rate from bool samples."""
+    x = np.asarray(x, bool)
+    n = x.size
+    if n == 0:
+        return None
+    p = x.mean()
+    d = 1 + z ** 2 / n
+    centre = (p + z ** 2 / (2 * n)) / d
+    half = z * np.sqrt(p * (1 - p) / n + z ** 2 / (4 * n ** 2)) / d
+    return [float(centre - half), float(centre + half)]
+
+
+EDIT_KEYS = ("cones_added", "cones_removed", "barriers_added", "barriers_removed", "moved",
+             "moved_m", "robot_turn_deg", "robot_shift_m")
+
+
+def _outcome(r: dict, sel=None) -> dict:
+    """The verified / improved / halved / unrealisable rates and the edits of one batch of
+    driven decks (``sel`` bool [N] restricts it)."""
+    sel = np.ones(len(r["realisable"]), bool) if sel is None else np.asarray(sel, bool)
+    ok = r["realisable"][sel]
+    e0, e1 = r["error_before"][sel], r["error_after"][sel]
+    with np.errstate(invalid="ignore"):
+        halved = ok & (e1 <= 0.5 * e0)
+    reasons = {}
+    for reason in np.asarray(r["reason"], object)[sel]:
+        if reason:
+            reasons[reason] = reasons.get(reason, 0) + 1
+    out = {"n": int(sel.sum()),
+           "verified_rate": float(r["verified"][sel].mean()),
+           "verified_ci": rate_ci(r["verified"][sel]),
+           "improved_rate": float(r["improved"][sel].mean()),
+           "halved_rate": float(halved.mean()),
+           "unrealisable_rate": float(1.0 - ok.mean()), "unrealisable_reasons": reasons,
+           "new_collision_rate": float(np.mean(r["collided_after"][sel]
+                                               & ~r["collided_before"][sel])),
+           "closed_loop_error_before": _mean(e0), "closed_loop_error_after": _mean(e1[ok]),
+           "edits": {k: _mean(np.asarray(r[k], np.float64)[sel]) for k in EDIT_KEYS}}
+    out["edits"]["robot_turn_abs_deg"] = _mean(np.abs(np.asarray(r["robot_turn_deg"])[sel]))
+    return out
+
+
+def summarise(res: dict, thetas) -> dict:
+    """The numbers of one controller's scene counterfactuals (``counterfactual_decks``) for
+    ``results.json``: outcome rates with Wilson intervals, the edits, P's goal error on the
+    original, the relaxed and the projected frame (the soft -> hard gap), the paper's loss
+    parts at the counterfactual, per goal angle, and the random baseline beside."""
+    thetas = np.asarray(thetas)
+    pred0, _ = vh.goal_errors(res["prediction0"], _goals(res))
+    pred1, _ = vh.goal_errors(res["prediction"], _goals(res))
+    soft, _ = vh.goal_errors(res["prediction_soft"], _goals(res))
+    row = {"mode": res["mode"], **_outcome(res),
+           "prediction_goal_error_before": _mean(pred0),
+           "prediction_goal_error_after": _mean(pred1),
+           "prediction_goal_error_soft": _mean(soft),
+           "soft_hard_gap_m": _mean(pred1 - soft),
+           "loss": {k: _mean(v) for k, v in res["parts"].items()},
+           "loss_at_start": {k: _mean(v) for k, v in res["parts0"].items()},
+           "objective": _mean(res["objective"]), "objective_at_start": _mean(res["objective0"]),
+           "search_s": round(float(res["search_s"]), 3),
+           "verify_s": round(float(res["verify_s"]), 3),
+           "evaluations_per_pair": int(res["evaluations_per_pair"]),
+           "restart_chosen": (None if res["restart"] is None else
+                              np.bincount(res["restart"]).tolist())}
+    row["per_goal"] = [{"theta_deg": float(t), **_outcome(res, thetas == t)}
+                       for t in np.unique(thetas)]
+    if "random" in res:
+        row["random"] = {f"{b:g}x": {"draws": int(r["draws"]),
+                                     "evaluations_per_pair": int(r["evaluations_per_pair"]),
+                                     "objective": _mean(r["objective"]), **_outcome(r)}
+                         for b, r in res["random"].items()}
+        row["random_s"] = round(float(res["random_s"]), 3)
+    return row
+
+
+def _goals(res: dict) -> np.ndarray:
+    return res["goals"]
+
+
+def figure(scene: hk.HuskyScene, res: dict, picks, path, *, title: str = ""):
+    """Original | counterfactual for the pairs ``picks``: the egocentric frames with P's
+    predicted positions (yellow) and the goal (red), and the whole deck with the driven MJX
+    paths (before: white, after: cyan), the goal ray and the edits marked."""
+    cfg = scene.cfg
+    picks = np.asarray(picks)
+    size = res["image"].shape[1]
+    px = lambda p: hk.robot_to_pixel(cfg, np.asarray(p).reshape(-1, 5, 2), size)  # noqa: E731
+    over = jax.vmap(lambda lay, pose: scene.render_overview(lay, pose))
+    take = lambda lay: jax.tree.map(lambda a: jnp.asarray(np.asarray(a)[picks]), lay)  # noqa
+    ov0 = np.asarray(over(take(res["layout_before"]), jnp.asarray(res["pose_before"][picks])))
+    ov1 = np.asarray(over(take(res["layout"]), jnp.asarray(res["pose"][picks])))
+    goals = res["goals"][picks]
+    goal_world = lambda pose, g: vh.robot_to_world(pose, g)  # noqa: E731
+    caps = []
+    for i in picks:
+        state = ("verified" if res["verified"][i] else
+                 "unrealisable: " + res["reason"][i] if not res["realisable"][i] else
+                 "not verified")
+        caps.append(f"θ={res['theta'][i]:+.0f}° {state}\n"
+                    f"cones +{res['cones_added'][i]} -{res['cones_removed'][i]}, barriers "
+                    f"+{res['barriers_added'][i]} -{res['barriers_removed'][i]}, moved "
+                    f"{res['moved'][i]}\nrobot turned {res['robot_turn_deg'][i]:+.0f}°; "
+                    f"error {res['error_before'][i]:.2f} → {res['error_after'][i]:.2f} m")
+    return plots.husky_scene_counterfactuals(
+        res["original_image"][picks], res["image"][picks], px(res["prediction0"][picks]),
+        px(res["prediction"][picks]), px(goals), ov0, ov1, scene.overview_extent(),
+        [res["path_before"][i][:, :2] for i in picks],
+        [res["path_after"][i][:, :2] for i in picks],
+        [goal_world(res["pose_before"][i], goals[j]) for j, i in enumerate(picks)],
+        [goal_world(res["pose"][i], goals[j]) for j, i in enumerate(picks)],
+        [_edit_marks(res, i) for i in picks], path, captions=caps, title=title)
+
+
+def _edit_marks(res: dict, i: int) -> list[tuple[float, float, str]]:
+    """(x, y, "added" | "removed" | "moved") world marks of pair ``i``'s edits."""
+    b = jax.tree.map(lambda a: np.asarray(a)[i], res["layout_before"])
+    a = jax.tree.map(lambda a_: np.asarray(a_)[i], res["layout"])
+    marks = []
+    for xy0, m0, xy1, m1 in ((b.cone_xy, b.cone_mask, a.cone_xy, a.cone_mask),
+                             (b.barrier_xy, b.barrier_mask, a.barrier_xy, a.barrier_mask)):
+        for s in range(len(m0)):
+            if m1[s] and not m0[s]:
+                marks.append((*xy1[s], "added"))
+            elif m0[s] and not m1[s]:
+                marks.append((*xy0[s], "removed"))
+            elif m0[s] and m1[s] and np.linalg.norm(xy1[s] - xy0[s]) > 0.35:
+                marks.append((*xy1[s], "moved"))
+    return marks
+
+
+def pick_examples(res: dict, thetas, k: int = 6) -> np.ndarray:
+    """``k`` pairs for a figure: goals spread over the grid, verified ones first where there
+    are any, one unverified where there is one."""
+    thetas = np.asarray(thetas)
+    grid = np.unique(thetas)
+    want = grid[np.linspace(0, len(grid) - 1, k).round().astype(int)]
+    picks = []
+    for j, t in enumerate(want):
+        cand = np.nonzero(thetas == t)[0]
+        good = cand[res["verified"][cand]] if j < k - 1 else cand[~res["verified"][cand]]
+        pool = good if len(good) else cand
+        picks.append(int(pool[(j * 7) % len(pool)]))
+    return np.asarray(picks)
+
+
+def soft_hard_figure(results: dict, path, *, title: str = ""):
+    """P's goal error on the relaxed deck at the search's end vs on the projected one, per
+    controller and mode: the soft -> hard gap. ``results``: label -> ``counterfactual_decks``
+    result (with ``goals``)."""
+    pts = {}
+    for label, res in results.items():
+        soft, _ = vh.goal_errors(res["prediction_soft"], res["goals"])
+        hard, _ = vh.goal_errors(res["prediction"], res["goals"])
+        pts[label] = (soft, hard)
+    return plots.soft_hard_gap(pts, path, title=title)
