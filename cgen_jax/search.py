@@ -583,9 +583,10 @@ def _run(space, critic, predict, cfg, chunk_size, params, xs, goals, keys, jitte
 
 
 class RandomResult(NamedTuple):
-    """What ``random_search`` returns, per instance and budget (leading axes [B, N_budgets]):
-    the best z among the first ``budget`` draws, its (projected) objective and the draw's
-    index; ``evaluations`` [N_budgets] the controller evaluations a budget spent per
+    """What ``random_search`` returns, per instance and budget (leading axes
+    [B, N_budgets, keep], best first): the best ``keep`` z among the first ``budget`` draws,
+    their (projected) objectives and the draws' indices (-1 and inf where fewer draws were
+    finite); ``evaluations`` [N_budgets] the controller evaluations a budget spent per
     instance."""
 
     z: object
@@ -594,28 +595,33 @@ class RandomResult(NamedTuple):
     evaluations: np.ndarray
 
 
-@functools.partial(jax.jit, static_argnames=("space", "critic", "predict", "cfg", "budgets"))
-def _random(space, critic, predict, cfg, budgets, params, xs, goals, keys):
-    n = budgets[-1]
-
+@functools.partial(jax.jit, static_argnames=("space", "critic", "predict", "cfg", "budgets",
+                                             "keep"))
+def _random(space, critic, predict, cfg, budgets, keep, params, xs, goals, keys):
     def one(x, goal, key):
         goal = jnp.reshape(goal, (-1,)).astype(jnp.float32)
 
         def body(carry, k_i):
-            best_z, best, best_i, i = carry
+            best_z, best, best_i, i = carry  # the `keep` best so far, unordered
             z, aux = space.start(params.generator, x, k_i, jnp.float32(1.0), cfg)
             obj = _evaluate(space, critic, predict, params, cfg, x, goal, aux, z, 1.0,
                             hard=space.has_hard)[0]
-            better = jnp.isfinite(obj) & (obj < best)
-            return ((_where(better, z, best_z), jnp.where(better, obj, best),
-                     jnp.where(better, i, best_i), i + 1), None)
+            worst = jnp.argmax(best)
+            slot = (jnp.arange(keep) == worst) & jnp.isfinite(obj) & (obj < best[worst])
+            put = lambda a, v: jnp.where(  # noqa: E731
+                slot.reshape((keep,) + (1,) * (a.ndim - 1)), v[None], a)
+            return ((jax.tree.map(put, best_z, z), jnp.where(slot, obj, best),
+                     jnp.where(slot, i, best_i), i + 1), None)
 
         z0, _ = space.start(params.generator, x, key, jnp.float32(0.0), cfg)
-        carry = (z0, jnp.float32(jnp.inf), jnp.int32(-1), jnp.int32(0))
+        carry = (jax.tree.map(lambda a: jnp.repeat(a[None], keep, 0), z0),
+                 jnp.full((keep,), jnp.inf, jnp.float32), jnp.full((keep,), -1, jnp.int32),
+                 jnp.int32(0))
         out, prev = [], 0
         for k_b, b in zip(jax.random.split(key, len(budgets)), budgets):
             carry, _ = jax.lax.scan(body, carry, jax.random.split(k_b, b - prev))
-            out.append(carry[:3])
+            order = jnp.argsort(carry[1])  # best first
+            out.append(jax.tree.map(lambda a: a[order], carry[:3]))
             prev = b
         return jax.tree.map(lambda *a: jnp.stack(a), *out)
 
@@ -624,14 +630,16 @@ def _random(space, critic, predict, cfg, budgets, params, xs, goals, keys):
 
 def random_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs, goals,
                   keys: jax.Array, *, cfg: SearchConfig, budgets, encode: Apply | None = None,
-                  evaluations_per_draw: int = 1, chunk_size: int | None = None
-                  ) -> RandomResult:
+                  evaluations_per_draw: int = 1, chunk_size: int | None = None,
+                  keep: int = 1) -> RandomResult:
     """The black-box baseline at a given budget: for each instance, ``max(budgets)`` draws of
     the space's random start (a scene space: random local edits of the deck), each scored by
     the same objective the gradient search minimises (projected where the space projects),
     the best kept; the best among the first ``b`` draws is reported for every ``b`` in
     ``budgets`` (one pass). ``evaluations_per_draw``: controller evaluations a draw costs
-    (for the ``evaluations`` field). ``chunk_size``: instances at a time (memory)."""
+    (for the ``evaluations`` field). ``chunk_size``: instances at a time (memory).
+    ``keep``: how many of the best draws to return per budget (e.g. as many as a gradient
+    search's restarts, for the same number of verifying rollouts)."""
     space = as_space(decode, encode)
     if hasattr(space, "check"):
         space.check(xs)
@@ -649,7 +657,7 @@ def random_search(decode, critic: Apply, predict: Apply, params: SearchParams, x
         if m < size:
             part = _pad(part, size - m)
         outs.append(jax.tree.map(lambda a: a[:m], _random(space, critic, predict, cfg,
-                                                          budgets, params, *part)))
+                                                          budgets, keep, params, *part)))
     z, obj, idx = jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
     return RandomResult(z, obj, idx, np.asarray(budgets) * evaluations_per_draw)
 

@@ -107,16 +107,48 @@ def _edits(before: hk.Layout, after: hk.Layout, pose0, pose1) -> dict:
 
 
 def _project_and_drive(space, scene, predict, params, xs, z, layouts, poses, goals, vcfg,
-                       key) -> dict:
-    pj = _np(hs.project_batch(space, xs, z))
-    reasons = hs.check_decks(scene.cfg, pj["layout"], pj["pose"],
-                             walkway_tol_m=space.cfg.walkway_tol_m)
-    ok = np.array([not r for r in reasons])
-    v = vh.verify_decks(scene, predict, params, layouts, poses, pj["layout"], pj["pose"],
-                        goals, ok, vcfg, key=key)
-    return {"layout": pj["layout"], "pose": pj["pose"], "image": pj["image"],
-            "reason": reasons, "realisable": ok, **v,
-            **_edits(layouts, pj["layout"], poses, pj["pose"])}
+                       key, objective, k: int = 1) -> dict:
+    """Project, check and drive ``k`` candidate decks per pair (``z`` and ``objective``
+    instance-major, N·k), the originals once, all in one batched MJX rollout; per pair keep
+    the verified candidate with the lowest driven error, or, where none is verified, the one
+    with the lowest objective. Returns the kept candidates' numbers (N rows) and, to show
+    what the choice by execution buys, ``verified_by_objective`` (the lowest-objective
+    candidate verified) and ``verified_first`` (candidate 0 verified)."""
+    n = len(poses)
+    rep = lambda t: jax.tree.map(lambda a: jnp.repeat(jnp.asarray(a), k, 0), t)  # noqa: E731
+    pj = _np(hs.project_batch(space, rep(xs) if k > 1 else xs, z))
+    reasons = np.asarray(hs.check_decks(scene.cfg, pj["layout"], pj["pose"],
+                                        walkway_tol_m=space.cfg.walkway_tol_m), object)
+    ok = reasons == ""
+    both = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), layouts,
+                        pj["layout"])
+    d = vh.drive(scene, predict, params, both, np.concatenate([poses, pj["pose"]]),
+                 vcfg.horizon_s, key, with_path=True)
+    g = np.asarray(goals).reshape(n, 5, 2)
+    e0, h0 = vh.goal_errors(d["points"][:n], g)
+    e1, h1 = vh.goal_errors(d["points"][n:], np.repeat(g, k, 0))
+    c0, c1 = d["collided"][:n], d["collided"][n:] & ok
+    ver = vh.judge(np.repeat(e0, k), e1, np.repeat(c0, k), c1, ok, vcfg).reshape(n, k)
+    obj = np.where(np.isfinite(objective), objective, np.inf).reshape(n, k)
+    by_obj = np.argmin(obj, 1)
+    pick = np.where(ver.any(1), np.argmin(np.where(ver, e1.reshape(n, k), np.inf), 1), by_obj)
+    rows = np.arange(n) * k + pick
+    sel = lambda a: np.asarray(a)[rows]  # noqa: E731
+    lay1 = jax.tree.map(sel, pj["layout"])
+    pose1 = sel(pj["pose"])
+    out = {"layout": lay1, "pose": pose1, "image": sel(pj["image"]),
+           "reason": [str(r) for r in sel(reasons)], "realisable": sel(ok),
+           "candidate": pick, "objective": obj[np.arange(n), pick],
+           "error_before": e0, "error_after": np.where(sel(ok), sel(e1), np.nan),
+           "heading_error_before": h0, "heading_error_after": np.where(sel(ok), sel(h1), np.nan),
+           "collided_before": c0, "collided_after": sel(c1),
+           "driven_before": d["points"][:n], "driven_after": sel(d["points"][n:]),
+           "path_before": d["path"][:n], "path_after": sel(d["path"][n:]),
+           "verified": ver[np.arange(n), pick],
+           "verified_by_objective": ver[np.arange(n), by_obj], "verified_first": ver[:, 0],
+           "mjx_rollouts_per_pair": k}
+    out["improved"] = out["realisable"] & (out["error_after"] < e0 - vcfg.improve_m)
+    return {**out, **_edits(layouts, lay1, poses, pose1), "rows": rows}
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
@@ -157,22 +189,26 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
     k_search, k_drive, k_rand = jax.random.split(key, 3)
     xs = hs.instances(space, jax.tree.map(jnp.asarray, layouts), poses)
     t0 = time.perf_counter()
+    r_ = cfg.restarts
     out = jax.block_until_ready(search.batch_search(
         space, critic, predict, params, xs, goals, jax.random.split(k_search, n),
-        cfg=cfg.search, restarts=cfg.restarts, chunk_size=cfg.chunk_size))
+        cfg=cfg.search, restarts=r_, chunk_size=cfg.chunk_size, select=False))
     t_search = time.perf_counter() - t0
-    soft_pred, _ = _soft_predictions(space, predict, params.predictor, xs, out.z)
     t0 = time.perf_counter()
     res = _project_and_drive(space, scene, predict, params.predictor, xs, out.z, layouts,
-                             poses, goals, verify, k_drive)
-    res.update(objective=np.asarray(out.objective), objective0=np.asarray(out.objective0),
-               price=np.asarray(out.price),
+                             poses, goals, verify, k_drive, np.asarray(out.objective), r_)
+    rows = res.pop("rows")
+    out = jax.tree.map(lambda a: np.asarray(a)[rows], out)
+    xs_rows = jax.tree.map(lambda a: jnp.repeat(a, r_, 0)[rows], xs) if r_ > 1 else xs
+    soft_pred, _ = _soft_predictions(space, predict, params.predictor, xs_rows,
+                                     jax.tree.map(jnp.asarray, out.z))
+    res.update(objective0=np.asarray(out.objective0), price=np.asarray(out.price),
                parts={k: np.asarray(v) for k, v in out.parts._asdict().items()},
                parts0={k: np.asarray(v) for k, v in out.parts0._asdict().items()},
                prediction=np.asarray(out.prediction).reshape(n, 5, 2),
                prediction0=np.asarray(out.prediction0).reshape(n, 5, 2),
                prediction_soft=np.asarray(soft_pred).reshape(n, 5, 2),
-               restart=None if out.restart is None else np.asarray(out.restart),
+               restart=res["candidate"],
                search_s=t_search, verify_s=time.perf_counter() - t0, mode=mode,
                evaluations_per_pair=cfg.evaluations_per_pair,
                original_image=np.asarray(xs.image), goals=goals, layout_before=layouts,
@@ -187,15 +223,17 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
                                   jax.random.split(k_rand, n), cfg=cfg.search,
                                   budgets=tuple(draws.values()),
                                   evaluations_per_draw=per_draw,
-                                  chunk_size=cfg.chunk_size)
+                                  chunk_size=cfg.chunk_size, keep=r_)
         order = sorted(draws, key=draws.get)
         res["random"] = {}
-        for j, b in enumerate(order):
-            z_b = jax.tree.map(lambda a, j=j: a[:, j], rr.z)
+        for j, b in enumerate(order):  # its best r_ draws driven: as many rollouts
+            z_b = jax.tree.map(lambda a, j=j: jnp.asarray(a[:, j]).reshape(
+                (n * r_,) + a.shape[3:]), rr.z)
             r = _project_and_drive(space, scene, predict, params.predictor, xs, z_b, layouts,
-                                   poses, goals, verify, k_drive)
-            r.update(objective=np.asarray(rr.objective[:, j]), draws=draws[b],
-                     evaluations_per_pair=int(rr.evaluations[j]))
+                                   poses, goals, verify, k_drive,
+                                   np.asarray(rr.objective[:, j]).reshape(-1), r_)
+            r.pop("rows")
+            r.update(draws=draws[b], evaluations_per_pair=int(rr.evaluations[j]))
             res["random"][b] = r
         res["random_s"] = time.perf_counter() - t0
     return res
@@ -240,6 +278,9 @@ def _outcome(r: dict, sel=None) -> dict:
     out = {"n": int(sel.sum()),
            "verified_rate": float(r["verified"][sel].mean()),
            "verified_ci": rate_ci(r["verified"][sel]),
+           "verified_by_objective_rate": float(r["verified_by_objective"][sel].mean()),
+           "verified_first_rate": float(r["verified_first"][sel].mean()),
+           "mjx_rollouts_per_pair": int(r["mjx_rollouts_per_pair"]),
            "improved_rate": float(r["improved"][sel].mean()),
            "halved_rate": float(halved.mean()),
            "unrealisable_rate": float(1.0 - ok.mean()), "unrealisable_reasons": reasons,
@@ -271,8 +312,7 @@ def summarise(res: dict, thetas) -> dict:
            "search_s": round(float(res["search_s"]), 3),
            "verify_s": round(float(res["verify_s"]), 3),
            "evaluations_per_pair": int(res["evaluations_per_pair"]),
-           "restart_chosen": (None if res["restart"] is None else
-                              np.bincount(res["restart"]).tolist())}
+           "restart_chosen": np.bincount(res["restart"]).tolist()}
     row["per_goal"] = [{"theta_deg": float(t), **_outcome(res, thetas == t)}
                        for t in np.unique(thetas)]
     if "random" in res:
