@@ -34,10 +34,13 @@ def main(argv=None) -> int:
                    help="search the deck itself (scene, the default: every counterfactual a "
                         "deck driven in MJX), the paper's VAE latent (latent), or both on the "
                         "same pairs")
+    p.add_argument("--second-draw", type=int, default=None, metavar="N",
+                   help="also search a second draw of N scenarios per group (none / cones / "
+                        "barriers) the first draw did not take, in scene space")
     args = p.parse_args(argv)
 
     def run():
-        cfg = robustness.get_config(args.preset)
+        cfg = robustness.get_config(args.preset, second_draw=args.second_draw)
         out = args.out or f"runs/robustness_{args.preset}"
         kw = dict(fresh=args.fresh, progress=not args.no_progress, preset=args.preset,
                   augment=args.augment, space=args.space)

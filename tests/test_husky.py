@@ -131,7 +131,8 @@ def test_goal_errors_of_a_perfect_and_a_turned_drive():
 @pytest.mark.slow
 def test_pipeline_tiny_end_to_end_and_reuse(tmp_path):
     cfg = husky.get_config("tiny")
-    res = husky.run(cfg, tmp_path, seed=0, controllers=("a",), progress=False, log=lambda m: 0)
+    res = husky.run(cfg, tmp_path, seed=0, controllers=("a",), progress=False, log=lambda m: 0,
+                    space="latent")
     saved = json.loads((tmp_path / "results.json").read_text())
     for key in ("goal_error_before", "goal_error_after", "l_g", "l_c", "l_p", "l_cgen",
                 "verified_improvement_rate", "unrealisable_rate", "modifications"):
@@ -141,16 +142,36 @@ def test_pipeline_tiny_end_to_end_and_reuse(tmp_path):
     with np.load(tmp_path / "counterfactuals.npz") as z:
         assert z["a_counterfactuals"].shape == (res["n"], 16, 16, 3)
     again = husky.run(cfg, tmp_path, seed=0, controllers=("a",), progress=False,
-                      log=lambda m: 0)
+                      log=lambda m: 0, space="latent")
     assert again["training"]["vae"]["reused_checkpoint"]
     assert again["training"]["controllers"]["a"]["reused_checkpoint"]
     assert again["goal_error_before"] == pytest.approx(res["goal_error_before"])
     # Same seed, same numbers: a run from nothing in another folder writes the same results.
     from cgen_jax.pipelines.common import without_timings
     husky.run(cfg, tmp_path / "fresh", seed=0, controllers=("a",), progress=False,
-              log=lambda m: 0)
+              log=lambda m: 0, space="latent")
     assert without_timings(saved) == without_timings(
         json.loads((tmp_path / "fresh" / "results.json").read_text()))
+    # The scene space (the default) on the same trained networks: every pair a deck driven in
+    # MJX, both modes, the random baseline beside, the same numbers on a second run.
+    scene = husky.run(cfg, tmp_path, seed=0, controllers=("a",), progress=False,
+                      log=lambda m: 0)
+    assert scene["space"] == "scene"
+    for mode in ("pose", "environment"):
+        row = scene["controllers"]["a"]["scene"][mode]
+        assert row["n"] == res["n"] and 0 <= row["verified_rate"] <= 1
+        lo, hi = row["verified_ci"]
+        assert lo <= row["verified_rate"] <= hi
+        assert row["mjx_rollouts_per_pair"] == cfg.scene_search.restarts
+        assert row["evaluations_per_pair"] == cfg.scene_search.evaluations_per_pair
+        assert set(row["random"]) == {"1x"} and row["random"]["1x"]["draws"] >= 1
+        assert len(row["per_goal"]) == cfg.n_goals
+        assert (tmp_path / f"scene_a_{mode}.png").is_file()
+    assert scene["controllers"]["a"]["scene"]["environment"]["edits"]["robot_turn_abs_deg"] == 0
+    assert (tmp_path / "soft_hard_gap.png").is_file()
+    again = husky.run(cfg, tmp_path, seed=0, controllers=("a",), progress=False,
+                      log=lambda m: 0)
+    assert without_timings(again["controllers"]) == without_timings(scene["controllers"])
 
 
 def test_unknown_controller_is_refused(tmp_path):

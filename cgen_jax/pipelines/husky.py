@@ -105,8 +105,8 @@ PRESETS = {
                   search.SearchConfig(steps=500), demos=128, demo_batch=64, vae_epochs=30,
                   critic_epochs=5, scenes_per_regime=24, n_goals=19,
                   scene_search=husky_scene.SceneSearchConfig(
-                      search=search.SearchConfig(steps=300, lr=0.1, p_unit=0.5), restarts=8,
-                      random_budgets=(1.0, 4.0, 16.0))),
+                      search=search.SearchConfig(steps=100, lr=0.1, p_unit=0.5), restarts=16,
+                      random_budgets=(1.0, 4.0))),
     # Tests: every stage, tiny.
     "tiny": Config(hk.HuskyConfig(image_size=16), _controller(16, 4, 1),
                    nets.rgb_arch(16, 4, 8), nets.rgb_arch(16, 4), search.SearchConfig(steps=20),
@@ -513,7 +513,7 @@ def _paired(v: dict, ok) -> dict:
 def key_of(seed: int, stage: str) -> jax.Array:
     """The root key of one part of a run: ``prepare``, ``search`` and ``augment`` draw from
     separate streams of the seed (``jax.random.fold_in`` with a fixed number per part)."""
-    parts = {"prepare": 0, "search": 1, "augment": 2, "scene": 3}
+    parts = {"prepare": 0, "search": 1, "augment": 2, "scene": 3, "draw2": 4, "scene2": 5}
     return jax.random.fold_in(jax.random.key(seed), parts[stage])
 
 

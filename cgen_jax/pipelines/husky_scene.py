@@ -48,9 +48,9 @@ class SceneSearchConfig:
     """
 
     space: hs.SceneSpaceConfig = hs.SceneSpaceConfig()
-    search: search.SearchConfig = search.SearchConfig(steps=150, lr=0.1, p_unit=0.5)
-    restarts: int = 4
-    random_budgets: tuple[float, ...] = (1.0, 4.0)
+    search: search.SearchConfig = search.SearchConfig(steps=50, lr=0.1, p_unit=0.5)
+    restarts: int = 8
+    random_budgets: tuple[float, ...] = (1.0,)
     modes: tuple[str, ...] = MODES
     chunk_size: int | None = None
 

@@ -31,6 +31,7 @@ from cgen_jax import robustness as rb
 from cgen_jax import verify_husky as vh
 from cgen_jax.control import goals as gl
 from cgen_jax.control import mpc
+from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.pipelines import husky, husky_scene
 from cgen_jax.pipelines.common import Stages, cached, device_kind, pick
@@ -77,6 +78,10 @@ class Config:
     n_cones: int = 4
     n_barriers: int = 4
     n_goals: int = 19  # goal rays evenly over [-45°, 45°]
+    # A second draw of scenarios (this many per group, none / cones / barriers, at random
+    # among the held-out frames the first draw did not take), searched in scene space only:
+    # pairs no setting was tuned on. 0: none.
+    second_draw: int = 0
 
     def __post_init__(self):
         if min(self.n_none, self.n_cones, self.n_barriers) < 0 or self.n_none < 1:
@@ -119,6 +124,36 @@ def scenarios(cfg: Config, prep: husky.Prepared) -> dict:
         want = None if kind is None else _in_view(cfg, prep.data[regime], kind)
         rows = husky.held_out_frames(cfg.husky, prep, regime, n, want, what=group)
         groups.append({**rows, "group": np.asarray([group] * n)})
+    return husky.stack_frames(groups)
+
+
+def second_scenarios(cfg: Config, prep: husky.Prepared, first: dict, key) -> dict:
+    """``cfg.second_draw`` scenarios per group by the first draw's rule (away from the
+    corners; a cone / a barrier in view) but drawn at random (``key``) among the held-out
+    frames the first draw (``scenarios``) did not take."""
+    groups = []
+    for (regime, group, kind), k in zip((("none", "none", None), ("cones", "cones", "cone"),
+                                         ("cones+barriers", "barriers", "barrier")),
+                                        jax.random.split(key, 3)):
+        a = prep.data[regime]
+        far = np.linalg.norm(a["pose"][:, None, :2] - hk.corners(cfg.husky.scene)[None],
+                             axis=-1).min(1) >= cfg.husky.corner_clear_m
+        want = far & prep.held_out[regime]
+        if kind is not None:
+            want &= _in_view(cfg, a, kind)
+        taken = first["index"][first["group"] == group]
+        want[taken] = False
+        idx = np.nonzero(want)[0]
+        if len(idx) < cfg.second_draw:
+            raise ValueError(f"second draw, {group}: {len(idx)} held-out frames qualify, "
+                             f"{cfg.second_draw} wanted; raise demos or lower second_draw")
+        pick_ = np.sort(np.asarray(jax.random.choice(k, idx, (cfg.second_draw,),
+                                                     replace=False)))
+        rows = {"images": np.asarray(as_float(a["images"][pick_])),
+                "pose": a["pose"][pick_],
+                "layout": ds.stored_layouts(hk.Layout, a, a["demo"][pick_]),
+                "regime": np.asarray([regime] * len(pick_)), "index": pick_}
+        groups.append({**rows, "group": np.asarray([group] * len(pick_))})
     return husky.stack_frames(groups)
 
 
@@ -329,6 +364,24 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
             f"{latent['cf_loss']:.4f} (L_g {latent['cf_loss_g']:.4f}, L_p "
             f"{latent['cf_loss_p']:.4f}), verified {latent['verified_rate']:.2f}, "
             f"unrealisable {latent['unrealisable_rate']:.2f}")
+    if cfg.second_draw and space != "latent":
+        sc2 = second_scenarios(cfg, prep, sc, husky.key_of(seed, "draw2"))
+        n2 = len(sc2["images"])
+        results["second_draw"] = {"n_scenarios": n2, "n_goals": n_g,
+                                  "scenario_groups": sc2["group"].tolist(),
+                                  "rule": "random held-out frames the first draw did not take",
+                                  "controllers": {}}
+        k2 = husky.key_of(seed, "scene2")
+        for name in husky.CONTROLLERS:
+            k2, k_n = jax.random.split(k2)
+            decks = scene_sweep(cfg, prep, prep.controllers[name], sc2, goals, thetas, k_n,
+                                stages, f"{name}_draw2")
+            th2 = np.tile(np.asarray(thetas), n2)
+            results["second_draw"]["controllers"][name] = {
+                m: husky_scene.summarise(r, th2) for m, r in decks.items()}
+            for m, r in decks.items():
+                log(f"[robustness] second draw {name} scene/{m}: verified "
+                    f"{results['second_draw']['controllers'][name][m]['verified_rate']:.2f}")
     results["noise_paired"] = {  # the same scenarios and draws for every controller
         f"{u}-{v}": paired_difference(noise_rows[u][0], noise_rows[v][0])
         for u, v in (("a", "b"), ("a", "c"), ("b", "c"))}
