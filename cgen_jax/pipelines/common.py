@@ -42,6 +42,38 @@ def device_kind() -> str:
     return str(jax.devices()[0].device_kind)
 
 
+PACKAGES = ("jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "chex", "mujoco",
+            "mujoco-mjx", "numpy")
+
+
+def provenance() -> dict:
+    """What made a result: the package versions, the device and its count, and the git
+    commit of this checkout with whether its tree was clean (None where it is no repository,
+    e.g. a copy without .git)."""
+    import importlib.metadata as md
+    import subprocess
+
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = md.version(name)
+        except md.PackageNotFoundError:
+            versions[name] = None
+    root = Path(__file__).resolve().parents[2]
+    commit = clean = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip() or None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, capture_output=True, text=True, timeout=10,
+                               check=True).stdout.strip()
+        clean = not dirty
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {"versions": versions, "device": device_kind(), "backend": jax.default_backend(),
+            "device_count": jax.device_count(), "commit": commit, "clean": clean}
+
+
 class Stages:
     """Named stages of a run: prints each as it starts and records its wall time.
 

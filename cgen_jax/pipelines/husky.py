@@ -32,7 +32,7 @@ from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
 from cgen_jax.io import DataError, to_jsonable, write_json, write_npz
 from cgen_jax.pipelines import husky_scene
-from cgen_jax.pipelines.common import Stages, cached, device_kind, pick
+from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
 
@@ -553,6 +553,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     poses = sc["pose"][scene_idx]
     k_search, k_verify = jax.random.split(key_of(seed, "search"))
     results = {"preset": preset, "seed": seed, "device": device_kind(), "space": space,
+               "provenance": provenance(),
                "n_scenarios": int(len(sc["images"])), "n_goals": cfg.n_goals,
                "goals_deg": [float(t) for t in np.asarray(thetas)],
                "demonstrated_speed_mps": prep.speed,

@@ -34,7 +34,7 @@ from cgen_jax.control import mpc
 from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.pipelines import husky, husky_scene
-from cgen_jax.pipelines.common import Stages, cached, device_kind, pick
+from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
 
@@ -276,6 +276,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     fns = husky.search_fns(prep)
     k_scene = husky.key_of(seed, "scene")
     results = {"preset": preset, "seed": seed, "device": device_kind(), "space": space,
+               "provenance": provenance(),
                "n_scenarios": n_s, "n_goals": n_g,
                "goals_deg": [float(t) for t in np.asarray(thetas)],
                "scenario_groups": sc["group"].tolist(),
