@@ -247,3 +247,17 @@ def test_a_cone_parsed_onto_a_barrier_is_unrealisable(frames):
     alone = vh.HuskyParse(cones=np.zeros((0, 2)), barriers=bar, deck_mismatch=0.0)
     new, mods, reason = vh.rebuild(cfg, lay, poses[i], alone)
     assert reason == "" and new is not None and mods["moved"] == 0
+
+
+def test_judge_asks_a_fall_of_a_tenth_of_a_metre_and_a_quarter_and_no_new_collision():
+    e0 = np.array([1.0, 1.0, 0.3, 0.3, 1.0, 1.0, 1.0])
+    e1 = np.array([0.7, 0.95, 0.19, 0.21, 0.5, 0.5, np.nan])
+    c0 = np.array([False, False, False, False, False, True, False])
+    c1 = np.array([False, False, False, False, True, True, False])
+    ok = np.array([True, True, True, True, True, True, False])
+    got = vh.judge(e0, e1, c0, c1, ok)
+    # fell 0.3 (and 30 %): yes; 0.05: no; 0.11 and 37 %: yes; 0.09: no; a new collision: no;
+    # a collision the original had too: yes; unrealisable: no.
+    np.testing.assert_array_equal(got, [True, False, True, False, False, True, False])
+    strict = vh.judge(e0, e1, c0, c1, ok, vh.HuskyVerifyConfig(improve_frac=0.5))
+    np.testing.assert_array_equal(strict, [False, False, False, False, False, True, False])
