@@ -664,6 +664,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
 
 def _select(d: dict, mask) -> dict:
     def one(v):
+        if v is None:  # e.g. SearchResult.restart without restarts
+            return None
         if isinstance(v, dict):
             return _select(v, mask)
         if dataclasses.is_dataclass(v):  # a Layout batch
