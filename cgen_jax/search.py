@@ -526,7 +526,8 @@ def batch_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs
     goals = jnp.asarray(goals, jnp.float32)
     jitter = jnp.full((b,), _jitter(cfg))
     if restarts > 1:  # instance-major: search b·R + r is restart r of instance b
-        keys = jax.vmap(lambda k: jax.random.split(k, restarts))(keys).reshape(-1)
+        keys = jax.vmap(lambda k: jax.random.split(k, restarts))(keys)
+        keys = keys.reshape((-1,) + keys.shape[2:])
         xs, goals = _repeat(xs, restarts), _repeat(goals, restarts)
         jitter = jnp.tile(jnp.arange(restarts) > 0, b).astype(jnp.float32)
         jitter = jnp.maximum(jitter, _jitter(cfg))

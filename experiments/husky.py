@@ -20,7 +20,7 @@ def main(argv=None) -> int:
     p = base_parser(__doc__.splitlines()[0], husky.PRESETS, data_dir=False)
     p.add_argument("--controller", choices=[*husky.CONTROLLERS, "all"], default="all",
                    help="the controller whose counterfactuals are searched (default: all)")
-    p.add_argument("--steps", type=int, default=None, help="search steps K (default: preset)")
+    p.add_argument("--steps", type=int, default=None, help="search steps K, both spaces (default: preset)")
     p.add_argument("--space", choices=list(husky.SPACES), default="scene",
                    help="search the deck itself (scene, the default: every counterfactual a "
                         "deck driven in MJX), the paper's VAE latent (latent), or both on the "
@@ -31,8 +31,11 @@ def main(argv=None) -> int:
         cfg = husky.get_config(args.preset)
         if args.steps is not None:
             import dataclasses
-            cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search,
-                                                                      steps=args.steps))
+            ss = cfg.scene_search
+            cfg = dataclasses.replace(
+                cfg, search=dataclasses.replace(cfg.search, steps=args.steps),
+                scene_search=dataclasses.replace(ss, search=dataclasses.replace(
+                    ss.search, steps=args.steps)))
         names = tuple(husky.CONTROLLERS) if args.controller == "all" else (args.controller,)
         husky.run(cfg, args.out or f"runs/husky_{args.preset}", seed=args.seed,
                   controllers=names, progress=not args.no_progress, preset=args.preset,

@@ -37,10 +37,18 @@ def main(argv=None) -> int:
     p.add_argument("--second-draw", type=int, default=None, metavar="N",
                    help="also search a second draw of N scenarios per group (none / cones / "
                         "barriers) the first draw did not take, in scene space")
+    p.add_argument("--modes", nargs="+", choices=["pose", "environment"], default=None,
+                   help="scene space: search with the robot's pose offset (pose), obstacle "
+                        "edits only (environment), or both (the preset's default)")
     args = p.parse_args(argv)
 
     def run():
         cfg = robustness.get_config(args.preset, second_draw=args.second_draw)
+        if args.modes:
+            import dataclasses
+            h = cfg.husky
+            cfg = dataclasses.replace(cfg, husky=dataclasses.replace(
+                h, scene_search=dataclasses.replace(h.scene_search, modes=tuple(args.modes))))
         out = args.out or f"runs/robustness_{args.preset}"
         kw = dict(fresh=args.fresh, progress=not args.no_progress, preset=args.preset,
                   augment=args.augment, space=args.space)

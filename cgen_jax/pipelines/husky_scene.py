@@ -68,15 +68,22 @@ class SceneSearchConfig:
         return self.space if mode == "pose" else self.space.environment_only
 
     @property
+    def views(self) -> int:
+        """Frames the controller sees per evaluation of a deck: the first view and the goal's
+        further ones."""
+        return 1 + len(self.space.lookahead_s)
+
+    @property
     def evaluations_per_step(self) -> int:
-        """Controller evaluations of one step of one search: the relaxed deck's views
-        (forward and backward) and the projected deck's (forward), each view the first one
-        and the goal's further ones."""
-        return 2 * (1 + len(self.space.lookahead_s))
+        """Controller passes of one step of one search, per view: the relaxed deck forward
+        and backward (a backward counted as one pass) and the projected deck forward."""
+        return 3 * self.views
 
     @property
     def evaluations_per_pair(self) -> int:
-        return self.search.steps * self.restarts * self.evaluations_per_step
+        """Every search of a pair: its steps and the three projected evaluations at its end
+        (the last z, the best z, z0)."""
+        return self.restarts * (self.search.steps * self.evaluations_per_step + 3 * self.views)
 
 
 @functools.lru_cache(maxsize=16)
@@ -151,6 +158,16 @@ def _project_and_drive(space, scene, predict, params, xs, z, layouts, poses, goa
     return {**out, **_edits(layouts, lay1, poses, pose1), "rows": rows}
 
 
+def _paper_parts(parts, scfg: search.SearchConfig) -> dict:
+    """The loss parts with L_p in metres² (the search prices it in units of ``p_unit``) and
+    the paper's ``L_cgen = α·L_g + β·L_c + γ·L_p`` recomputed from them: the numbers the
+    latent path (L_p in metres²) reports, so the two spaces compare."""
+    d = {k: np.asarray(v, np.float64) for k, v in parts._asdict().items()}
+    d["l_p"] = d["l_p"] * scfg.p_unit ** 2
+    d["l_cgen"] = scfg.alpha * d["l_g"] + scfg.beta * d["l_c"] + scfg.gamma * d["l_p"]
+    return d
+
+
 @functools.partial(jax.jit, static_argnums=(0, 1))
 def _soft_predictions(space, predict, params, xs, z):
     """P on the relaxed deck at the search's end (its last softness): the soft side of the
@@ -203,8 +220,8 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
     soft_pred, _ = _soft_predictions(space, predict, params.predictor, xs_rows,
                                      jax.tree.map(jnp.asarray, out.z))
     res.update(objective0=np.asarray(out.objective0), price=np.asarray(out.price),
-               parts={k: np.asarray(v) for k, v in out.parts._asdict().items()},
-               parts0={k: np.asarray(v) for k, v in out.parts0._asdict().items()},
+               parts=_paper_parts(out.parts, cfg.search), parts0=_paper_parts(out.parts0,
+                                                                             cfg.search),
                prediction=np.asarray(out.prediction).reshape(n, 5, 2),
                prediction0=np.asarray(out.prediction0).reshape(n, 5, 2),
                prediction_soft=np.asarray(soft_pred).reshape(n, 5, 2),
@@ -215,9 +232,12 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
                pose_before=poses, theta=(np.zeros(n) if thetas is None else
                                          np.asarray(thetas, np.float64)))
     if random and any(b > 0 for b in cfg.random_budgets):
-        per_draw = 1 + len(space.cfg.lookahead_s)
-        draws = {b: max(1, int(round(b * cfg.evaluations_per_pair / per_draw)))
-                 for b in cfg.random_budgets if b > 0}
+        per_draw = cfg.views
+        draws = {}
+        for b in sorted(b for b in cfg.random_budgets if b > 0):
+            d = max(1, int(round(b * cfg.evaluations_per_pair / per_draw)))
+            if d not in draws.values():  # two multiples rounding to one count: one budget
+                draws[b] = d
         t0 = time.perf_counter()
         rr = search.random_search(space, critic, predict, params, xs, goals,
                                   jax.random.split(k_rand, n), cfg=cfg.search,

@@ -235,7 +235,8 @@ def _scene_row(res: dict, n_s: int, n_g: int, sc: dict) -> dict:
             "modifications": {"added": float(added.mean()), "removed": float(removed.mean()),
                               "moved": float(moved.mean())},
             "verified_rate": float(verified.mean()),
-            "verified_improvement_rate": float(verified.mean()),
+            # the latent path's meaning: the drive's error fell by more than 0.1 m
+            "verified_improvement_rate": float(np.mean(res["improved"])),
             "unrealisable_rate": float(1.0 - ok.mean()), "per_scenario": per_scenario}
 
 
@@ -390,7 +391,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     if augment is not None:
         results["augment"] = augment_controller(
             cfg, prep, out, seed=seed, name=augment, sc=sc, goals=goals, fns=fns,
-            search_keys=search_keys[augment], before=results["controllers"][augment],
+            search_keys=search_keys[augment],
+            before=(results["controllers"][augment] if space == "latent" else
+                    results["controllers"][augment].get("latent")),
             stages=stages, log=log, progress=progress)
     memory["peak_rss_gb"] = _peak_rss_gb()
     results["timings_s"] = {**stages.timings_s,
@@ -449,7 +452,9 @@ def _tours(cfg: Config, prep: husky.Prepared, params: dict, key) -> dict:
 def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, name: str,
                        sc: dict, goals, fns: dict, search_keys: tuple, before: dict,
                        stages: Stages, log=print, progress: bool = True) -> dict:
-    """Counterfactual data augmentation of controller ``name`` (``AugmentConfig`` says how).
+    """Counterfactual data augmentation of controller ``name`` (``AugmentConfig`` says how),
+    on the latent path: ``before`` is ``name``'s latent sweep row (None: swept here, as the
+    retrained models are, e.g. when the analysis ran in scene space only).
 
     Returns the ``"augment"`` block of ``results.json``: the pool, what was selected and why
     the rest was not, the added demos, and per model (``name``, ``name+cf``, ``name+source``
@@ -528,7 +533,7 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
                     f"{name}+{kind}", progress))
     rows = {}
     for m, p in models.items():
-        if m == name:
+        if m == name and before is not None:
             rows[m] = {k: before[k] for k in ("cf_loss", "cf_loss_g", "cf_loss_p", "cf_loss_c",
                                               "verified_improvement_rate")}
             continue
