@@ -345,14 +345,18 @@ def test_search_lowers_the_objective_and_returns_what_projects(space, batch, sea
 
 def test_random_search_improves_with_the_budget(space, batch):
     _, xs, goals, keys, params = batch
-    r = search.random_search(space, C, P, params, xs, goals, keys, cfg=CFG, budgets=(2, 8))
-    obj = np.asarray(r.objective)
-    assert obj.shape == (B, 2) and np.all(np.isfinite(obj))
-    assert np.all(obj[:, 1] <= obj[:, 0])
+    r = search.random_search(space, C, P, params, xs, goals, keys, cfg=CFG, budgets=(2, 8),
+                             keep=3)
+    obj = np.asarray(r.objective)  # [B, budgets, keep], best first
+    assert obj.shape == (B, 2, 3) and np.all(np.isfinite(obj[:, 1]))
+    assert np.all(obj[:, 1, 0] <= obj[:, 0, 0])
+    assert np.all(np.diff(obj[:, 1], axis=-1) >= 0)  # sorted, best first
+    assert np.all(np.isinf(obj[:, 0, 2]))  # two draws cannot fill three places
     idx = np.asarray(r.index)
-    assert np.all((idx >= 0) & (idx < 8)) and np.all(idx[:, 0] < 2)
+    assert np.all((idx[:, 1] >= 0) & (idx[:, 1] < 8)) and np.all(idx[:, 0, :2] < 2)
+    assert len({int(i) for i in idx[0, 1]}) == 3  # three different draws kept
     assert r.evaluations.tolist() == [2, 8]
-    assert r.z.cone_logit.shape == (B, 2, 10)
+    assert r.z.cone_logit.shape == (B, 2, 3, 10)
 
 
 # ----------------------------------------------------------------------------- bad input
