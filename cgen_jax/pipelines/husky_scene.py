@@ -153,7 +153,10 @@ def _project_and_drive(space, scene, predict, params, xs, z, layouts, poses, goa
            "path_before": d["path"][:n], "path_after": sel(d["path"][n:]),
            "verified": ver[np.arange(n), pick],
            "verified_by_objective": ver[np.arange(n), by_obj], "verified_first": ver[:, 0],
-           "mjx_rollouts_per_pair": k}
+           "mjx_rollouts_per_pair": k,
+           # every candidate's deck, the ones not kept too: none is dropped unseen
+           "candidates_unrealisable": (~ok).reshape(n, k).sum(1),
+           "candidate_reasons": [str(r) for r in reasons if r]}
     out["improved"] = out["realisable"] & (out["error_after"] < e0 - vcfg.improve_m)
     return {**out, **_edits(layouts, lay1, poses, pose1), "rows": rows}
 
@@ -301,6 +304,8 @@ def _outcome(r: dict, sel=None) -> dict:
            "verified_by_objective_rate": float(r["verified_by_objective"][sel].mean()),
            "verified_first_rate": float(r["verified_first"][sel].mean()),
            "mjx_rollouts_per_pair": int(r["mjx_rollouts_per_pair"]),
+           "unrealisable_candidate_rate": float(np.mean(r["candidates_unrealisable"][sel])
+                                                / r["mjx_rollouts_per_pair"]),
            "improved_rate": float(r["improved"][sel].mean()),
            "halved_rate": float(halved.mean()),
            "unrealisable_rate": float(1.0 - ok.mean()), "unrealisable_reasons": reasons,
