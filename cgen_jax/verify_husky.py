@@ -446,40 +446,54 @@ def judge(err_before, err_after, collided_before, collided_after, realisable,
 def verify_decks(scene: hk.HuskyScene, predict, params, layouts_before: hk.Layout,
                  poses_before, layouts_after: hk.Layout, poses_after, goals,
                  realisable=None, cfg: HuskyVerifyConfig = HuskyVerifyConfig(), *,
-                 key: jax.Array | None = None) -> dict:
+                 key: jax.Array | None = None, before: dict | None = None) -> dict:
     """Counterfactual *decks* checked by execution (no image parsing): the controller driven
-    in MJX on the original deck from the original pose and on the counterfactual deck from
+    in MJX on the original deck from the original pose and on each counterfactual deck from
     its (possibly offset) pose, in one batched rollout; each drive's positions at
     +1 .. +5 s are read in its own starting robot frame (the frame the goal is given in).
 
     Args:
       layouts_before / poses_before [N, 3]: the originals; layouts_after / poses_after: the
-        counterfactual decks (hard ``Layout`` batches) and poses; goals [N, 5, 2].
-      realisable: bool [N] (e.g. ``husky_space.check_deck`` passed); default all.
+        counterfactual decks (hard ``Layout`` batches) and poses, N·k of them for k
+        candidates an original (instance-major: candidate j of original i is row i·k + j);
+        goals [N, 5, 2].
+      realisable: bool [N·k] (e.g. ``husky_space.check_deck`` passed); default all.
+      before: the ``*_before`` entries of an earlier result on the same originals: they are
+        not driven again.
 
-    Returns per-instance arrays: ``error_before`` / ``error_after`` (m, NaN where
-    unrealisable), ``heading_error_before`` / ``_after`` (deg), ``collided_before`` /
-    ``_after``, ``improved`` (fell by more than ``improve_m``), ``verified`` (``judge``),
-    ``driven_before`` / ``driven_after`` [N, 5, 2] and ``path_before`` / ``path_after``
-    [N, T + 1, 3] (world poses, for figures).
+    Returns arrays: per original ``error_before`` (m), ``heading_error_before`` (deg),
+    ``collided_before``, ``driven_before`` [N, 5, 2], ``path_before`` [N, T + 1, 3] (world
+    poses); per candidate ``error_after`` (NaN where unrealisable), ``heading_error_after``,
+    ``collided_after``, ``driven_after``, ``path_after``, ``improved`` (fell by more than
+    ``improve_m``) and ``verified`` (``judge``).
     """
     pb, pa = np.asarray(poses_before, np.float64), np.asarray(poses_after, np.float64)
-    n = len(pb)
-    ok = np.ones(n, bool) if realisable is None else np.asarray(realisable, bool)
-    both = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]),
-                        layouts_before, layouts_after)
-    driven = drive(scene, predict, params, both, np.concatenate([pb, pa]), cfg.horizon_s, key,
-                   with_path=True)
+    n, m = len(pb), len(pa)
+    k = m // n
+    if k * n != m:
+        raise ValueError(f"{m} counterfactual decks for {n} originals: pass k per original")
+    ok = np.ones(m, bool) if realisable is None else np.asarray(realisable, bool)
+    keys = ("error_before", "heading_error_before", "collided_before", "driven_before",
+            "path_before")
     g = np.asarray(goals).reshape(n, 5, 2)
-    err, head = goal_errors(driven["points"], np.concatenate([g, g]))
-    res = {"error_before": err[:n], "error_after": np.where(ok, err[n:], np.nan),
-           "heading_error_before": head[:n],
-           "heading_error_after": np.where(ok, head[n:], np.nan),
-           "collided_before": driven["collided"][:n],
-           "collided_after": driven["collided"][n:] & ok,
-           "driven_before": driven["points"][:n], "driven_after": driven["points"][n:],
-           "path_before": driven["path"][:n], "path_after": driven["path"][n:]}
-    res["improved"] = ok & (err[n:] < err[:n] - cfg.improve_m)
-    res["verified"] = judge(err[:n], err[n:], res["collided_before"], res["collided_after"],
-                            ok, cfg)
+    if before is None:
+        lay, poses, goals_all = jax.tree.map(lambda a, b: np.concatenate(
+            [np.asarray(a), np.asarray(b)]), layouts_before, layouts_after), np.concatenate(
+            [pb, pa]), np.concatenate([g, np.repeat(g, k, 0)])
+    else:
+        lay, poses, goals_all = layouts_after, pa, np.repeat(g, k, 0)
+    driven = drive(scene, predict, params, lay, poses, cfg.horizon_s, key, with_path=True)
+    err, head = goal_errors(driven["points"], goals_all)
+    res = dict(zip(keys, (err[:n], head[:n], driven["collided"][:n], driven["points"][:n],
+                          driven["path"][:n]))) if before is None else {
+        k_: before[k_] for k_ in keys}
+    a = slice(n, None) if before is None else slice(None)
+    res.update(error_after=np.where(ok, err[a], np.nan),
+               heading_error_after=np.where(ok, head[a], np.nan),
+               collided_after=driven["collided"][a] & ok, driven_after=driven["points"][a],
+               path_after=driven["path"][a])
+    e0 = np.repeat(res["error_before"], k)
+    res["improved"] = ok & (err[a] < e0 - cfg.improve_m)
+    res["verified"] = judge(e0, err[a], np.repeat(res["collided_before"], k),
+                            res["collided_after"], ok, cfg)
     return res

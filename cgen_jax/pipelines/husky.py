@@ -568,17 +568,14 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         for name in controllers:
             k_scene, k_n = jax.random.split(k_scene)
             sp = search.SearchParams(None, prep.critic_params, prep.controllers[name])
-            rows, scene_res[name] = {}, {}
-            for mode, k in zip(cfg.scene_search.modes, jax.random.split(k_n, 2)):
-                with stages(f"scene_{mode}_{name}", f"controller {name}: {len(xs)} scene "
-                            f"searches ({mode}), the random baseline, every deck in MJX"):
-                    r = husky_scene.counterfactual_decks(
-                        cfg.scene_search, prep.scene, prep.predict, prep.critic, sp, lay,
-                        poses, goals, k, mode=mode, verify=cfg.verify, thetas=th)
+            rows = {}
+            scene_res[name] = husky_scene.by_mode(
+                cfg.scene_search, prep.scene, prep.predict, prep.critic, sp, lay, poses, goals,
+                k_n, verify=cfg.verify, thetas=th, stages=stages, name=name)
+            for mode, r in scene_res[name].items():
                 rows[mode] = husky_scene.summarise(r, th)
                 rows[mode]["by_regime"] = {
                     rg: husky_scene._outcome(r, pair_regime == rg) for rg in hk.REGIMES}
-                scene_res[name][mode] = r
                 arrays.update({f"{name}_{mode}_counterfactuals": r["image"],
                                f"{name}_{mode}_verified": r["verified"],
                                f"{name}_{mode}_pose": r["pose"]})

@@ -114,31 +114,27 @@ def _edits(before: hk.Layout, after: hk.Layout, pose0, pose1) -> dict:
 
 
 def _project_and_drive(space, scene, predict, params, xs, z, layouts, poses, goals, vcfg,
-                       key, objective, k: int = 1) -> dict:
+                       key, objective, k: int = 1, before: dict | None = None) -> dict:
     """Project, check and drive ``k`` candidate decks per pair (``z`` and ``objective``
-    instance-major, N·k), the originals once, all in one batched MJX rollout; per pair keep
-    the verified candidate with the lowest driven error, or, where none is verified, the one
-    with the lowest objective. Returns the kept candidates' numbers (N rows) and, to show
-    what the choice by execution buys, ``verified_by_objective`` (the lowest-objective
-    candidate verified) and ``verified_first`` (candidate 0 verified)."""
+    instance-major, N·k; ``verify_husky.verify_decks``, the originals driven once, or not
+    again when ``before`` holds their drives); per pair keep the verified candidate with the
+    lowest driven error, or, where none is verified, the one with the lowest objective.
+    Returns the kept candidates' numbers (N rows) and, to show what the choice by execution
+    buys, ``verified_by_objective`` (the lowest-objective candidate verified) and
+    ``verified_first`` (candidate 0 verified)."""
     n = len(poses)
     rep = lambda t: jax.tree.map(lambda a: jnp.repeat(jnp.asarray(a), k, 0), t)  # noqa: E731
     pj = _np(hs.project_batch(space, rep(xs) if k > 1 else xs, z))
     reasons = np.asarray(hs.check_decks(scene.cfg, pj["layout"], pj["pose"],
                                         walkway_tol_m=space.cfg.walkway_tol_m), object)
     ok = reasons == ""
-    both = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), layouts,
-                        pj["layout"])
-    d = vh.drive(scene, predict, params, both, np.concatenate([poses, pj["pose"]]),
-                 vcfg.horizon_s, key, with_path=True)
-    g = np.asarray(goals).reshape(n, 5, 2)
-    e0, h0 = vh.goal_errors(d["points"][:n], g)
-    e1, h1 = vh.goal_errors(d["points"][n:], np.repeat(g, k, 0))
-    c0, c1 = d["collided"][:n], d["collided"][n:] & ok
-    ver = vh.judge(np.repeat(e0, k), e1, np.repeat(c0, k), c1, ok, vcfg).reshape(n, k)
+    v = vh.verify_decks(scene, predict, params, layouts, poses, pj["layout"], pj["pose"],
+                        goals, ok, vcfg, key=key, before=before)
+    ver = v["verified"].reshape(n, k)
     obj = np.where(np.isfinite(objective), objective, np.inf).reshape(n, k)
     by_obj = np.argmin(obj, 1)
-    pick = np.where(ver.any(1), np.argmin(np.where(ver, e1.reshape(n, k), np.inf), 1), by_obj)
+    pick = np.where(ver.any(1), np.argmin(np.where(ver, v["error_after"].reshape(n, k),
+                                                   np.inf), 1), by_obj)
     rows = np.arange(n) * k + pick
     sel = lambda a: np.asarray(a)[rows]  # noqa: E731
     lay1 = jax.tree.map(sel, pj["layout"])
@@ -146,18 +142,15 @@ def _project_and_drive(space, scene, predict, params, xs, z, layouts, poses, goa
     out = {"layout": lay1, "pose": pose1, "image": sel(pj["image"]),
            "reason": [str(r) for r in sel(reasons)], "realisable": sel(ok),
            "candidate": pick, "objective": obj[np.arange(n), pick],
-           "error_before": e0, "error_after": np.where(sel(ok), sel(e1), np.nan),
-           "heading_error_before": h0, "heading_error_after": np.where(sel(ok), sel(h1), np.nan),
-           "collided_before": c0, "collided_after": sel(c1),
-           "driven_before": d["points"][:n], "driven_after": sel(d["points"][n:]),
-           "path_before": d["path"][:n], "path_after": sel(d["path"][n:]),
-           "verified": ver[np.arange(n), pick],
+           **{key_: v[key_] for key_ in v if key_.endswith("_before")},
+           **{key_: sel(v[key_]) for key_ in ("error_after", "heading_error_after",
+                                              "collided_after", "driven_after", "path_after",
+                                              "improved", "verified")},
            "verified_by_objective": ver[np.arange(n), by_obj], "verified_first": ver[:, 0],
            "mjx_rollouts_per_pair": k,
            # every candidate's deck, the ones not kept too: none is dropped unseen
            "candidates_unrealisable": (~ok).reshape(n, k).sum(1),
            "candidate_reasons": [str(r) for r in reasons if r]}
-    out["improved"] = out["realisable"] & (out["error_after"] < e0 - vcfg.improve_m)
     return {**out, **_edits(layouts, lay1, poses, pose1), "rows": rows}
 
 
@@ -254,12 +247,29 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
                 (n * r_,) + a.shape[3:]), rr.z)
             r = _project_and_drive(space, scene, predict, params.predictor, xs, z_b, layouts,
                                    poses, goals, verify, k_drive,
-                                   np.asarray(rr.objective[:, j]).reshape(-1), r_)
+                                   np.asarray(rr.objective[:, j]).reshape(-1), r_,
+                                   before=res)  # the originals' drives, not driven again
             r.pop("rows")
             r.update(draws=draws[b], evaluations_per_pair=int(rr.evaluations[j]))
             res["random"][b] = r
         res["random_s"] = time.perf_counter() - t0
     return res
+
+
+def by_mode(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, critic,
+            params: search.SearchParams, layouts: hk.Layout, poses, goals, key, *,
+            verify: vh.HuskyVerifyConfig, thetas, stages, name: str) -> dict:
+    """``counterfactual_decks`` for every mode of ``cfg`` (one key each, split from ``key``),
+    each a timed stage ``scene_<mode>_<name>``: mode -> result."""
+    out = {}
+    for mode, k in zip(cfg.modes, jax.random.split(key, len(cfg.modes))):
+        with stages(f"scene_{mode}_{name}", f"controller {name}: {len(poses)} scene searches "
+                    f"({mode}, {cfg.restarts} restarts, {cfg.search.steps} steps), random "
+                    f"baseline x {list(cfg.random_budgets)}, every deck driven in MJX"):
+            out[mode] = counterfactual_decks(cfg, scene, predict, critic, params, layouts,
+                                             poses, goals, k, mode=mode, verify=verify,
+                                             thetas=thetas)
+    return out
 
 
 # ----------------------------------------------------------------------------- numbers

@@ -199,19 +199,13 @@ def scene_sweep(cfg: Config, prep: husky.Prepared, params, sc: dict, goals, thet
     ``goals`` [G, 5, 2] (scenario-major pairs), every mode of ``cfg.husky.scene_search``:
     mode -> ``husky_scene.counterfactual_decks`` result."""
     n_s, n_g = len(sc["images"]), len(goals)
-    scfg = cfg.husky.scene_search
-    sp = search.SearchParams(None, prep.critic_params, params)
-    lay = jax.tree.map(lambda a: np.repeat(a, n_g, 0), sc["layout"])
-    out = {}
-    for mode, k in zip(scfg.modes, jax.random.split(key, len(scfg.modes))):
-        with stages(f"scene_{mode}_{name}", f"controller {name}: {n_s * n_g} scene searches "
-                    f"({mode}, {scfg.restarts} restarts, {scfg.search.steps} steps), random "
-                    f"baseline x {list(scfg.random_budgets)}, every deck driven in MJX"):
-            out[mode] = husky_scene.counterfactual_decks(
-                scfg, prep.scene, prep.predict, prep.critic, sp, lay,
-                np.repeat(sc["pose"], n_g, 0), np.tile(goals, (n_s, 1, 1)), k, mode=mode,
-                verify=cfg.husky.verify, thetas=np.tile(np.asarray(thetas), n_s))
-    return out
+    return husky_scene.by_mode(
+        cfg.husky.scene_search, prep.scene, prep.predict, prep.critic,
+        search.SearchParams(None, prep.critic_params, params),
+        jax.tree.map(lambda a: np.repeat(a, n_g, 0), sc["layout"]),
+        np.repeat(sc["pose"], n_g, 0), np.tile(goals, (n_s, 1, 1)), key,
+        verify=cfg.husky.verify, thetas=np.tile(np.asarray(thetas), n_s), stages=stages,
+        name=name)
 
 
 def _scene_row(res: dict, n_s: int, n_g: int, sc: dict) -> dict:
