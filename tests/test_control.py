@@ -156,6 +156,33 @@ def test_closed_loop_vmapped_matches_loop_and_compiles_once(key):
                             "mean_progress"}
 
 
+def test_kinematic_rollout_follows_the_mjx_drive_and_is_differentiable(key):
+    """The unicycle loop the scene search differentiates through drives where MJX drives
+    (off contacts), and its end pose has finite gradients in the start pose and the deck."""
+    scene = hk.HuskyScene(hk.HuskyConfig(image_size=32))
+    cfg = pr.PredictorConfig(nets.rgb_arch(32, 4, 8), out_dim=10, hidden=(16,))
+    params = train.create_state(pr.module(cfg), key, jnp.zeros((1, 32, 32, 3)), 1e-3).params
+    params = jax.tree.map(lambda p: p * 3.0, params)  # a predictor that turns and drives
+    loop_cfg = mpc.MPCConfig(horizon_s=2.0)
+    lay = jax.tree.map(lambda a: a[0], hk.sample_layouts(scene, key[None], "none"))
+    pose = jnp.asarray([hk.corners(scene.cfg)[0, 0], 0.0, np.pi / 2], jnp.float32)
+    policy = lambda im: pr.apply_fn(cfg)(params, im[None])[0]  # noqa: E731
+    kin = mpc.kinematic_rollout(scene, policy, loop_cfg, lay, pose)
+    ref = mpc.rollout(scene, pr.apply_fn(cfg), loop_cfg, params, key, lay, pose=pose)
+    assert kin.shape == ref["pose"].shape == (11, 3)
+    assert not bool(np.any(ref["collided"]))
+    moved = float(np.linalg.norm(ref["pose"][-1, :2] - ref["pose"][0, :2]))
+    assert moved > 0.2, moved
+    np.testing.assert_allclose(kin[:, :2], ref["pose"][:, :2], atol=0.05)
+    end = lambda p, lay: mpc.kinematic_rollout(  # noqa: E731
+        scene, policy, loop_cfg, lay, p, softness=1.0)[-1, :2].sum()
+    soft = lay.replace(cone_mask=lay.cone_mask.astype(jnp.float32),  # opacities
+                       barrier_mask=lay.barrier_mask.astype(jnp.float32))
+    g_pose, g_lay = jax.grad(end, argnums=(0, 1))(pose, soft)
+    assert np.all(np.isfinite(np.asarray(g_pose))) and float(jnp.abs(g_pose).sum()) > 0
+    assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree.leaves(g_lay))
+
+
 def _demo_path_predictor(path_and_speed, pose):
     """An oracle predictor that reads the demonstrator's planned path: the path points at
     +1..+5 s of the demonstrated speed ahead of the nearest one, in the robot frame, [10]."""

@@ -165,6 +165,11 @@ def test_pipeline_tiny_end_to_end_and_reuse(tmp_path):
         assert row["mjx_rollouts_per_pair"] == cfg.scene_search.restarts
         assert row["evaluations_per_pair"] == cfg.scene_search.evaluations_per_pair
         assert set(row["random"]) == {"1x"} and row["random"]["1x"]["draws"] >= 1
+        sc_ = row["screened"]["1x"]  # closed-loop screened draws at the same passes
+        assert sc_["draws"] == max(1, round(cfg.scene_search.evaluations_per_pair
+                                            / cfg.scene_search.screen_views))
+        assert sc_["mjx_rollouts_per_pair"] == cfg.scene_search.restarts
+        assert 0 <= sc_["verified_rate"] <= 1 and sc_["n"] == row["n"]
         assert len(row["per_goal"]) == cfg.n_goals
         assert (tmp_path / f"scene_a_{mode}.png").is_file()
     assert scene["controllers"]["a"]["scene"]["environment"]["edits"]["robot_turn_abs_deg"] == 0

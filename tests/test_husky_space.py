@@ -359,6 +359,24 @@ def test_random_search_improves_with_the_budget(space, batch):
     assert r.z.cone_logit.shape == (B, 2, 3, 10)
 
 
+def test_screened_draws_are_their_closed_loop_errors_best_first(space, batch):
+    """The screened random baseline keeps the draws with the lowest kinematic drive error,
+    and that error is the closed loop's on the kept draw's projected deck."""
+    from cgen_jax.pipelines import husky_scene
+    _, xs, goals, _, params = batch
+    err, z = husky_scene.screened_search(space, P, params.predictor, xs, goals,
+                                         jax.random.key(5), draws=12, keep=3, chunk=8)
+    assert err.shape == (B, 3) and z.cone_logit.shape == (B * 3, 10)
+    assert np.all(np.diff(err, axis=1) >= 0)
+    policy = lambda im: P(params.predictor, im[None])[0]  # noqa: E731
+    for i in range(B):
+        d = space.deck(_row(xs, i), _row(z, 3 * i), hard=True)
+        e = np.linalg.norm(np.asarray(space.closed_loop_points(policy, d))
+                           - np.asarray(goals[i]).reshape(5, 2), axis=-1).mean()
+        if np.isfinite(err[i, 0]):
+            assert e == pytest.approx(err[i, 0], rel=1e-4, abs=1e-5)
+
+
 # ----------------------------------------------------------------------------- bad input
 @pytest.mark.parametrize("kw, match", [
     ({"barrier_lateral_m": (0.9, 0.5)}, "barrier_lateral_m"),

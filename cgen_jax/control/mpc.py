@@ -85,6 +85,31 @@ def rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params, key
             "collisions": state.collisions, "progress": best}
 
 
+def kinematic_rollout(scene: hk.HuskyScene, policy: Callable, cfg: MPCConfig,
+                      layout: hk.Layout, pose: jax.Array, *, softness=0.0) -> jax.Array:
+    """The MPC loop of ``rollout`` with the robot as a unicycle instead of MJX: at each
+    control step the frame at the pose is rendered (``softness`` and float masks as in
+    ``HuskyScene.render_pose``), ``policy(image [H, W, 3]) -> [10]`` predicts, the same
+    pure-pursuit law and limits give (v, ω), held for the control step. No contacts; pure and
+    differentiable in the layout and the pose. Off contacts it follows the MJX drive to a few
+    centimetres (``tests/test_mpc.py``). Returns the poses [T + 1, 3]."""
+    sc = scene.cfg
+    dt = sc.control_dt_s
+
+    def body(p, _):
+        a = waypoint_action(policy(scene.render_pose(layout, p, softness=softness)), cfg)
+        v = jnp.clip(a[0], -sc.max_speed, sc.max_speed)
+        w = jnp.clip(a[1], -sc.max_yaw_rate, sc.max_yaw_rate)
+        p = jnp.stack([p[0] + v * jnp.cos(p[2]) * dt, p[1] + v * jnp.sin(p[2]) * dt,
+                       p[2] + w * dt])
+        return p, p
+
+    steps = int(round(cfg.horizon_s / dt))
+    pose = jnp.asarray(pose, jnp.float32)
+    _, path = jax.lax.scan(body, pose, None, length=steps)
+    return jnp.concatenate([pose[None], path], 0)
+
+
 @functools.partial(jax.jit, static_argnames=("scene", "predict", "cfg", "observe"))
 def batch_rollout(scene: hk.HuskyScene, predict: Callable, cfg: MPCConfig, params,
                   keys: jax.Array, layouts: hk.Layout,

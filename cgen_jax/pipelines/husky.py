@@ -106,7 +106,7 @@ PRESETS = {
                   critic_epochs=5, scenes_per_regime=24, n_goals=19,
                   scene_search=husky_scene.SceneSearchConfig(
                       search=search.SearchConfig(steps=100, lr=0.1, p_unit=0.5), restarts=16,
-                      random_budgets=(1.0, 4.0))),
+                      random_budgets=(1.0, 4.0), screened_budgets=(1.0,))),
     # Tests: every stage, tiny.
     "tiny": Config(hk.HuskyConfig(image_size=16), _controller(16, 4, 1),
                    nets.rgb_arch(16, 4, 8), nets.rgb_arch(16, 4), search.SearchConfig(steps=20),
@@ -114,7 +114,7 @@ PRESETS = {
                    batch_size=32, scenes_per_regime=2, n_goals=2, n_figure=3,
                    scene_search=husky_scene.SceneSearchConfig(
                        search=search.SearchConfig(steps=4, lr=0.1, p_unit=0.5), restarts=2,
-                       random_budgets=(1.0,))),
+                       random_budgets=(1.0,), screened_budgets=(1.0,))),
 }
 
 

@@ -43,6 +43,11 @@ class SceneSearchConfig:
         the others from random local edits of it).
       random_budgets: the random baseline's budgets, as multiples of the controller
         evaluations one gradient search of a pair spends (all restarts); 0: no baseline.
+      screened_budgets: the same for the *screened* random baseline (simulation-based
+        falsification with a cheap simulator): each random edit scored by the controller's
+        kinematic closed loop on it (``control.mpc.kinematic_rollout``, one controller pass a
+        control step of the 5 s drive) instead of one view, the best ``restarts`` driven in
+        MJX. () : not run.
       modes: which of "pose" and "environment" to run.
       chunk_size: searches at a time (None: one vmap over all of them).
     """
@@ -51,14 +56,16 @@ class SceneSearchConfig:
     search: search.SearchConfig = search.SearchConfig(steps=50, lr=0.1, p_unit=0.5)
     restarts: int = 8
     random_budgets: tuple[float, ...] = (1.0,)
+    screened_budgets: tuple[float, ...] = ()
     modes: tuple[str, ...] = MODES
     chunk_size: int | None = None
 
     def __post_init__(self):
         if self.restarts < 1:
             raise ValueError(f"restarts must be >= 1, got {self.restarts}")
-        if any(b < 0 for b in self.random_budgets):
-            raise ValueError(f"random_budgets must be >= 0, got {self.random_budgets}")
+        if any(b < 0 for b in self.random_budgets + self.screened_budgets):
+            raise ValueError(f"random_budgets and screened_budgets must be >= 0, got "
+                             f"{self.random_budgets}, {self.screened_budgets}")
         bad = sorted(set(self.modes) - set(MODES))
         if bad or not self.modes:
             raise ValueError(f"unknown mode(s) {bad or '(none)'}; choose from "
@@ -78,6 +85,11 @@ class SceneSearchConfig:
         """Controller passes of one step of one search, per view: the relaxed deck forward
         and backward (a backward counted as one pass) and the projected deck forward."""
         return 3 * self.views
+
+    @property
+    def screen_views(self) -> int:
+        """Controller passes of one screened draw: one a control step of its 5 s drive."""
+        return int(round(5.0 / hk.HuskyConfig().control_dt_s))
 
     @property
     def evaluations_per_pair(self) -> int:
@@ -172,6 +184,57 @@ def _soft_predictions(space, predict, params, xs, z):
     return predict(params, img), img
 
 
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _screen(space, predict, params, xs, goals, keys):
+    """Random local edits scored by the closed loop: per instance [B] and key [B, D], the
+    projected deck's kinematic drive (``SceneSpace.closed_loop_points``, exact render) and its
+    mean waypoint error to the goal (inf where the deck pays a plausibility price).
+    Returns (errors [B, D], the draws' ``DeckVars`` [B, D, ...])."""
+    policy = lambda im: predict(params, im[None])[0]  # noqa: E731
+
+    def one(x, goal, key):
+        z = hs.random_edit(space, x, key)
+        d = space.deck(x, z, hard=True)
+        err = jnp.linalg.norm(space.closed_loop_points(policy, d) - jnp.reshape(goal, (5, 2)),
+                              axis=-1).mean()
+        return jnp.where(hs.plausibility(space, d) > 1e-6, jnp.inf, err), z
+
+    return jax.vmap(jax.vmap(one, in_axes=(None, None, 0)))(xs, goals, keys)
+
+
+def screened_search(space, predict, params, xs, goals, key, draws: int, keep: int,
+                    chunk: int = 16):
+    """The screened random baseline: ``draws`` random local edits a pair, each scored by the
+    kinematic closed loop (``_screen``, ``chunk`` draws a pair at a time: one program), the
+    ``keep`` best kept. Returns (errors [B, keep] best first, ``DeckVars`` [B·keep, ...]
+    instance-major)."""
+    n = len(goals)
+    best_e, best_z = None, None
+    for k in jax.random.split(key, -(-draws // chunk)):
+        e, z = _screen(space, predict, params, xs, jnp.asarray(goals),
+                       jax.random.split(k, n * chunk).reshape(n, chunk))
+        e, z = np.asarray(e), _np(z)
+        if best_e is not None:
+            e = np.concatenate([best_e, e], 1)
+            z = jax.tree.map(lambda a, b: np.concatenate([a, b], 1), best_z, z)
+        top = np.argsort(e, 1, kind="stable")[:, :keep]
+        best_e = np.take_along_axis(e, top, 1)
+        best_z = jax.tree.map(lambda a, top=top: np.take_along_axis(
+            a, top.reshape(top.shape + (1,) * (a.ndim - 2)), 1), z)
+    return best_e, jax.tree.map(lambda a: jnp.asarray(a.reshape((-1,) + a.shape[2:])), best_z)
+
+
+def _draws(cfg: SceneSearchConfig, budgets, per_draw: int) -> dict:
+    """Budget multiple -> draws a pair at ``per_draw`` controller passes a draw (two multiples
+    rounding to one count: one budget)."""
+    draws = {}
+    for b in sorted(b for b in budgets if b > 0):
+        d = max(1, int(round(b * cfg.evaluations_per_pair / per_draw)))
+        if d not in draws.values():
+            draws[b] = d
+    return draws
+
+
 def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, critic,
                          params: search.SearchParams, layouts: hk.Layout, poses, goals, key,
                          *, mode: str = "pose", verify: vh.HuskyVerifyConfig =
@@ -229,11 +292,7 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
                                          np.asarray(thetas, np.float64)))
     if random and any(b > 0 for b in cfg.random_budgets):
         per_draw = cfg.views
-        draws = {}
-        for b in sorted(b for b in cfg.random_budgets if b > 0):
-            d = max(1, int(round(b * cfg.evaluations_per_pair / per_draw)))
-            if d not in draws.values():  # two multiples rounding to one count: one budget
-                draws[b] = d
+        draws = _draws(cfg, cfg.random_budgets, per_draw)
         t0 = time.perf_counter()
         rr = search.random_search(space, critic, predict, params, xs, goals,
                                   jax.random.split(k_rand, n), cfg=cfg.search,
@@ -253,6 +312,20 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
             r.update(draws=draws[b], evaluations_per_pair=int(rr.evaluations[j]))
             res["random"][b] = r
         res["random_s"] = time.perf_counter() - t0
+    if random and any(b > 0 for b in cfg.screened_budgets):
+        t0 = time.perf_counter()
+        res["screened"] = {}
+        draws = _draws(cfg, cfg.screened_budgets, cfg.screen_views)
+        k_screen = jax.random.fold_in(key, 3)  # a stream of its own beside the split three
+        for (b, d), k in zip(draws.items(), jax.random.split(k_screen, len(draws))):
+            err, z_b = screened_search(space, predict, params.predictor, xs, goals, k, d, r_)
+            r = _project_and_drive(space, scene, predict, params.predictor, xs, z_b, layouts,
+                                   poses, goals, verify, k_drive, err.reshape(-1), r_,
+                                   before=res)
+            r.pop("rows")
+            r.update(draws=d, evaluations_per_pair=d * cfg.screen_views)
+            res["screened"][b] = r
+        res["screened_s"] = time.perf_counter() - t0
     return res
 
 
@@ -356,6 +429,12 @@ def summarise(res: dict, thetas) -> dict:
                                      "objective": _mean(r["objective"]), **_outcome(r)}
                          for b, r in res["random"].items()}
         row["random_s"] = round(float(res["random_s"]), 3)
+    if "screened" in res:
+        row["screened"] = {f"{b:g}x": {"draws": int(r["draws"]),
+                                       "evaluations_per_pair": int(r["evaluations_per_pair"]),
+                                       "closed_loop_error_screened": _mean(r["objective"]),
+                                       **_outcome(r)} for b, r in res["screened"].items()}
+        row["screened_s"] = round(float(res["screened_s"]), 3)
     return row
 
 

@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from cgen_jax.control import mpc
 from cgen_jax.sim import husky as hk
 from cgen_jax.sim import render as rd
 
@@ -397,6 +398,14 @@ class SceneSpace:
                                       for v in views]))
             out = out + cfg.gamma * c.lookahead_weight * l_v
         return out
+
+    def closed_loop_points(self, policy, deck: Deck, softness=0.0) -> jax.Array:
+        """The controller's positions [5, 2] at +1 .. +5 s, in the deck's start robot frame,
+        driven on ``deck`` by ``control.mpc.kinematic_rollout``."""
+        path = mpc.kinematic_rollout(self.scene, policy, mpc.MPCConfig(horizon_s=5.0),
+                                     deck.layout(), deck.pose, softness=softness)
+        per_s = int(round(1.0 / self.scene.cfg.control_dt_s))
+        return _world_to_robot(deck.pose, path[per_s::per_s, :2][:5])
 
 
 def _where(c, a, b):
