@@ -40,15 +40,22 @@ def main(argv=None) -> int:
     p.add_argument("--modes", nargs="+", choices=["pose", "environment"], default=None,
                    help="scene space: search with the robot's pose offset (pose), obstacle "
                         "edits only (environment), or both (the preset's default)")
+    p.add_argument("--screened", type=float, nargs="+", default=None, metavar="B",
+                   help="scene space: also run the screened random baseline (random edits "
+                        "scored by the controller's kinematic closed loop, the best driven in "
+                        "MJX) at these multiples of the gradient search's controller passes "
+                        "(on at 1x in the gpu preset)")
     args = p.parse_args(argv)
 
     def run():
         cfg = robustness.get_config(args.preset, second_draw=args.second_draw)
-        if args.modes:
+        scene_kw = {k: tuple(v) for k, v in (("modes", args.modes),
+                                             ("screened_budgets", args.screened)) if v}
+        if scene_kw:
             import dataclasses
             h = cfg.husky
             cfg = dataclasses.replace(cfg, husky=dataclasses.replace(
-                h, scene_search=dataclasses.replace(h.scene_search, modes=tuple(args.modes))))
+                h, scene_search=dataclasses.replace(h.scene_search, **scene_kw)))
         out = args.out or f"runs/robustness_{args.preset}"
         kw = dict(fresh=args.fresh, progress=not args.no_progress, preset=args.preset,
                   augment=args.augment, space=args.space)

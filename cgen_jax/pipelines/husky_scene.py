@@ -338,7 +338,9 @@ def by_mode(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, critic,
     for mode, k in zip(cfg.modes, jax.random.split(key, len(cfg.modes))):
         with stages(f"scene_{mode}_{name}", f"controller {name}: {len(poses)} scene searches "
                     f"({mode}, {cfg.restarts} restarts, {cfg.search.steps} steps), random "
-                    f"baseline x {list(cfg.random_budgets)}, every deck driven in MJX"):
+                    f"baseline x {list(cfg.random_budgets)}"
+                    + (f", screened x {list(cfg.screened_budgets)}" if cfg.screened_budgets
+                       else "") + ", every deck driven in MJX"):
             out[mode] = counterfactual_decks(cfg, scene, predict, critic, params, layouts,
                                              poses, goals, k, mode=mode, verify=verify,
                                              thetas=thetas)

@@ -318,7 +318,10 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                     f"{row['scene'][m]['verified_rate']:.2f}, unrealisable "
                     f"{row['scene'][m]['unrealisable_rate']:.3f}, random at 1x "
                     + str({b: round(x['verified_rate'], 2) for b, x in
-                           row['scene'][m].get('random', {}).items()}))
+                           row['scene'][m].get('random', {}).items()})
+                    + (", screened " + str({b: round(x['verified_rate'], 2) for b, x in
+                                           row['scene'][m]['screened'].items()})
+                       if 'screened' in row['scene'][m] else ""))
         if space == "scene":
             results["controllers"][name] = row
             continue
