@@ -375,6 +375,13 @@ def test_screened_draws_are_their_closed_loop_errors_best_first(space, batch):
                            - np.asarray(goals[i]).reshape(5, 2), axis=-1).mean()
         if np.isfinite(err[i, 0]):
             assert e == pytest.approx(err[i, 0], rel=1e-4, abs=1e-5)
+    # Two draws for three places: the third holds the original deck at error inf, and a last
+    # chunk's surplus draws (8 drawn, 2 counted) are never kept.
+    err2, z2 = husky_scene.screened_search(space, P, params.predictor, xs, goals,
+                                           jax.random.key(6), draws=2, keep=3, chunk=8)
+    assert np.all(np.isinf(err2[:, 2])) and np.sum(np.isfinite(err2), 1).max() <= 2
+    for leaf, leaf0 in zip(jax.tree.leaves(z2), jax.tree.leaves(xs.vars0)):
+        np.testing.assert_array_equal(np.asarray(leaf)[2::3], np.asarray(leaf0))
 
 
 # ----------------------------------------------------------------------------- bad input

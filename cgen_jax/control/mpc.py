@@ -92,7 +92,7 @@ def kinematic_rollout(scene: hk.HuskyScene, policy: Callable, cfg: MPCConfig,
     ``HuskyScene.render_pose``), ``policy(image [H, W, 3]) -> [10]`` predicts, the same
     pure-pursuit law and limits give (v, ω), held for the control step. No contacts; pure and
     differentiable in the layout and the pose. Off contacts it follows the MJX drive to a few
-    centimetres (``tests/test_mpc.py``). Returns the poses [T + 1, 3]."""
+    centimetres (``tests/test_control.py``). Returns the poses [T + 1, 3]."""
     sc = scene.cfg
     dt = sc.control_dt_s
 

@@ -204,19 +204,21 @@ def _screen(space, predict, params, xs, goals, keys):
 
 def screened_search(space, predict, params, xs, goals, key, draws: int, keep: int,
                     chunk: int = 16):
-    """The screened random baseline: ``draws`` random local edits a pair, each scored by the
-    kinematic closed loop (``_screen``, ``chunk`` draws a pair at a time: one program), the
-    ``keep`` best kept. Returns (errors [B, keep] best first, ``DeckVars`` [B·keep, ...]
-    instance-major)."""
+    """The screened random baseline: exactly ``draws`` random local edits a pair, each scored
+    by the kinematic closed loop (``_screen``, ``chunk`` draws a pair a call: one program; a
+    last chunk's surplus draws are not counted and never kept), the ``keep`` best kept; places
+    no finite draw fills hold the original deck at error inf. Returns (errors [B, keep] best
+    first, ``DeckVars`` [B·keep, ...] instance-major)."""
     n = len(goals)
-    best_e, best_z = None, None
-    for k in jax.random.split(key, -(-draws // chunk)):
+    best_e = np.full((n, keep), np.inf)
+    best_z = jax.tree.map(lambda a: np.repeat(np.asarray(a)[:, None], keep, 1), xs.vars0)
+    for c, k in enumerate(jax.random.split(key, -(-draws // chunk))):
         e, z = _screen(space, predict, params, xs, jnp.asarray(goals),
                        jax.random.split(k, n * chunk).reshape(n, chunk))
-        e, z = np.asarray(e), _np(z)
-        if best_e is not None:
-            e = np.concatenate([best_e, e], 1)
-            z = jax.tree.map(lambda a, b: np.concatenate([a, b], 1), best_z, z)
+        e, z = np.array(e, np.float64), _np(z)
+        e[:, max(draws - c * chunk, 0):] = np.inf  # beyond the budget: drawn, not counted
+        e = np.concatenate([best_e, e], 1)  # ties: the kept (and the original) stay first
+        z = jax.tree.map(lambda a, b: np.concatenate([a, b], 1), best_z, z)
         top = np.argsort(e, 1, kind="stable")[:, :keep]
         best_e = np.take_along_axis(e, top, 1)
         best_z = jax.tree.map(lambda a, top=top: np.take_along_axis(
@@ -305,7 +307,7 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
             z_b = jax.tree.map(lambda a, j=j: jnp.asarray(a[:, j]).reshape(
                 (n * r_,) + a.shape[3:]), rr.z)
             r = _project_and_drive(space, scene, predict, params.predictor, xs, z_b, layouts,
-                                   poses, goals, verify, k_drive,
+                                   poses, goals, verify, jax.random.fold_in(k_drive, 1 + j),
                                    np.asarray(rr.objective[:, j]).reshape(-1), r_,
                                    before=res)  # the originals' drives, not driven again
             r.pop("rows")
@@ -317,10 +319,12 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
         res["screened"] = {}
         draws = _draws(cfg, cfg.screened_budgets, cfg.screen_views)
         k_screen = jax.random.fold_in(key, 3)  # a stream of its own beside the split three
-        for (b, d), k in zip(draws.items(), jax.random.split(k_screen, len(draws))):
+        k_screen, k_sdrive = jax.random.split(k_screen)
+        for (b, d), k, kd in zip(draws.items(), jax.random.split(k_screen, len(draws)),
+                                 jax.random.split(k_sdrive, len(draws))):
             err, z_b = screened_search(space, predict, params.predictor, xs, goals, k, d, r_)
             r = _project_and_drive(space, scene, predict, params.predictor, xs, z_b, layouts,
-                                   poses, goals, verify, k_drive, err.reshape(-1), r_,
+                                   poses, goals, verify, kd, err.reshape(-1), r_,
                                    before=res)
             r.pop("rows")
             r.update(draws=d, evaluations_per_pair=d * cfg.screen_views)
