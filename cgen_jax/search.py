@@ -596,17 +596,26 @@ class RandomResult(NamedTuple):
     evaluations: np.ndarray
 
 
+def objective_score(space, critic: Apply, predict: Apply, params: SearchParams,
+                    cfg: SearchConfig, x, goal, aux, z) -> jax.Array:
+    """A random draw's score by default: the objective the gradient search minimises
+    (projected where the space projects). Any function of this signature (module level, so
+    it hashes as a static argument) may score ``random_search``'s draws instead; lower is
+    better, inf refuses the draw."""
+    return _evaluate(space, critic, predict, params, cfg, x, goal, aux, z, 1.0,
+                     hard=space.has_hard)[0]
+
+
 @functools.partial(jax.jit, static_argnames=("space", "critic", "predict", "cfg", "budgets",
-                                             "keep"))
-def _random(space, critic, predict, cfg, budgets, keep, params, xs, goals, keys):
+                                             "keep", "score"))
+def _random(space, critic, predict, cfg, budgets, keep, score, params, xs, goals, keys):
     def one(x, goal, key):
         goal = jnp.reshape(goal, (-1,)).astype(jnp.float32)
 
         def body(carry, k_i):
             best_z, best, best_i, i = carry  # the `keep` best so far, unordered
             z, aux = space.start(params.generator, x, k_i, jnp.float32(1.0), cfg)
-            obj = _evaluate(space, critic, predict, params, cfg, x, goal, aux, z, 1.0,
-                            hard=space.has_hard)[0]
+            obj = score(space, critic, predict, params, cfg, x, goal, aux, z)
             worst = jnp.argmax(best)
             slot = (jnp.arange(keep) == worst) & jnp.isfinite(obj) & (obj < best[worst])
             put = lambda a, v: jnp.where(  # noqa: E731
@@ -632,7 +641,7 @@ def _random(space, critic, predict, cfg, budgets, keep, params, xs, goals, keys)
 def random_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs, goals,
                   keys: jax.Array, *, cfg: SearchConfig, budgets, encode: Apply | None = None,
                   evaluations_per_draw: int = 1, chunk_size: int | None = None,
-                  keep: int = 1) -> RandomResult:
+                  keep: int = 1, score=objective_score) -> RandomResult:
     """The black-box baseline at a given budget: for each instance, ``max(budgets)`` draws of
     the space's random start (a scene space: random local edits of the deck), each scored by
     the same objective the gradient search minimises (projected where the space projects),
@@ -640,7 +649,9 @@ def random_search(decode, critic: Apply, predict: Apply, params: SearchParams, x
     ``budgets`` (one pass). ``evaluations_per_draw``: controller evaluations a draw costs
     (for the ``evaluations`` field). ``chunk_size``: instances at a time (memory).
     ``keep``: how many of the best draws to return per budget (e.g. as many as a gradient
-    search's restarts, for the same number of verifying rollouts)."""
+    search's restarts, for the same number of verifying rollouts). ``score``: what ranks the
+    draws (``objective_score``'s signature; e.g. a closed-loop drive of the deck, with
+    ``evaluations_per_draw`` its controller passes)."""
     space = as_space(decode, encode)
     if hasattr(space, "check"):
         space.check(xs)
@@ -658,7 +669,8 @@ def random_search(decode, critic: Apply, predict: Apply, params: SearchParams, x
         if m < size:
             part = _pad(part, size - m)
         outs.append(jax.tree.map(lambda a: a[:m], _random(space, critic, predict, cfg,
-                                                          budgets, keep, params, *part)))
+                                                          budgets, keep, score, params,
+                                                          *part)))
     z, obj, idx = jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
     return RandomResult(z, obj, idx, np.asarray(budgets) * evaluations_per_draw)
 

@@ -166,10 +166,13 @@ def test_pipeline_tiny_end_to_end_and_reuse(tmp_path):
         assert row["evaluations_per_pair"] == cfg.scene_search.evaluations_per_pair
         assert set(row["random"]) == {"1x"} and row["random"]["1x"]["draws"] >= 1
         sc_ = row["screened"]["1x"]  # closed-loop screened draws at the same passes
-        assert sc_["draws"] == max(1, round(cfg.scene_search.evaluations_per_pair
-                                            / cfg.scene_search.screen_views))
+        passes = int(round(5.0 / cfg.scene.control_dt_s))  # a draw's closed-loop drive
+        assert sc_["draws"] == max(1, round(cfg.scene_search.evaluations_per_pair / passes))
         assert sc_["mjx_rollouts_per_pair"] == cfg.scene_search.restarts
         assert 0 <= sc_["verified_rate"] <= 1 and sc_["n"] == row["n"]
+        pooled = row["pooled"]  # both sets driven: at least either's rate, costs added
+        assert pooled["verified_rate"] >= max(row["verified_rate"], sc_["verified_rate"])
+        assert pooled["mjx_rollouts_per_pair"] == 2 * cfg.scene_search.restarts
         assert len(row["per_goal"]) == cfg.n_goals
         assert (tmp_path / f"scene_a_{mode}.png").is_file()
     assert scene["controllers"]["a"]["scene"]["environment"]["edits"]["robot_turn_abs_deg"] == 0

@@ -360,28 +360,47 @@ def test_random_search_improves_with_the_budget(space, batch):
 
 
 def test_screened_draws_are_their_closed_loop_errors_best_first(space, batch):
-    """The screened random baseline keeps the draws with the lowest kinematic drive error,
-    and that error is the closed loop's on the kept draw's projected deck."""
-    from cgen_jax.pipelines import husky_scene
-    _, xs, goals, _, params = batch
-    err, z = husky_scene.screened_search(space, P, params.predictor, xs, goals,
-                                         jax.random.key(5), draws=12, keep=3, chunk=8)
-    assert err.shape == (B, 3) and z.cone_logit.shape == (B * 3, 10)
-    assert np.all(np.diff(err, axis=1) >= 0)
+    """``random_search`` scored by the closed loop keeps the draws with the lowest kinematic
+    drive error, and that error is the closed loop's on the kept draw's projected deck."""
+    _, xs, goals, keys, params = batch
+    r = search.random_search(space, C, P, params, xs, goals, keys, cfg=CFG, budgets=(2, 6),
+                             keep=3, score=hs.closed_loop_score,
+                             evaluations_per_draw=space.closed_loop_passes)
+    err = np.asarray(r.objective)
+    assert err.shape == (B, 2, 3) and np.all(np.diff(err, axis=-1) >= 0)
+    assert r.evaluations.tolist() == [2 * space.closed_loop_passes, 6 * space.closed_loop_passes]
     policy = lambda im: P(params.predictor, im[None])[0]  # noqa: E731
     for i in range(B):
-        d = space.deck(_row(xs, i), _row(z, 3 * i), hard=True)
+        d = space.deck(_row(xs, i), jax.tree.map(lambda a: a[i, 1, 0], r.z), hard=True)
         e = np.linalg.norm(np.asarray(space.closed_loop_points(policy, d))
                            - np.asarray(goals[i]).reshape(5, 2), axis=-1).mean()
-        if np.isfinite(err[i, 0]):
-            assert e == pytest.approx(err[i, 0], rel=1e-4, abs=1e-5)
-    # Two draws for three places: the third holds the original deck at error inf, and a last
-    # chunk's surplus draws (8 drawn, 2 counted) are never kept.
-    err2, z2 = husky_scene.screened_search(space, P, params.predictor, xs, goals,
-                                           jax.random.key(6), draws=2, keep=3, chunk=8)
-    assert np.all(np.isinf(err2[:, 2])) and np.sum(np.isfinite(err2), 1).max() <= 2
-    for leaf, leaf0 in zip(jax.tree.leaves(z2), jax.tree.leaves(xs.vars0)):
-        np.testing.assert_array_equal(np.asarray(leaf)[2::3], np.asarray(leaf0))
+        if np.isfinite(err[i, 1, 0]):
+            assert e == pytest.approx(err[i, 1, 0], rel=1e-4, abs=1e-5)
+    # Two draws for three places: the third holds the original deck at error inf.
+    assert np.all(np.isinf(err[:, 0, 2]))
+    for leaf, leaf0 in zip(jax.tree.leaves(r.z), jax.tree.leaves(xs.vars0)):
+        np.testing.assert_array_equal(np.asarray(leaf)[:, 0, 2], np.asarray(leaf0))
+
+
+def test_pool_keeps_each_pairs_best_verified_deck():
+    from cgen_jax.pipelines import husky_scene
+    n = 4
+
+    def drove(ver, err, tag):
+        return {"verified": np.array(ver), "error_after": np.array(err, float),
+                "realisable": np.ones(n, bool), "error_before": np.full(n, 2.0),
+                "reason": [tag] * n, "layout": {"xy": np.full((n, 2), tag == "b", float)},
+                "mjx_rollouts_per_pair": 8, "evaluations_per_pair": 100,
+                "candidate_reasons": [tag], "draws": 3}
+    a = drove([1, 1, 0, 0], [0.5, 0.2, 0.1, 0.9], "a")
+    b = drove([1, 0, 1, 0], [0.3, 0.1, 0.4, 0.1], "b")
+    p = husky_scene.pool([a, b])
+    assert p["source"].tolist() == [1, 0, 1, 0]  # lower verified error; neither: the first
+    assert p["verified"].tolist() == [1, 1, 1, 0]
+    assert p["error_after"].tolist() == [0.3, 0.2, 0.4, 0.9]
+    assert p["reason"] == ["b", "a", "b", "a"] and p["layout"]["xy"][:, 0].tolist() == [1, 0, 1, 0]
+    assert p["mjx_rollouts_per_pair"] == 16 and p["evaluations_per_pair"] == 200
+    assert p["candidate_reasons"] == ["a", "b"] and "draws" not in p
 
 
 # ----------------------------------------------------------------------------- bad input

@@ -9,8 +9,10 @@ counted with its reason, never dropped), and drives the controller in MJX on the
 on the counterfactual deck from its (possibly offset) pose (``verify_husky.verify_decks``).
 The random baseline (``search.random_search``: random local edits of the same deck, scored by
 the same objective) gets budgets of multiples of the gradient search's controller
-evaluations and is driven the same way. ``summarise`` turns one such result into the numbers
-of ``results.json``; ``figure`` draws it.
+evaluations and is driven the same way; the screened baseline is the same search with each
+draw scored by the kinematic closed loop (``husky_space.closed_loop_score``), and ``pool``
+joins its driven decks to the gradient search's. ``summarise`` turns one such result into the
+numbers of ``results.json``; ``figure`` draws it.
 """
 
 from __future__ import annotations
@@ -85,11 +87,6 @@ class SceneSearchConfig:
         """Controller passes of one step of one search, per view: the relaxed deck forward
         and backward (a backward counted as one pass) and the projected deck forward."""
         return 3 * self.views
-
-    @property
-    def screen_views(self) -> int:
-        """Controller passes of one screened draw: one a control step of its 5 s drive."""
-        return int(round(5.0 / hk.HuskyConfig().control_dt_s))
 
     @property
     def evaluations_per_pair(self) -> int:
@@ -184,48 +181,6 @@ def _soft_predictions(space, predict, params, xs, z):
     return predict(params, img), img
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def _screen(space, predict, params, xs, goals, keys):
-    """Random local edits scored by the closed loop: per instance [B] and key [B, D], the
-    projected deck's kinematic drive (``SceneSpace.closed_loop_points``, exact render) and its
-    mean waypoint error to the goal (inf where the deck pays a plausibility price).
-    Returns (errors [B, D], the draws' ``DeckVars`` [B, D, ...])."""
-    policy = lambda im: predict(params, im[None])[0]  # noqa: E731
-
-    def one(x, goal, key):
-        z = hs.random_edit(space, x, key)
-        d = space.deck(x, z, hard=True)
-        err = jnp.linalg.norm(space.closed_loop_points(policy, d) - jnp.reshape(goal, (5, 2)),
-                              axis=-1).mean()
-        return jnp.where(hs.plausibility(space, d) > 1e-6, jnp.inf, err), z
-
-    return jax.vmap(jax.vmap(one, in_axes=(None, None, 0)))(xs, goals, keys)
-
-
-def screened_search(space, predict, params, xs, goals, key, draws: int, keep: int,
-                    chunk: int = 16):
-    """The screened random baseline: exactly ``draws`` random local edits a pair, each scored
-    by the kinematic closed loop (``_screen``, ``chunk`` draws a pair a call: one program; a
-    last chunk's surplus draws are not counted and never kept), the ``keep`` best kept; places
-    no finite draw fills hold the original deck at error inf. Returns (errors [B, keep] best
-    first, ``DeckVars`` [B·keep, ...] instance-major)."""
-    n = len(goals)
-    best_e = np.full((n, keep), np.inf)
-    best_z = jax.tree.map(lambda a: np.repeat(np.asarray(a)[:, None], keep, 1), xs.vars0)
-    for c, k in enumerate(jax.random.split(key, -(-draws // chunk))):
-        e, z = _screen(space, predict, params, xs, jnp.asarray(goals),
-                       jax.random.split(k, n * chunk).reshape(n, chunk))
-        e, z = np.array(e, np.float64), _np(z)
-        e[:, max(draws - c * chunk, 0):] = np.inf  # beyond the budget: drawn, not counted
-        e = np.concatenate([best_e, e], 1)  # ties: the kept (and the original) stay first
-        z = jax.tree.map(lambda a, b: np.concatenate([a, b], 1), best_z, z)
-        top = np.argsort(e, 1, kind="stable")[:, :keep]
-        best_e = np.take_along_axis(e, top, 1)
-        best_z = jax.tree.map(lambda a, top=top: np.take_along_axis(
-            a, top.reshape(top.shape + (1,) * (a.ndim - 2)), 1), z)
-    return best_e, jax.tree.map(lambda a: jnp.asarray(a.reshape((-1,) + a.shape[2:])), best_z)
-
-
 def _draws(cfg: SceneSearchConfig, budgets, per_draw: int) -> dict:
     """Budget multiple -> draws a pair at ``per_draw`` controller passes a draw (two multiples
     rounding to one count: one budget)."""
@@ -256,8 +211,10 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
     on the projected / original frame, ``prediction_soft``, ``restart``), the projected
     decks and their drives (``_project_and_drive``: ``layout``, ``pose``, ``image``,
     ``reason``, ``realisable``, ``verified``, errors, edits, paths) and, with ``random``,
-    ``random`` {budget multiple: the same for the random baseline's best draw}; timings in
-    ``search_s`` / ``verify_s`` / ``random_s``, costs in ``evaluations_per_pair``.
+    ``random`` / ``screened`` {budget multiple: the same for the baseline's best draws} and,
+    with ``screened``, ``pooled`` (``pool`` of the search's and the largest screened budget's
+    decks); timings in ``search_s`` / ``verify_s`` / ``random_s`` / ``screened_s``, costs in
+    ``evaluations_per_pair``.
     """
     space = scene_space(scene, cfg.space_for(mode))
     layouts = _np(layouts)
@@ -292,45 +249,60 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
                original_image=np.asarray(xs.image), goals=goals, layout_before=layouts,
                pose_before=poses, theta=(np.zeros(n) if thetas is None else
                                          np.asarray(thetas, np.float64)))
-    if random and any(b > 0 for b in cfg.random_budgets):
-        per_draw = cfg.views
-        draws = _draws(cfg, cfg.random_budgets, per_draw)
+    baselines = {  # name: (budgets, passes a draw, score, key)
+        "random": (cfg.random_budgets, cfg.views, search.objective_score, k_rand),
+        "screened": (cfg.screened_budgets, space.closed_loop_passes, hs.closed_loop_score,
+                     jax.random.fold_in(key, 3))}  # a stream of its own beside the split three
+    for name, (budgets, per_draw, score, k_base) in baselines.items():
+        if not (random and any(b > 0 for b in budgets)):
+            continue
         t0 = time.perf_counter()
+        draws = _draws(cfg, budgets, per_draw)
+        k_base, k_bdrive = jax.random.split(k_base)
         rr = search.random_search(space, critic, predict, params, xs, goals,
-                                  jax.random.split(k_rand, n), cfg=cfg.search,
-                                  budgets=tuple(draws.values()),
-                                  evaluations_per_draw=per_draw,
-                                  chunk_size=cfg.chunk_size, keep=r_)
-        order = sorted(draws, key=draws.get)
-        res["random"] = {}
-        for j, b in enumerate(order):  # its best r_ draws driven: as many rollouts
-            z_b = jax.tree.map(lambda a, j=j: jnp.asarray(a[:, j]).reshape(
+                                  jax.random.split(k_base, n), cfg=cfg.search,
+                                  budgets=tuple(draws.values()), evaluations_per_draw=per_draw,
+                                  chunk_size=cfg.chunk_size, keep=r_, score=score)
+        res[name] = {}
+        for j, b in enumerate(sorted(draws, key=draws.get)):  # its best r_ driven: as many
+            z_b = jax.tree.map(lambda a, j=j: jnp.asarray(a[:, j]).reshape(  # rollouts
                 (n * r_,) + a.shape[3:]), rr.z)
             r = _project_and_drive(space, scene, predict, params.predictor, xs, z_b, layouts,
-                                   poses, goals, verify, jax.random.fold_in(k_drive, 1 + j),
+                                   poses, goals, verify, jax.random.fold_in(k_bdrive, j),
                                    np.asarray(rr.objective[:, j]).reshape(-1), r_,
                                    before=res)  # the originals' drives, not driven again
             r.pop("rows")
             r.update(draws=draws[b], evaluations_per_pair=int(rr.evaluations[j]))
-            res["random"][b] = r
-        res["random_s"] = time.perf_counter() - t0
-    if random and any(b > 0 for b in cfg.screened_budgets):
-        t0 = time.perf_counter()
-        res["screened"] = {}
-        draws = _draws(cfg, cfg.screened_budgets, cfg.screen_views)
-        k_screen = jax.random.fold_in(key, 3)  # a stream of its own beside the split three
-        k_screen, k_sdrive = jax.random.split(k_screen)
-        for (b, d), k, kd in zip(draws.items(), jax.random.split(k_screen, len(draws)),
-                                 jax.random.split(k_sdrive, len(draws))):
-            err, z_b = screened_search(space, predict, params.predictor, xs, goals, k, d, r_)
-            r = _project_and_drive(space, scene, predict, params.predictor, xs, z_b, layouts,
-                                   poses, goals, verify, kd, err.reshape(-1), r_,
-                                   before=res)
-            r.pop("rows")
-            r.update(draws=d, evaluations_per_pair=d * cfg.screen_views)
-            res["screened"][b] = r
-        res["screened_s"] = time.perf_counter() - t0
+            res[name][b] = r
+        res[f"{name}_s"] = time.perf_counter() - t0
+    if "screened" in res:  # both candidate sets driven: pooled, the pair's best verified
+        res["pooled"] = pool([res, res["screened"][max(res["screened"])]])
     return res
+
+
+def pool(results: list[dict]) -> dict:
+    """Candidate sets of the same pairs, each projected and driven (``_project_and_drive``'s
+    rows, e.g. the gradient search's and the screened baseline's), pooled: per pair the
+    verified deck with the lowest driven error, else the first set's. Controller passes and
+    MJX rollouts add up; ``source`` [N] says which set each pair's deck came from."""
+    first, keys = results[0], [k for k in results[1] if k != "draws"]
+    n = len(first["realisable"])
+    err = np.stack([np.where(r["verified"], r["error_after"], np.inf) for r in results])
+    pick = np.where(np.isfinite(err).any(0), np.argmin(err, 0), 0)
+    out = {"source": pick}
+    for k in keys:
+        vals = [r[k] for r in results]
+        if k.endswith("_before"):  # the originals' drives: the same in every set
+            out[k] = first[k]
+        elif k in ("mjx_rollouts_per_pair", "evaluations_per_pair"):
+            out[k] = sum(int(v) for v in vals)
+        elif k == "candidate_reasons":
+            out[k] = [reason for v in vals for reason in v]
+        elif isinstance(vals[0], list):
+            out[k] = [vals[pick[i]][i] for i in range(n)]
+        else:
+            out[k] = jax.tree.map(lambda *a: np.stack(a)[pick, np.arange(n)], *vals)
+    return out
 
 
 def by_mode(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, critic,
@@ -429,18 +401,17 @@ def summarise(res: dict, thetas) -> dict:
            "restart_chosen": np.bincount(res["restart"]).tolist()}
     row["per_goal"] = [{"theta_deg": float(t), **_outcome(res, thetas == t)}
                        for t in np.unique(thetas)]
-    if "random" in res:
-        row["random"] = {f"{b:g}x": {"draws": int(r["draws"]),
+    for name in ("random", "screened"):  # "objective": the score the draws were ranked by
+        if name in res:
+            row[name] = {f"{b:g}x": {"draws": int(r["draws"]),
                                      "evaluations_per_pair": int(r["evaluations_per_pair"]),
                                      "objective": _mean(r["objective"]), **_outcome(r)}
-                         for b, r in res["random"].items()}
-        row["random_s"] = round(float(res["random_s"]), 3)
-    if "screened" in res:
-        row["screened"] = {f"{b:g}x": {"draws": int(r["draws"]),
-                                       "evaluations_per_pair": int(r["evaluations_per_pair"]),
-                                       "closed_loop_error_screened": _mean(r["objective"]),
-                                       **_outcome(r)} for b, r in res["screened"].items()}
-        row["screened_s"] = round(float(res["screened_s"]), 3)
+                         for b, r in res[name].items()}
+            row[f"{name}_s"] = round(float(res[f"{name}_s"]), 3)
+    if "pooled" in res:  # the gradient search's and the screened baseline's decks pooled
+        p = res["pooled"]
+        row["pooled"] = {"evaluations_per_pair": int(p["evaluations_per_pair"]),
+                         "from_screened_rate": float(np.mean(p["source"] == 1)), **_outcome(p)}
     return row
 
 

@@ -321,7 +321,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                            row['scene'][m].get('random', {}).items()})
                     + (", screened " + str({b: round(x['verified_rate'], 2) for b, x in
                                            row['scene'][m]['screened'].items()})
-                       if 'screened' in row['scene'][m] else ""))
+                       if 'screened' in row['scene'][m] else "")
+                    + (f", pooled {row['scene'][m]['pooled']['verified_rate']:.2f}"
+                       if 'pooled' in row['scene'][m] else ""))
         if space == "scene":
             results["controllers"][name] = row
             continue

@@ -399,6 +399,11 @@ class SceneSpace:
             out = out + cfg.gamma * c.lookahead_weight * l_v
         return out
 
+    @property
+    def closed_loop_passes(self) -> int:
+        """Controller passes of one ``closed_loop_points`` drive: one a control step."""
+        return int(round(5.0 / self.scene.cfg.control_dt_s))
+
     def closed_loop_points(self, policy, deck: Deck, softness=0.0) -> jax.Array:
         """The controller's positions [5, 2] at +1 .. +5 s, in the deck's start robot frame,
         driven on ``deck`` by ``control.mpc.kinematic_rollout``."""
@@ -406,6 +411,20 @@ class SceneSpace:
                                      deck.layout(), deck.pose, softness=softness)
         per_s = int(round(1.0 / self.scene.cfg.control_dt_s))
         return _world_to_robot(deck.pose, path[per_s::per_s, :2][:5])
+
+
+def closed_loop_score(space: SceneSpace, critic, predict, params, cfg, x: SceneInstance, goal,
+                      aux, z: DeckVars) -> jax.Array:
+    """A random draw scored by the closed loop (``search.random_search``'s ``score``; the
+    screened baseline): the projected deck's kinematic drive (``closed_loop_points``, exact
+    render) and its mean waypoint error to the goal [5, 2] in metres; inf where the deck pays
+    a plausibility price. Costs one controller pass a control step of the 5 s drive."""
+    del critic, cfg, aux
+    policy = lambda im: predict(params.predictor, im[None])[0]  # noqa: E731
+    d = space.deck(x, z, hard=True)
+    err = jnp.linalg.norm(space.closed_loop_points(policy, d) - jnp.reshape(goal, (5, 2)),
+                          axis=-1).mean()
+    return jnp.where(plausibility(space, d) > 1e-6, jnp.inf, err)
 
 
 def _where(c, a, b):

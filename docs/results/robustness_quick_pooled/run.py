@@ -1,0 +1,44 @@
+"""The gradient search, the screened baseline (1x the search's passes) and the two pooled,
+pose mode, at the CPU default, on both draws (the robustness job's 10 x 19 pairs and the
+held-out second draw of 21 x 19), with robustness.run's keys: python run.py CKPT_DIR OUT_DIR
+(CKPT_DIR: a finished `experiments/robustness.py` run's --out, whose controllers it loads)."""
+import dataclasses
+import sys
+
+import jax
+import numpy as np
+
+from cgen_jax.control import goals as gl
+from cgen_jax.io import write_json
+from cgen_jax.pipelines import husky, husky_scene, robustness
+from cgen_jax.pipelines.common import Stages, provenance
+
+ckpt, out = sys.argv[1], sys.argv[2]
+cfg = robustness.get_config("quick", second_draw=7)
+h = cfg.husky
+cfg = dataclasses.replace(cfg, husky=dataclasses.replace(h, scene_search=dataclasses.replace(
+    h.scene_search, modes=("pose",), random_budgets=(), screened_budgets=(1.0,))))
+stages = Stages("pooled", print)
+prep = husky.prepare(cfg.husky, ckpt, seed=0, progress=False, log=print, stages=stages)
+sc = robustness.scenarios(cfg, prep)
+thetas, goals = gl.goal_grid(cfg.n_goals, prep.speed)
+goals = np.asarray(goals)
+draws = {"first": (sc, husky.key_of(0, "scene")),
+         "second": (robustness.second_scenarios(cfg, prep, sc, husky.key_of(0, "draw2")),
+                    husky.key_of(0, "scene2"))}
+res = {"preset": "quick", "seed": 0, "provenance": provenance(),
+       "scene_search": dataclasses.asdict(cfg.husky.scene_search), "draws": {}}
+for draw, (s, key) in draws.items():
+    n_s = len(s["images"])
+    res["draws"][draw] = {"n_scenarios": n_s, "n_goals": cfg.n_goals,
+                          "scenario_groups": s["group"].tolist(), "controllers": {}}
+    for name in husky.CONTROLLERS:
+        key, k_n = jax.random.split(key)
+        decks = robustness.scene_sweep(cfg, prep, prep.controllers[name], s, goals, thetas,
+                                       k_n, stages, f"{name}_{draw}")
+        r = husky_scene.summarise(decks["pose"], np.tile(np.asarray(thetas), n_s))
+        res["draws"][draw]["controllers"][name] = r
+        print(f"[pooled] {draw} {name}: gradient {r['verified_rate']:.3f}, screened "
+              f"{r['screened']['1x']['verified_rate']:.3f}, pooled "
+              f"{r['pooled']['verified_rate']:.3f} {r['pooled']['verified_ci']}", flush=True)
+        write_json(f"{out}/results.json", {**res, "timings_s": stages.timings_s})
