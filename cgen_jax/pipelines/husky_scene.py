@@ -212,7 +212,7 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
     decks and their drives (``_project_and_drive``: ``layout``, ``pose``, ``image``,
     ``reason``, ``realisable``, ``verified``, errors, edits, paths) and, with ``random``,
     ``random`` / ``screened`` {budget multiple: the same for the baseline's best draws} and,
-    with ``screened``, ``pooled`` (``pool`` of the search's and the largest screened budget's
+    with ``screened``, ``pooled`` (``pool`` of the search's and the smallest screened budget's
     decks); timings in ``search_s`` / ``verify_s`` / ``random_s`` / ``screened_s``, costs in
     ``evaluations_per_pair``.
     """
@@ -275,8 +275,8 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
             r.update(draws=draws[b], evaluations_per_pair=int(rr.evaluations[j]))
             res[name][b] = r
         res[f"{name}_s"] = time.perf_counter() - t0
-    if "screened" in res:  # both candidate sets driven: pooled, the pair's best verified
-        res["pooled"] = pool([res, res["screened"][max(res["screened"])]])
+    if "screened" in res:  # both driven, the screened at its smallest budget: pooled
+        res["pooled"] = pool([res, res["screened"][min(res["screened"])]])
     return res
 
 

@@ -1,4 +1,5 @@
-"""The gradient search, the screened baseline (1x the search's passes) and the two pooled,
+"""The gradient search, the screened baseline (1x and 2x the search's passes) and the search
+pooled with the screened 1x (2x the passes and rollouts, beside the screened 2x),
 pose mode, at the CPU default, on both draws (the robustness job's 10 x 19 pairs and the
 held-out second draw of 21 x 19), with robustness.run's keys: python run.py CKPT_DIR OUT_DIR
 (CKPT_DIR: a finished `experiments/robustness.py` run's --out, whose controllers it loads)."""
@@ -17,7 +18,7 @@ ckpt, out = sys.argv[1], sys.argv[2]
 cfg = robustness.get_config("quick", second_draw=7)
 h = cfg.husky
 cfg = dataclasses.replace(cfg, husky=dataclasses.replace(h, scene_search=dataclasses.replace(
-    h.scene_search, modes=("pose",), random_budgets=(), screened_budgets=(1.0,))))
+    h.scene_search, modes=("pose",), random_budgets=(), screened_budgets=(1.0, 2.0))))
 stages = Stages("pooled", print)
 prep = husky.prepare(cfg.husky, ckpt, seed=0, progress=False, log=print, stages=stages)
 sc = robustness.scenarios(cfg, prep)
@@ -39,6 +40,6 @@ for draw, (s, key) in draws.items():
         r = husky_scene.summarise(decks["pose"], np.tile(np.asarray(thetas), n_s))
         res["draws"][draw]["controllers"][name] = r
         print(f"[pooled] {draw} {name}: gradient {r['verified_rate']:.3f}, screened "
-              f"{r['screened']['1x']['verified_rate']:.3f}, pooled "
+              f"{r['screened']['1x']['verified_rate']:.3f} / 2x {r['screened']['2x']['verified_rate']:.3f}, pooled "
               f"{r['pooled']['verified_rate']:.3f} {r['pooled']['verified_ci']}", flush=True)
         write_json(f"{out}/results.json", {**res, "timings_s": stages.timings_s})
