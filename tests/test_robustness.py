@@ -117,6 +117,9 @@ def test_robustness_tiny_end_to_end(tiny_run):
     for f in ("noise.png", "cf_heatmap.png", "counterfactuals.png", "counterfactuals.npz"):
         assert (tmp_path / f).is_file(), f
     assert "peak_rss_gb" in saved["memory"] and "total_s" in saved["timings_s"]
+    gt = saved["ground_truth"]  # every controller toured on fresh layouts of every regime
+    assert gt["n_layouts"] == 2 and set(gt["regimes"]) == {"none", "cones", "cones+barriers"}
+    assert sorted(gt["rank"]) == ["a", "b", "c"] and gt["overall"]["a"]["tours"] == 6
     # The tiny VAE draws no realisable deck: the augmentation says so and retrains nothing.
     aug = saved["augment"]
     assert aug["controller"] == "b" and aug["pool"]["searches"] == 4
@@ -171,6 +174,42 @@ def test_augmentation_retrains_on_demos_of_the_counterfactual_decks(tiny_run, mo
     diff = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
                         retrained, prep.controllers["b"])
     assert max(jax.tree.leaves(diff)) > 0
+
+
+def test_ground_truth_tours_every_controller_on_the_same_fresh_layouts(tiny_run):
+    from cgen_jax.control import mpc
+    from cgen_jax.pipelines import husky, robustness
+    from cgen_jax.sim import husky as hk
+
+    cfg, out, _ = tiny_run
+    prep = husky.prepare(cfg.husky, out, seed=0, progress=False, log=lambda m: 0)
+    params = {"a": prep.controllers["a"], "b": prep.controllers["b"],
+              "a again": prep.controllers["a"]}
+    key = jax.random.key(4)
+    gt = robustness.ground_truth(prep, params, key, 3, regimes=("none", "cones+barriers"),
+                                 mpc_cfg=mpc.MPCConfig(horizon_s=4.0))
+    assert set(gt["regimes"]) == {"none", "cones+barriers"} and gt["n_layouts"] == 3
+    # The same layouts and world keys for every controller: a controller against itself
+    # differs by nothing, and a regime's row is the plain batched tour on that regime.
+    for regime, r in gt["regimes"].items():
+        assert r["controllers"]["a"] == r["controllers"]["a again"]
+        assert r["paired_progress"]["a-a again"]["mean"] == 0.0
+        lo, hi = r["controllers"]["b"]["completion_ci"]
+        assert lo <= r["controllers"]["b"]["completion_rate"] <= hi
+    k = jax.random.split(key, 2)[1]  # cones+barriers: the second regime's key
+    k_lay, k_run = jax.random.split(k)
+    ref = mpc.batch_rollout(prep.scene, prep.predict, mpc.MPCConfig(horizon_s=4.0),
+                            params["b"], jax.random.split(k_run, 3),
+                            hk.sample_layouts(prep.scene, jax.random.split(k_lay, 3),
+                                              "cones+barriers"))
+    assert gt["regimes"]["cones+barriers"]["controllers"]["b"]["mean_progress"] == (
+        pytest.approx(float(np.mean(ref["progress"]))))
+    o = gt["overall"]["b"]
+    assert o["tours"] == 6 and o["mean_progress"] == pytest.approx(np.mean(
+        [gt["regimes"][g]["controllers"]["b"]["mean_progress"] for g in gt["regimes"]]))
+    assert sorted(gt["rank"]) == sorted(params)
+    with pytest.raises(ValueError, match="n_layouts"):
+        robustness.ground_truth(prep, params, key, 0)
 
 
 @pytest.mark.slow

@@ -82,6 +82,9 @@ class Config:
     # among the held-out frames the first draw did not take), searched in scene space only:
     # pairs no setting was tuned on. 0: none.
     second_draw: int = 0
+    # Ground truth (``ground_truth``): each controller toured in MJX on this many fresh
+    # layouts per regime, no counterfactual. 0: not measured.
+    truth_layouts: int = 0
 
     def __post_init__(self):
         if min(self.n_none, self.n_cones, self.n_barriers) < 0 or self.n_none < 1:
@@ -90,6 +93,8 @@ class Config:
             raise ValueError("the rule asks for at least two scenarios with barriers")
         if self.n_goals < 1:
             raise ValueError("n_goals must be positive")
+        if self.truth_layouts < 0:
+            raise ValueError(f"truth_layouts must be >= 0, got {self.truth_layouts}")
 
 
 PRESETS = {
@@ -98,7 +103,7 @@ PRESETS = {
                   AugmentConfig(pool_frames=96, pool_goals=9, tour_layouts=128)),
     "tiny": Config(husky.PRESETS["tiny"], rb.NoiseConfig(draws=2, n_etas=11),
                    AugmentConfig(pool_frames=2, pool_goals=2, fail_m=0.0, min_modifications=0,
-                                 tour_layouts=2), 1, 1, 2, 3),
+                                 tour_layouts=2), 1, 1, 2, 3, truth_layouts=2),
 }
 
 
@@ -383,6 +388,16 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
             for m, r in decks.items():
                 log(f"[robustness] second draw {name} scene/{m}: verified "
                     f"{results['second_draw']['controllers'][name][m]['verified_rate']:.2f}")
+    if cfg.truth_layouts:
+        with stages("ground_truth", f"ground truth: {len(prep.controllers)} controllers x "
+                    f"{len(hk.REGIMES)} regimes x {cfg.truth_layouts} fresh layouts, toured "
+                    f"in MJX"):
+            results["ground_truth"] = ground_truth(prep, prep.controllers,
+                                                   husky.key_of(seed, "truth"),
+                                                   cfg.truth_layouts)
+        log("[robustness] ground truth (completion over all regimes): " + ", ".join(
+            f"{n} {r['completion_rate']:.2f}" for n, r in
+            results["ground_truth"]["overall"].items()))
     results["noise_paired"] = {  # the same scenarios and draws for every controller
         f"{u}-{v}": paired_difference(noise_rows[u][0], noise_rows[v][0])
         for u, v in (("a", "b"), ("a", "c"), ("b", "c"))}
@@ -427,6 +442,60 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     write_npz(out / "counterfactuals.npz", **arrays)
     write_json(out / "results.json", results)
     return results
+
+
+# ----------------------------------------------------------------------------- ground truth
+def ground_truth(prep: husky.Prepared, params: dict, key, n_layouts: int, *,
+                 regimes=hk.REGIMES, mpc_cfg: mpc.MPCConfig = mpc.MPCConfig()) -> dict:
+    """Each controller's robustness measured in MJX with no counterfactual: per regime,
+    ``n_layouts`` fresh layouts (a key of their own, never trained on; the same layouts and
+    world keys for every controller), one closed-loop tour each from the start corner.
+
+    ``params``: name -> controller params. Returns per regime and controller the completion
+    rate with its Wilson interval, the share of tours with a collision (interval too), mean
+    progress and collision steps; per regime and pair of controllers the paired difference
+    in progress over the same layouts (bootstrap interval); and ``overall`` per controller
+    over all regimes, with ``rank`` (best first: completion, then progress)."""
+    if n_layouts < 1:
+        raise ValueError(f"n_layouts must be positive, got {n_layouts}")
+    names = list(params)
+    per = {n: {"completed": [], "progress": [], "collided": []} for n in names}
+    out = {"n_layouts": n_layouts, "horizon_s": mpc_cfg.horizon_s, "regimes": {}}
+    for regime, k in zip(regimes, jax.random.split(key, len(regimes))):
+        k_lay, k_run = jax.random.split(k)
+        layouts = hk.sample_layouts(prep.scene, jax.random.split(k_lay, n_layouts), regime)
+        keys = jax.random.split(k_run, n_layouts)
+        rows, prog = {}, {}
+        for name in names:
+            r = jax.device_get(mpc.batch_rollout(prep.scene, prep.predict, mpc_cfg,
+                                                 params[name], keys, layouts))
+            done = np.asarray(r["completed"], bool)
+            hit = np.asarray(r["collisions"]) > 0
+            prog[name] = np.asarray(r["progress"], np.float64)
+            for k_, v in (("completed", done), ("progress", prog[name]), ("collided", hit)):
+                per[name][k_].append(v)
+            rows[name] = {**mpc.summarize(r), "completed": int(done.sum()),
+                          "completion_ci": list(metrics.wilson_interval(int(done.sum()),
+                                                                        n_layouts)),
+                          "collision_ci": list(metrics.wilson_interval(int(hit.sum()),
+                                                                       n_layouts))}
+        out["regimes"][regime] = {
+            "controllers": rows,
+            "paired_progress": {f"{u}-{v}": paired_difference(prog[u], prog[v])
+                                for i, u in enumerate(names) for v in names[i + 1:]}}
+    overall = {}
+    for name in names:
+        done, prog_, hit = (np.concatenate(per[name][k_]) for k_ in
+                            ("completed", "progress", "collided"))
+        overall[name] = {"completion_rate": float(done.mean()),
+                         "completion_ci": list(metrics.wilson_interval(int(done.sum()),
+                                                                       done.size)),
+                         "mean_progress": float(prog_.mean()),
+                         "tours_with_collision": float(hit.mean()), "tours": int(done.size)}
+    out["overall"] = overall
+    out["rank"] = sorted(names, key=lambda n: (-overall[n]["completion_rate"],
+                                               -overall[n]["mean_progress"]))
+    return out
 
 
 # ----------------------------------------------------------------------------- augmentation
