@@ -97,8 +97,12 @@ def _controller(size: int, width: int, epochs: int, **kw) -> pr.PredictorConfig:
 
 PRESETS = {
     # CPU default (this 2-core machine, about 15 minutes from nothing): 32-pixel frames.
+    # Its baseline is the screened one (random edits scored by the closed loop: the stronger
+    # and the cheaper of the two, docs/RESULTS.md), pooled with the gradient search.
     "quick": Config(hk.HuskyConfig(image_size=32), _controller(32, 16, 10),
-                    nets.rgb_arch(32, 8, 32), nets.rgb_arch(32, 8), search.SearchConfig()),
+                    nets.rgb_arch(32, 8, 32), nets.rgb_arch(32, 8), search.SearchConfig(),
+                    scene_search=husky_scene.SceneSearchConfig(random_budgets=(),
+                                                               screened_budgets=(1.0,))),
     # The paper's size on a GPU: 64-pixel frames, wider networks, more scenarios and steps.
     "gpu": Config(hk.HuskyConfig(image_size=64), _controller(64, 32, 12, batch_size=256),
                   nets.rgb_arch(64, 32, 64), nets.rgb_arch(64, 16),

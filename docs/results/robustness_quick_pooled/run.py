@@ -1,8 +1,10 @@
 """The gradient search, the screened baseline (1x and 2x the search's passes) and the search
 pooled with the screened 1x (2x the passes and rollouts, beside the screened 2x),
 pose mode, at the CPU default, on both draws (the robustness job's 10 x 19 pairs and the
-held-out second draw of 21 x 19), with robustness.run's keys: python run.py CKPT_DIR OUT_DIR
-(CKPT_DIR: a finished `experiments/robustness.py` run's --out, whose controllers it loads)."""
+held-out second draw of 21 x 19), with robustness.run's keys:
+python run.py CKPT_DIR OUT_DIR [MODE [DRAW ...]]  (MODE pose (default) or environment; DRAW
+first and / or second, both by default; CKPT_DIR: a finished `experiments/robustness.py` run's
+--out, whose controllers it loads)."""
 import dataclasses
 import sys
 
@@ -15,10 +17,12 @@ from cgen_jax.pipelines import husky, husky_scene, robustness
 from cgen_jax.pipelines.common import Stages, provenance
 
 ckpt, out = sys.argv[1], sys.argv[2]
+mode = sys.argv[3] if len(sys.argv) > 3 else "pose"
+which = sys.argv[4:] or ["first", "second"]
 cfg = robustness.get_config("quick", second_draw=7)
 h = cfg.husky
 cfg = dataclasses.replace(cfg, husky=dataclasses.replace(h, scene_search=dataclasses.replace(
-    h.scene_search, modes=("pose",), random_budgets=(), screened_budgets=(1.0, 2.0))))
+    h.scene_search, modes=(mode,), random_budgets=(), screened_budgets=(1.0, 2.0))))
 stages = Stages("pooled", print)
 prep = husky.prepare(cfg.husky, ckpt, seed=0, progress=False, log=print, stages=stages)
 sc = robustness.scenarios(cfg, prep)
@@ -27,9 +31,9 @@ goals = np.asarray(goals)
 draws = {"first": (sc, husky.key_of(0, "scene")),
          "second": (robustness.second_scenarios(cfg, prep, sc, husky.key_of(0, "draw2")),
                     husky.key_of(0, "scene2"))}
-res = {"preset": "quick", "seed": 0, "provenance": provenance(),
+res = {"preset": "quick", "seed": 0, "mode": mode, "provenance": provenance(),
        "scene_search": dataclasses.asdict(cfg.husky.scene_search), "draws": {}}
-for draw, (s, key) in draws.items():
+for draw, (s, key) in ((d, draws[d]) for d in which):
     n_s = len(s["images"])
     res["draws"][draw] = {"n_scenarios": n_s, "n_goals": cfg.n_goals,
                           "scenario_groups": s["group"].tolist(), "controllers": {}}
@@ -37,9 +41,9 @@ for draw, (s, key) in draws.items():
         key, k_n = jax.random.split(key)
         decks = robustness.scene_sweep(cfg, prep, prep.controllers[name], s, goals, thetas,
                                        k_n, stages, f"{name}_{draw}")
-        r = husky_scene.summarise(decks["pose"], np.tile(np.asarray(thetas), n_s))
+        r = husky_scene.summarise(decks[mode], np.tile(np.asarray(thetas), n_s))
         res["draws"][draw]["controllers"][name] = r
-        print(f"[pooled] {draw} {name}: gradient {r['verified_rate']:.3f}, screened "
+        print(f"[pooled] {mode} {draw} {name}: gradient {r['verified_rate']:.3f}, screened "
               f"{r['screened']['1x']['verified_rate']:.3f} / 2x {r['screened']['2x']['verified_rate']:.3f}, pooled "
               f"{r['pooled']['verified_rate']:.3f} {r['pooled']['verified_ci']}", flush=True)
         write_json(f"{out}/results.json", {**res, "timings_s": stages.timings_s})
