@@ -44,7 +44,7 @@ def main(argv=None) -> int:
                    help="scene space: also run the screened random baseline (random edits "
                         "scored by the controller's kinematic closed loop, the best driven in "
                         "MJX) at these multiples of the gradient search's controller passes "
-                        "(on at 1x in the gpu preset)")
+                        "(1x in the quick and gpu presets; pooled with the gradient search)")
     args = p.parse_args(argv)
 
     def run():
