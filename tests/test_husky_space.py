@@ -367,15 +367,16 @@ def test_screened_draws_are_their_closed_loop_errors_best_first(space, batch):
                              keep=3, score=hs.closed_loop_score,
                              evaluations_per_draw=space.closed_loop_passes)
     err = np.asarray(r.objective)
-    assert err.shape == (B, 2, 3) and np.all(np.diff(err, axis=-1) >= 0)
+    assert err.shape == (B, 2, 3) and np.isfinite(err[:, 1, 0]).all()
+    ranked = np.where(np.isinf(err), 1e9, err)  # refused places (inf) last
+    assert np.all(np.diff(ranked, axis=-1) >= 0)
     assert r.evaluations.tolist() == [2 * space.closed_loop_passes, 6 * space.closed_loop_passes]
     policy = lambda im: P(params.predictor, im[None])[0]  # noqa: E731
     for i in range(B):
         d = space.deck(_row(xs, i), jax.tree.map(lambda a: a[i, 1, 0], r.z), hard=True)
         e = np.linalg.norm(np.asarray(space.closed_loop_points(policy, d))
                            - np.asarray(goals[i]).reshape(5, 2), axis=-1).mean()
-        if np.isfinite(err[i, 1, 0]):
-            assert e == pytest.approx(err[i, 1, 0], rel=1e-4, abs=1e-5)
+        assert e == pytest.approx(err[i, 1, 0], rel=1e-4, abs=1e-5)
     # Two draws for three places: the third holds the original deck at error inf.
     assert np.all(np.isinf(err[:, 0, 2]))
     for leaf, leaf0 in zip(jax.tree.leaves(r.z), jax.tree.leaves(xs.vars0)):
@@ -388,6 +389,8 @@ def test_pool_keeps_each_pairs_best_verified_deck():
 
     def drove(ver, err, tag):
         return {"verified": np.array(ver), "error_after": np.array(err, float),
+                "candidates_unrealisable": np.array([0, 1, 2, 0]) * (tag == "b"),
+                "verified_first": np.array(ver) * (tag == "a"),
                 "realisable": np.ones(n, bool), "error_before": np.full(n, 2.0),
                 "reason": [tag] * n, "layout": {"xy": np.full((n, 2), tag == "b", float)},
                 "mjx_rollouts_per_pair": 8, "evaluations_per_pair": 100,
@@ -401,6 +404,8 @@ def test_pool_keeps_each_pairs_best_verified_deck():
     assert p["reason"] == ["b", "a", "b", "a"] and p["layout"]["xy"][:, 0].tolist() == [1, 0, 1, 0]
     assert p["mjx_rollouts_per_pair"] == 16 and p["evaluations_per_pair"] == 200
     assert p["candidate_reasons"] == ["a", "b"] and "draws" not in p
+    assert p["candidates_unrealisable"].tolist() == [0, 1, 2, 0]  # summed over both sets
+    assert p["verified_first"].tolist() == [1, 1, 0, 0]  # the first set's
 
 
 # ----------------------------------------------------------------------------- bad input

@@ -283,8 +283,10 @@ def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, 
 def pool(results: list[dict]) -> dict:
     """Candidate sets of the same pairs, each projected and driven (``_project_and_drive``'s
     rows, e.g. the gradient search's and the screened baseline's), pooled: per pair the
-    verified deck with the lowest driven error, else the first set's. Controller passes and
-    MJX rollouts add up; ``source`` [N] says which set each pair's deck came from."""
+    verified deck with the lowest driven error, else the first set's. Controller passes, MJX
+    rollouts and unrealisable candidates add up; ``source`` [N] says which set each pair's
+    deck came from (its ``candidate`` and ``objective`` are that set's, in that set's units);
+    ``verified_by_objective`` and ``verified_first`` are the first set's."""
     first, keys = results[0], [k for k in results[1] if k != "draws"]
     n = len(first["realisable"])
     err = np.stack([np.where(r["verified"], r["error_after"], np.inf) for r in results])
@@ -296,6 +298,10 @@ def pool(results: list[dict]) -> dict:
             out[k] = first[k]
         elif k in ("mjx_rollouts_per_pair", "evaluations_per_pair"):
             out[k] = sum(int(v) for v in vals)
+        elif k == "candidates_unrealisable":
+            out[k] = np.sum(vals, 0)
+        elif k in ("verified_by_objective", "verified_first"):  # choices without execution
+            out[k] = first[k]
         elif k == "candidate_reasons":
             out[k] = [reason for v in vals for reason in v]
         elif isinstance(vals[0], list):
