@@ -186,7 +186,8 @@ def test_ground_truth_tours_every_controller_on_the_same_fresh_layouts(tiny_run)
     params = {"a": prep.controllers["a"], "b": prep.controllers["b"],
               "a again": prep.controllers["a"]}
     key = jax.random.key(4)
-    gt = robustness.ground_truth(prep, params, key, 3, regimes=("none", "cones+barriers"),
+    gt = robustness.ground_truth(prep.scene, prep.predict, params, key, 3,
+                                 regimes=("none", "cones+barriers"),
                                  mpc_cfg=mpc.MPCConfig(horizon_s=4.0))
     assert set(gt["regimes"]) == {"none", "cones+barriers"} and gt["n_layouts"] == 3
     # The same layouts and world keys for every controller: a controller against itself
@@ -209,7 +210,7 @@ def test_ground_truth_tours_every_controller_on_the_same_fresh_layouts(tiny_run)
         [gt["regimes"][g]["controllers"]["b"]["mean_progress"] for g in gt["regimes"]]))
     assert sorted(gt["rank"]) == sorted(params)
     with pytest.raises(ValueError, match="n_layouts"):
-        robustness.ground_truth(prep, params, key, 0)
+        robustness.ground_truth(prep.scene, prep.predict, params, key, 0)
 
 
 @pytest.mark.slow

@@ -392,7 +392,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         with stages("ground_truth", f"ground truth: {len(prep.controllers)} controllers x "
                     f"{len(hk.REGIMES)} regimes x {cfg.truth_layouts} fresh layouts, toured "
                     f"in MJX"):
-            results["ground_truth"] = ground_truth(prep, prep.controllers,
+            results["ground_truth"] = ground_truth(prep.scene, prep.predict, prep.controllers,
                                                    husky.key_of(seed, "truth"),
                                                    cfg.truth_layouts)
         log("[robustness] ground truth (completion over all regimes): " + ", ".join(
@@ -445,13 +445,15 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
 
 
 # ----------------------------------------------------------------------------- ground truth
-def ground_truth(prep: husky.Prepared, params: dict, key, n_layouts: int, *,
+def ground_truth(scene: hk.HuskyScene, predict, params: dict, key, n_layouts: int, *,
                  regimes=hk.REGIMES, mpc_cfg: mpc.MPCConfig = mpc.MPCConfig()) -> dict:
     """Each controller's robustness measured in MJX with no counterfactual: per regime,
     ``n_layouts`` fresh layouts (a key of their own, never trained on; the same layouts and
     world keys for every controller), one closed-loop tour each from the start corner.
 
-    ``params``: name -> controller params. Returns per regime and controller the completion
+    ``predict(params, image [H, W, 3]) -> [10]`` waypoints, any JAX function (pass the same
+    object each call: it is a static argument of the compiled tour); ``params``: name ->
+    that controller's params. Returns per regime and controller the completion
     rate with its Wilson interval, the share of tours with a collision (interval too), mean
     progress and collision steps; per regime and pair of controllers the paired difference
     in progress over the same layouts (bootstrap interval); and ``overall`` per controller
@@ -463,12 +465,12 @@ def ground_truth(prep: husky.Prepared, params: dict, key, n_layouts: int, *,
     out = {"n_layouts": n_layouts, "horizon_s": mpc_cfg.horizon_s, "regimes": {}}
     for regime, k in zip(regimes, jax.random.split(key, len(regimes))):
         k_lay, k_run = jax.random.split(k)
-        layouts = hk.sample_layouts(prep.scene, jax.random.split(k_lay, n_layouts), regime)
+        layouts = hk.sample_layouts(scene, jax.random.split(k_lay, n_layouts), regime)
         keys = jax.random.split(k_run, n_layouts)
         rows, prog = {}, {}
         for name in names:
-            r = jax.device_get(mpc.batch_rollout(prep.scene, prep.predict, mpc_cfg,
-                                                 params[name], keys, layouts))
+            r = jax.device_get(mpc.batch_rollout(scene, predict, mpc_cfg, params[name], keys,
+                                                 layouts))
             done = np.asarray(r["completed"], bool)
             hit = np.asarray(r["collisions"]) > 0
             prog[name] = np.asarray(r["progress"], np.float64)
