@@ -23,3 +23,13 @@ for draw, d in res["draws"].items():
         print(f"| {draw} ({n}) | {name} | {cell(c)} | {cell(s1)} | {cell(s2)} | {cell(p, True)} "
               f"| {p['from_screened_rate']:.2f} | {c['new_collision_rate']:.3f} / "
               f"{s2['new_collision_rate']:.3f} / {p['new_collision_rate']:.3f} |")
+
+if res.get("mode") == "environment":  # per goal angle, the gradient search's verified rate
+    for draw, d in res["draws"].items():
+        names = list(d["controllers"])
+        print(f"\n| goal angle ({draw} draw) | " + " | ".join(names) + " |")
+        print("|---|" + "---|" * len(names))
+        rows = zip(*(d["controllers"][n]["per_goal"] for n in names))
+        for row in rows:
+            print(f"| {row[0]['theta_deg']:+.0f}° | "
+                  + " | ".join(f"{r['verified_rate']:.2f}" for r in row) + " |")
