@@ -17,7 +17,7 @@ with tempfile.TemporaryDirectory() as tmp:
     report = Path(tmp) / "report.json"
     subprocess.run([sys.executable, "-m", "pip", "install", "--dry-run", "--ignore-installed",
                     "--quiet", "--report", str(report), "-e", f"{root}[test]"],
-                   check=True, timeout=600, capture_output=True)
+                   check=True, timeout=180, capture_output=True)
     resolved = {i["metadata"]["name"].lower().replace("_", "-"): i["metadata"]["version"]
                 for i in json.loads(report.read_text())["install"]}
 moved = {n: (v, resolved.get(n)) for n, v in pins.items() if resolved.get(n) != v}
