@@ -445,6 +445,19 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
 
 
 # ----------------------------------------------------------------------------- ground truth
+def _tour(scene: hk.HuskyScene, predict, mpc_cfg: mpc.MPCConfig, params, keys, layouts
+          ) -> tuple[dict, dict]:
+    """One model's closed-loop tours on a batch of layouts (``mpc.batch_rollout``): its
+    ``mpc.summarize`` numbers with the tours completed and their Wilson interval, and the
+    per-tour arrays ``completed`` / ``progress`` / ``collided``."""
+    r = jax.device_get(mpc.batch_rollout(scene, predict, mpc_cfg, params, keys, layouts))
+    done = np.asarray(r["completed"], bool)
+    row = {**mpc.summarize(r), "completed": int(done.sum()),
+           "completion_ci": metrics.wilson_interval(int(done.sum()), done.size)}
+    return row, {"completed": done, "progress": np.asarray(r["progress"], np.float64),
+                 "collided": np.asarray(r["collisions"]) > 0}
+
+
 def ground_truth(scene: hk.HuskyScene, predict, params: dict, key, n_layouts: int, *,
                  regimes=hk.REGIMES, mpc_cfg: mpc.MPCConfig = mpc.MPCConfig()) -> dict:
     """Each controller's robustness measured in MJX with no counterfactual: per regime,
@@ -469,18 +482,13 @@ def ground_truth(scene: hk.HuskyScene, predict, params: dict, key, n_layouts: in
         keys = jax.random.split(k_run, n_layouts)
         rows, prog = {}, {}
         for name in names:
-            r = jax.device_get(mpc.batch_rollout(scene, predict, mpc_cfg, params[name], keys,
-                                                 layouts))
-            done = np.asarray(r["completed"], bool)
-            hit = np.asarray(r["collisions"]) > 0
-            prog[name] = np.asarray(r["progress"], np.float64)
-            for k_, v in (("completed", done), ("progress", prog[name]), ("collided", hit)):
+            row, tours = _tour(scene, predict, mpc_cfg, params[name], keys, layouts)
+            prog[name] = tours["progress"]
+            for k_, v in tours.items():
                 per[name][k_].append(v)
-            rows[name] = {**mpc.summarize(r), "completed": int(done.sum()),
-                          "completion_ci": list(metrics.wilson_interval(int(done.sum()),
-                                                                        n_layouts)),
-                          "collision_ci": list(metrics.wilson_interval(int(hit.sum()),
-                                                                       n_layouts))}
+            rows[name] = {**row, "completion_ci": list(row["completion_ci"]),
+                          "collision_ci": list(metrics.wilson_interval(
+                              int(tours["collided"].sum()), n_layouts))}
         out["regimes"][regime] = {
             "controllers": rows,
             "paired_progress": {f"{u}-{v}": paired_difference(prog[u], prog[v])
@@ -510,12 +518,8 @@ def _tours(cfg: Config, prep: husky.Prepared, params: dict, key) -> dict:
     keys = jax.random.split(k_run, n)
     out = {}
     for name, p in params.items():
-        r = jax.device_get(mpc.batch_rollout(prep.scene, prep.predict, mpc.MPCConfig(), p, keys,
-                                             layouts))
-        done = int(np.sum(r["completed"]))
-        out[name] = mpc.summarize(r) | {"completed": done, "n_layouts": n,
-                                        "completion_ci": metrics.wilson_interval(done, n),
-                                        "progress": np.asarray(r["progress"]).tolist()}
+        row, tours = _tour(prep.scene, prep.predict, mpc.MPCConfig(), p, keys, layouts)
+        out[name] = row | {"n_layouts": n, "progress": tours["progress"].tolist()}
     return out
 
 

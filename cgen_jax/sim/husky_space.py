@@ -223,6 +223,9 @@ def _wrap_half_turn(a):
     return jnp.mod(a + jnp.pi / 2, jnp.pi) - jnp.pi / 2
 
 
+CLOSED_LOOP_S = 5.0  # the closed-loop drive: as long as the goal's five waypoints (1 s apart)
+
+
 class SceneSpace:
     """The Husky deck as a ``search`` space (hashable by identity: build it once per run).
 
@@ -402,12 +405,12 @@ class SceneSpace:
     @property
     def closed_loop_passes(self) -> int:
         """Controller passes of one ``closed_loop_points`` drive: one a control step."""
-        return int(round(5.0 / self.scene.cfg.control_dt_s))
+        return int(round(CLOSED_LOOP_S / self.scene.cfg.control_dt_s))
 
     def closed_loop_points(self, policy, deck: Deck, softness=0.0) -> jax.Array:
         """The controller's positions [5, 2] at +1 .. +5 s, in the deck's start robot frame,
         driven on ``deck`` by ``control.mpc.kinematic_rollout``."""
-        path = mpc.kinematic_rollout(self.scene, policy, mpc.MPCConfig(horizon_s=5.0),
+        path = mpc.kinematic_rollout(self.scene, policy, mpc.MPCConfig(horizon_s=CLOSED_LOOP_S),
                                      deck.layout(), deck.pose, softness=softness)
         per_s = int(round(1.0 / self.scene.cfg.control_dt_s))
         return _world_to_robot(deck.pose, path[per_s::per_s, :2][:5])
