@@ -236,3 +236,59 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def kendall_tau(x, y) -> float:
+    """Kendall's τ-b rank agreement of ``x`` and ``y`` (1: the same order, -1: reversed; ties
+    count half, as in ``scipy.stats.kendalltau``). Needs at least two items; NaN where one of
+    them is constant."""
+    x, y = np.asarray(x, np.float64).ravel(), np.asarray(y, np.float64).ravel()
+    if x.shape != y.shape or x.size < 2:
+        raise ValueError(f"kendall_tau needs two equal-length sequences of >= 2 items, got "
+                         f"{x.size} and {y.size}")
+    i, j = np.triu_indices(x.size, 1)
+    sx, sy = np.sign(x[i] - x[j]), np.sign(y[i] - y[j])
+    n_x, n_y = np.sum(sx != 0), np.sum(sy != 0)
+    if n_x == 0 or n_y == 0:
+        return float("nan")
+    return float(np.sum(sx * sy) / np.sqrt(n_x * n_y))
+
+
+def bootstrap_mean_ci(d, *, n_boot: int = 2000, seed: int = 0, level: float = 0.95
+                      ) -> tuple[float, float, float]:
+    """(mean, low, high): the mean of ``d`` (non-finite values dropped) and its percentile
+    bootstrap interval (``n_boot`` resamples, NumPy generator ``seed``). NaNs when empty."""
+    d = np.asarray(d, np.float64).ravel()
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    boot = d[np.random.default_rng(seed).integers(0, d.size, (n_boot, d.size))].mean(1)
+    q = (1.0 - level) / 2
+    return float(d.mean()), float(np.quantile(boot, q)), float(np.quantile(boot, 1 - q))
+
+
+def verdict(diffs, *, tol: float | None = None, n_boot: int = 2000, seed: int = 0) -> dict:
+    """A claim tested over paired samples (seeds): ``diffs`` [S, K], one column per
+    inequality of the claim, each oriented so that the claim says it is positive (e.g. for
+    "a < b < c" the columns b - a and c - b), or, with ``tol``, a similarity claim whose
+    columns must lie within ± ``tol``.
+
+    Each column's mean gets a bootstrap interval (``bootstrap_mean_ci``). The verdict is
+    "holds" when every interval lies on the claim's side (above 0; inside ± tol), "reversed"
+    when some interval lies wholly on the other side (below 0; beyond ± tol), else "not
+    resolved" (also with fewer than two finite samples in a column)."""
+    d = np.asarray(diffs, np.float64)
+    d = d.reshape(len(d), -1)
+    cols = [bootstrap_mean_ci(d[:, k], n_boot=n_boot, seed=seed) for k in range(d.shape[1])]
+    enough = all(np.sum(np.isfinite(d[:, k])) >= 2 for k in range(d.shape[1]))
+    if tol is None:
+        ok = [lo > 0 for _, lo, _ in cols]
+        bad = [hi < 0 for _, _, hi in cols]
+    else:
+        ok = [-tol <= lo and hi <= tol for _, lo, hi in cols]
+        bad = [lo > tol or hi < -tol for _, lo, hi in cols]
+    v = ("not resolved" if not enough else "holds" if all(ok) else
+         "reversed" if any(bad) else "not resolved")
+    return {"verdict": v, "n": int(np.min(np.sum(np.isfinite(d), 0))),
+            "differences": [{"mean": m, "ci": [lo, hi]} for m, lo, hi in cols],
+            **({"tol": tol} if tol is not None else {})}

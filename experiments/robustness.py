@@ -62,7 +62,10 @@ def main(argv=None) -> int:
         if args.seeds:
             summary = robustness.run_seeds(cfg, out, args.seeds, **kw)
             for f, r in summary["findings"].items():
-                print(f"{f:24s} holds in {r['holds_in']} of {r['of']} seeds")
+                ci = ", ".join(f"{d['mean']:+.3g} [{d['ci'][0]:+.3g}, {d['ci'][1]:+.3g}]"
+                               for d in r["differences"])
+                print(f"{f:24s} {r['verdict']:12s} (holds in {r['holds_in']} of {r['of']} "
+                      f"seeds; differences {ci})")
         else:
             robustness.run(cfg, out, seed=args.seed, **kw)
 

@@ -193,3 +193,32 @@ def test_outline_kept_forgives_a_one_pixel_move_not_an_erased_half():
                                metrics.stroke_kept(x[:4], x_cf[:4]))
     with pytest.raises(ValueError, match="outline_kept takes two grey batches"):
         metrics.outline_kept(x, x_cf[:2])
+
+
+def test_kendall_tau_matches_scipy_and_refuses_bad_input():
+    stats = pytest.importorskip("scipy.stats")
+    rng = np.random.default_rng(0)
+    for x, y in [(rng.normal(size=7), rng.normal(size=7)), ([1, 2, 2, 3], [1, 3, 2, 2]),
+                 ([3, 2, 1], [1, 2, 3])]:
+        assert metrics.kendall_tau(x, y) == pytest.approx(stats.kendalltau(x, y)[0])
+    assert metrics.kendall_tau([1, 2, 3], [2, 4, 9]) == 1.0
+    assert np.isnan(metrics.kendall_tau([1, 1], [1, 2]))
+    with pytest.raises(ValueError, match="equal-length"):
+        metrics.kendall_tau([1, 2], [1, 2, 3])
+
+
+def test_verdict_from_intervals():
+    up = np.array([[0.10, 0.20], [0.12, 0.18], [0.09, 0.22], [0.11, 0.19], [0.10, 0.21]])
+    assert metrics.verdict(up)["verdict"] == "holds"
+    assert metrics.verdict(-up)["verdict"] == "reversed"
+    mixed = np.array([[0.1], [-0.1], [0.2], [-0.15], [0.05]])
+    assert metrics.verdict(mixed)["verdict"] == "not resolved"
+    one_bad = np.c_[up[:, 0], -up[:, 1]]  # the first inequality holds, the second reversed
+    assert metrics.verdict(one_bad)["verdict"] == "reversed"
+    near = np.array([0.01, -0.02, 0.015, 0.0, -0.01])
+    assert metrics.verdict(near, tol=0.1)["verdict"] == "holds"
+    assert metrics.verdict(near + 0.5, tol=0.1)["verdict"] == "reversed"
+    assert metrics.verdict([[0.3]])["verdict"] == "not resolved"  # one seed: no interval
+    v = metrics.verdict(up)
+    assert v["n"] == 5 and len(v["differences"]) == 2
+    assert v["differences"][0]["ci"][0] <= v["differences"][0]["mean"] <= v["differences"][0]["ci"][1]

@@ -253,12 +253,29 @@ def test_findings_and_their_summary_over_seeds():
     assert not g["l_g_a_lt_b_lt_c"] and not g["c_removes_obstacles"]
     s = robustness.summarise_seeds([paper, other])
     assert s["seeds"] == [0, 1]
-    assert s["findings"]["noise_similar"] == {"holds_in": 1, "fails_in": 0, "of": 2,
-                                              "per_seed": [True, None]}
+    ns = s["findings"]["noise_similar"]
+    assert {k: ns[k] for k in ("holds_in", "fails_in", "of", "per_seed")} == {
+        "holds_in": 1, "fails_in": 0, "of": 2, "per_seed": [True, None]}
+    assert ns["verdict"] == "not resolved" and ns["n"] == 1  # one seed with all three η*
     assert s["findings"]["cf_loss_a_lt_b_lt_c"]["holds_in"] == 1
     c_eta = s["controllers"]["c"]["noise_eta_star_mean"]
     assert c_eta["mean"] == pytest.approx(0.12) and c_eta["per_seed"] == [0.12, None]
     assert s["controllers"]["b"]["cf_loss"]["mean"] == pytest.approx(2.0)
+    # over five seeds the verdict comes from the intervals, not from counting signs
+    runs = [_fake_run(i, (0.10, 0.11, 0.12), (0.1, 0.2 + 0.01 * i, 0.3),
+                      (1.0, 2.0 - 0.1 * i, 3.0)) for i in range(5)]
+    five = robustness.summarise_seeds(runs)["findings"]
+    assert five["cf_loss_a_lt_b_lt_c"]["verdict"] == "holds"
+    assert five["cf_loss_a_lt_b_lt_c"]["differences"][0]["mean"] == pytest.approx(0.8)
+    flipped = robustness.summarise_seeds(
+        [_fake_run(i, (0.1, 0.11, 0.12), (0.3, 0.2, 0.1), (3.0, 2.0, 1.0 + 0.1 * i))
+         for i in range(5)])["findings"]
+    assert flipped["cf_loss_a_lt_b_lt_c"]["verdict"] == "reversed"
+    assert flipped["noise_similar"]["verdict"] == "holds"
+    split = robustness.summarise_seeds(
+        [_fake_run(i, (0.1, 0.11, 0.12), (0.1, 0.2, 0.3), (1.0, 1.0 + 2 * (-1) ** i, 5.0))
+         for i in range(5)])["findings"]
+    assert split["cf_loss_a_lt_b_lt_c"]["verdict"] == "not resolved"
 
 
 def test_paired_difference():

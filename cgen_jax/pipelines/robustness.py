@@ -649,50 +649,66 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
 
 
 # ----------------------------------------------------------------------------- the paper's claims
-def findings(results: dict) -> dict:
-    """The paper's robustness findings, each tested on one run's numbers (our criteria, since
-    the paper states them in words; None where a number is missing):
+def claims(results: dict) -> dict:
+    """The paper's robustness findings as numbers of one run (our criteria, since the paper
+    states them in words): name -> (differences, tol). Each difference is oriented so that the
+    claim says it is positive; ``tol`` not None marks a similarity claim, whose differences
+    must lie within ± tol. NaN where a number is missing.
 
-    - ``noise_similar``: every controller's mean η* within 25 % of every other's (the paired
-      per-(scenario, draw) differences are in ``results["noise_paired"]``);
-    - ``cf_loss_a_lt_b_lt_c``; ``l_g_a_lt_b_lt_c``; ``b_worse_l_g_than_a``;
-      ``b_similar_l_p_to_a`` (within 20 % of a's); ``b_worse_on_barriers`` (b's mean loss on
-      the barrier scenarios above a's);
+    - ``noise_similar``: every controller's mean η* within 25 % of every other's (log ratios
+      of the pairs ab, ac, bc within ± log 1.25; the paired per-(scenario, draw) differences
+      are in ``results["noise_paired"]``);
+    - ``cf_loss_a_lt_b_lt_c`` (b - a, c - b); ``l_g_a_lt_b_lt_c`` (the same on L_g);
+      ``b_worse_l_g_than_a``; ``b_similar_l_p_to_a`` ((b - a) / a of L_p within ± 0.2);
+      ``b_worse_on_barriers`` (b's mean loss on the barrier scenarios minus a's);
     - ``c_removes_obstacles``: c's counterfactuals remove more obstacles than they add, and
-      at least as many as a's.
+      more than a's remove.
     """
     c = results["controllers"]
-    eta = [c[n]["noise_eta_star_mean"] for n in "abc"]
+    num = lambda v: np.nan if v is None else float(v)  # noqa: E731
+    eta = {n: num(c[n]["noise_eta_star_mean"]) for n in "abc"}
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_eta = {n: np.log(v) for n, v in eta.items()}
     barrier = {n: [r["cf_loss"] for r in c[n]["per_scenario"] if r["group"] == "barriers"]
                for n in "ab"}
+    diff = lambda k, u, v: c[v][k] - c[u][k]  # noqa: E731
+    mods = {n: c[n]["modifications"] for n in "ac"}
     return {
-        "noise_similar": (None if None in eta else bool(max(eta) <= 1.25 * min(eta))),
-        "cf_loss_a_lt_b_lt_c": bool(c["a"]["cf_loss"] < c["b"]["cf_loss"] < c["c"]["cf_loss"]),
-        "l_g_a_lt_b_lt_c": bool(c["a"]["cf_loss_g"] < c["b"]["cf_loss_g"]
-                                < c["c"]["cf_loss_g"]),
-        "b_worse_l_g_than_a": bool(c["b"]["cf_loss_g"] > c["a"]["cf_loss_g"]),
-        "b_similar_l_p_to_a": bool(abs(c["b"]["cf_loss_p"] - c["a"]["cf_loss_p"])
-                                   <= 0.2 * c["a"]["cf_loss_p"]),
-        "b_worse_on_barriers": (None if not barrier["a"] else
-                                bool(np.mean(barrier["b"]) > np.mean(barrier["a"]))),
-        "c_removes_obstacles": bool(
-            c["c"]["modifications"]["removed"] > c["c"]["modifications"]["added"]
-            and c["c"]["modifications"]["removed"] >= c["a"]["modifications"]["removed"]),
+        "noise_similar": ([log_eta[u] - log_eta[v] for u, v in ("ab", "ac", "bc")],
+                          float(np.log(1.25))),
+        "cf_loss_a_lt_b_lt_c": ([diff("cf_loss", "a", "b"), diff("cf_loss", "b", "c")], None),
+        "l_g_a_lt_b_lt_c": ([diff("cf_loss_g", "a", "b"), diff("cf_loss_g", "b", "c")], None),
+        "b_worse_l_g_than_a": ([diff("cf_loss_g", "a", "b")], None),
+        "b_similar_l_p_to_a": ([diff("cf_loss_p", "a", "b") / c["a"]["cf_loss_p"]], 0.2),
+        "b_worse_on_barriers": ([np.mean(barrier["b"]) - np.mean(barrier["a"])
+                                 if barrier["a"] else np.nan], None),
+        "c_removes_obstacles": ([mods["c"]["removed"] - mods["c"]["added"],
+                                 mods["c"]["removed"] - mods["a"]["removed"]], None),
     }
+
+
+def findings(results: dict) -> dict:
+    """Each of ``claims`` tested on one run's numbers: True / False, None where a number is
+    missing (over seeds, ``summarise_seeds`` gives each a verdict from its interval)."""
+    out = {}
+    for name, (d, tol) in claims(results).items():
+        d = np.asarray(d, np.float64)
+        out[name] = (None if not np.all(np.isfinite(d)) else
+                     bool(np.all(np.abs(d) <= tol)) if tol is not None else bool(np.all(d > 0)))
+    return out
 
 
 def paired_difference(a, b, *, n_boot: int = 2000, seed: int = 0) -> dict:
     """Mean of ``a - b`` over paired samples (NaN / inf pairs dropped) and its 95 % bootstrap
-    interval (``n_boot`` resamples of the pairs, NumPy generator ``seed``)."""
+    interval (``metrics.bootstrap_mean_ci``: ``n_boot`` resamples of the pairs, NumPy
+    generator ``seed``)."""
     with np.errstate(invalid="ignore"):  # inf - inf: a pair that never broke, dropped
         d = np.asarray(a, np.float64).ravel() - np.asarray(b, np.float64).ravel()
-    d = d[np.isfinite(d)]
-    if d.size == 0:
+    n = int(np.isfinite(d).sum())
+    if n == 0:
         return {"mean": None, "ci": None, "n": 0}
-    rng = np.random.default_rng(seed)
-    boot = d[rng.integers(0, d.size, (n_boot, d.size))].mean(1)
-    return {"mean": float(d.mean()), "ci": [float(np.quantile(boot, 0.025)),
-                                            float(np.quantile(boot, 0.975))], "n": int(d.size)}
+    m, lo, hi = metrics.bootstrap_mean_ci(d, n_boot=n_boot, seed=seed)
+    return {"mean": m, "ci": [lo, hi], "n": n}
 
 
 SEED_KEYS = ("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p", "cf_loss_c",
@@ -701,7 +717,9 @@ SEED_KEYS = ("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p", "cf_los
 
 def summarise_seeds(runs: list[dict]) -> dict:
     """Mean, std and per-seed values of each controller's numbers over runs of several seeds,
-    and for each of the paper's findings the number of seeds where it holds."""
+    and for each of the paper's findings the number of seeds where it holds and its
+    ``metrics.verdict`` over the seeds: "holds", "reversed" or "not resolved" from the
+    bootstrap interval of each of its differences (``claims``), not from one run's sign."""
     out = {"seeds": [r["seed"] for r in runs], "controllers": {}, "findings": {}}
     for n in husky.CONTROLLERS:
         out["controllers"][n] = {}
@@ -712,11 +730,13 @@ def summarise_seeds(runs: list[dict]) -> dict:
                                         "std": float(np.std(ok)) if ok else None,
                                         "per_seed": vals}
     tested = [findings(r) for r in runs]
+    numbers = [claims(r) for r in runs]
     for f in tested[0]:
         held = [t[f] for t in tested]
+        v = metrics.verdict([n[f][0] for n in numbers], tol=numbers[0][f][1])
         out["findings"][f] = {"holds_in": int(sum(h is True for h in held)),
                               "fails_in": int(sum(h is False for h in held)),
-                              "of": len(held), "per_seed": held}
+                              "of": len(held), "per_seed": held, **v}
     return out
 
 
