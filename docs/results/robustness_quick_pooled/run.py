@@ -4,8 +4,10 @@ pose mode, at the CPU default, on both draws (the robustness job's 10 x 19 pairs
 held-out second draw of 21 x 19), with robustness.run's keys:
 python run.py CKPT_DIR OUT_DIR [MODE [DRAW ...]]  (MODE pose (default) or environment; DRAW
 first and / or second, both by default; CKPT_DIR: a finished `experiments/robustness.py` run's
---out, whose controllers it loads)."""
+--out, whose controllers it loads; an empty or new folder: trained there first). The preset is
+``PRESET`` from the environment, quick by default (gpu: the GPU preset's draws and search)."""
 import dataclasses
+import os
 import sys
 
 import jax
@@ -19,7 +21,8 @@ from cgen_jax.pipelines.common import Stages, provenance
 ckpt, out = sys.argv[1], sys.argv[2]
 mode = sys.argv[3] if len(sys.argv) > 3 else "pose"
 which = sys.argv[4:] or ["first", "second"]
-cfg = robustness.get_config("quick", second_draw=7)
+preset = os.environ.get("PRESET", "quick")
+cfg = robustness.get_config(preset, second_draw=7)
 h = cfg.husky
 cfg = dataclasses.replace(cfg, husky=dataclasses.replace(h, scene_search=dataclasses.replace(
     h.scene_search, modes=(mode,), random_budgets=(), screened_budgets=(1.0, 2.0))))
@@ -31,7 +34,7 @@ goals = np.asarray(goals)
 draws = {"first": (sc, husky.key_of(0, "scene")),
          "second": (robustness.second_scenarios(cfg, prep, sc, husky.key_of(0, "draw2")),
                     husky.key_of(0, "scene2"))}
-res = {"preset": "quick", "seed": 0, "mode": mode, "provenance": provenance(),
+res = {"preset": preset, "seed": 0, "mode": mode, "provenance": provenance(),
        "scene_search": dataclasses.asdict(cfg.husky.scene_search), "draws": {}}
 for draw, (s, key) in ((d, draws[d]) for d in which):
     n_s = len(s["images"])
