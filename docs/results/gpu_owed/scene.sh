@@ -1,9 +1,9 @@
 #!/bin/bash
 # Issue 34's GPU runs, one device call (kind nvidia-h100-x1, carry [".whl"]).
-# Done 2026-12-22 (docs/results/robustness_gpu_scene): the benchmark, and the robustness run up
-# to its figures (it reached the 420 s cap while writing them, so no results.json).
-# Still owed: the whole robustness run with its results.json, in one call with no benchmark:
-#   T=560 B=0 bash docs/results/gpu_owed/scene.sh
+# Done 2026-12-22: the benchmark (B=120) and the whole robustness run with its results.json
+# (T=560 B=0, docs/results/robustness_gpu_scene). The GPU preset's second draw ran through
+# docs/results/robustness_quick_pooled/run.py with PRESET=gpu (docs/results/robustness_gpu_second_draw).
+# Nothing of issue 34 is owed here now.
 # The checkpoints (ckpt.tgz, 75 MB) exceed what a call can bring back or carry, so a run cannot
 # resume across calls.
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
