@@ -679,12 +679,18 @@ def claims(results: dict) -> dict:
         "cf_loss_a_lt_b_lt_c": ([diff("cf_loss", "a", "b"), diff("cf_loss", "b", "c")], None),
         "l_g_a_lt_b_lt_c": ([diff("cf_loss_g", "a", "b"), diff("cf_loss_g", "b", "c")], None),
         "b_worse_l_g_than_a": ([diff("cf_loss_g", "a", "b")], None),
-        "b_similar_l_p_to_a": ([diff("cf_loss_p", "a", "b") / c["a"]["cf_loss_p"]], 0.2),
+        "b_similar_l_p_to_a": ([_ratio(diff("cf_loss_p", "a", "b"), c["a"]["cf_loss_p"])],
+                               0.2),
         "b_worse_on_barriers": ([np.mean(barrier["b"]) - np.mean(barrier["a"])
                                  if barrier["a"] else np.nan], None),
         "c_removes_obstacles": ([mods["c"]["removed"] - mods["c"]["added"],
                                  mods["c"]["removed"] - mods["a"]["removed"]], None),
     }
+
+
+def _ratio(a, b) -> float:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(np.float64(a) / np.float64(b))
 
 
 def findings(results: dict) -> dict:
