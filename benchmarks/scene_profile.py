@@ -14,7 +14,13 @@ over the batch and timed alone (median of ``--repeats`` calls, compile excluded)
 - ``hard_render``: the projected deck drawn exactly;
 - ``controller`` / ``controller_grad``: the controller on the frames, forward alone and with its
   gradient in the frame;
-- ``prices_grad``: the plausibility, edit and path prices with their gradient.
+- ``prices_grad``: the plausibility, edit and path prices with their gradient;
+- with ``--bf16``, ``controller_bf16`` / ``controller_grad_bf16``: the controller's two passes
+  with its params and frames cast to bfloat16 (computed in bfloat16), and how far its
+  waypoints move from float32's (``bf16_waypoint_error_m``).
+
+``--parts a,b`` times only those parts (the sweep's floor needs ``controller`` and
+``controller_grad``; ``step`` gives the shares).
 
 XLA's cost analysis (the CPU program: ``benchmarks/search.py``'s ``xla_cost``) counts each part's
 FLOPs. From the controller's measured forward-and-gradient rate and the count, the report gives
@@ -64,6 +70,8 @@ def main(argv=None) -> dict:
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--no-flops", action="store_true", help="skip XLA's CPU cost analysis")
+    p.add_argument("--bf16", action="store_true", help="also time the controller in bfloat16")
+    p.add_argument("--parts", default=None, help="comma-separated parts to time (default all)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     cfg = husky.get_config(args.preset)
@@ -116,6 +124,16 @@ def main(argv=None) -> dict:
         "controller_grad": (v(ctrl_grad, (0, None)), (images, params.predictor)),
         "prices_grad": (v(jax.value_and_grad(prices, 2)), (xs, goals, zs)),
     }
+    if args.bf16:
+        bf = lambda t: jax.tree.map(lambda a: a.astype(jnp.bfloat16), t)  # noqa: E731
+        p16, im16 = bf(params.predictor), bf(images)
+        parts["controller_bf16"] = (v(one, (None, 0)), (p16, im16))
+        parts["controller_grad_bf16"] = (v(ctrl_grad, (0, None)), (im16, p16))
+    if args.parts:
+        want = args.parts.split(",")
+        if unknown := sorted(set(want) - set(parts)):
+            raise SystemExit(f"unknown parts {unknown}: choose from {sorted(parts)}")
+        parts = {k: parts[k] for k in want}
     res = {"benchmark": "scene_profile", "device": str(jax.devices()[0].device_kind),
            "platform": jax.default_backend(), "versions": _versions(), **_git(),
            "date": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -140,25 +158,35 @@ def main(argv=None) -> dict:
               + (f"  {row['mflop_per_instance']:8.2f} MFLOP  {row['gflops']:8.1f} GFLOP/s"
                  if "gflops" in row else ""), flush=True)
         write_json(out, res)
-    st = res["parts"]["step"]["us_per_instance"]
-    res["share_of_step"] = {k: r["us_per_instance"] / st for k, r in res["parts"].items()
-                            if k != "step"}
+    if args.bf16:
+        w32 = jax.jit(v(one, (None, 0)))(params.predictor, images)
+        w16 = jax.jit(v(one, (None, 0)))(p16, im16).astype(jnp.float32)
+        err = np.linalg.norm(np.asarray(w32 - w16).reshape(-1, 5, 2), axis=-1).mean(-1)
+        res["bf16_waypoint_error_m"] = {"mean": float(err.mean()), "max": float(err.max())}
+        print(f"  bf16 vs f32 waypoints: mean {err.mean():.4f} m, max {err.max():.4f} m",
+              flush=True)
+    if "step" in res["parts"]:
+        st = res["parts"]["step"]["us_per_instance"]
+        res["share_of_step"] = {k: r["us_per_instance"] / st for k, r in res["parts"].items()
+                                if k != "step"}
     # the sweep: every instance-step needs the controller forward and gradient (soft) and one
     # forward more (the projected deck), at the rate measured here
     n = N_CONTROLLERS * N_SCENARIOS * N_GOALS * scfg.steps * ss.restarts
     c = res["parts"]
-    ctrl_us = c["controller_grad"]["us_per_instance"] + c["controller"]["us_per_instance"]
-    res["sweep"] = {"instance_steps": n, "steps": scfg.steps, "restarts": ss.restarts,
-                    "controller_only_s": n * ctrl_us * 1e-6,
-                    "step_parts_s": n * st * 1e-6}
-    if "mflop_per_instance" in c["controller"]:
+    res["sweep"] = {"instance_steps": n, "steps": scfg.steps, "restarts": ss.restarts}
+    for tag in ("", "_bf16"):
+        if {"controller" + tag, "controller_grad" + tag} <= set(c):
+            us = c["controller_grad" + tag]["us_per_instance"] + c["controller" + tag][
+                "us_per_instance"]
+            res["sweep"]["controller_only" + tag + "_s"] = n * us * 1e-6
+    if "step" in c:
+        res["sweep"]["step_parts_s"] = n * c["step"]["us_per_instance"] * 1e-6
+    if "mflop_per_instance" in c.get("controller", {}):
         res["sweep"]["controller_tflop"] = n * (c["controller_grad"]["mflop_per_instance"] +
                                                 c["controller"]["mflop_per_instance"]) / 1e6
-    print(f"sweep of {n:,} instance-steps: the controller's passes alone "
-          f"{res['sweep']['controller_only_s']:.2f} s at this rate"
-          + (f" ({res['sweep']['controller_tflop']:.0f} TFLOP)" if "controller_tflop" in
-             res["sweep"] else "") + f", the step's parts {res['sweep']['step_parts_s']:.2f} s",
-          flush=True)
+    print(f"sweep of {n:,} instance-steps: " + ", ".join(
+        f"{k[:-2]} {v_:.2f} s" for k, v_ in res["sweep"].items() if k.endswith("_s")),
+        flush=True)
     write_json(out, res)
     return res
 
