@@ -230,6 +230,30 @@ def test_same_seed_same_results(tiny_run, tmp_path):
     assert without_timings(a) == without_timings(b)
 
 
+@pytest.mark.slow
+def test_space_both_reports_the_latent_path_on_the_second_draw(tiny_run, tmp_path):
+    """``space="both"`` with a second draw: the held-out pairs get the scene rows and the
+    latent path's beside them (the tiny run's checkpoints reused)."""
+    import dataclasses
+    import shutil
+
+    from cgen_jax.pipelines import robustness
+    cfg, out, _ = tiny_run
+    shutil.copytree(out / "checkpoints", tmp_path / "checkpoints")
+    shutil.copytree(out / "data", tmp_path / "data")
+    res = robustness.run(dataclasses.replace(cfg, second_draw=1, truth_layouts=0), tmp_path,
+                         seed=0, progress=False, log=lambda m: 0, space="both", preset="tiny")
+    draw2 = res["second_draw"]
+    assert draw2["n_scenarios"] == 3
+    for name in "abc":
+        row = draw2["controllers"][name]
+        assert set(row) == set(cfg.husky.scene_search.modes) | {"latent"}
+        lat = row["latent"]
+        assert 0.0 <= lat["verified_rate"] <= lat["verified_improvement_rate"] <= 1.0
+        assert 0.0 <= lat["unrealisable_rate"] <= 1.0 and np.isfinite(lat["cf_loss"])
+        assert "latent" in res["controllers"][name]  # and beside the first draw's too
+
+
 def _fake_run(seed, eta, l_g, cf, removed=(1.0, 1.0, 2.0), added=(0.5, 0.5, 0.5)):
     ctl = {n: {"noise_eta_star_mean": eta[i], "cf_loss": cf[i], "cf_loss_g": l_g[i],
                "cf_loss_p": 0.05, "cf_loss_c": 0.03, "modifications_mean": 1.0,

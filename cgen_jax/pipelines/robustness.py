@@ -79,8 +79,8 @@ class Config:
     n_barriers: int = 4
     n_goals: int = 19  # goal rays evenly over [-45°, 45°]
     # A second draw of scenarios (this many per group, none / cones / barriers, at random
-    # among the held-out frames the first draw did not take), searched in scene space only:
-    # pairs no setting was tuned on. 0: none.
+    # among the held-out frames the first draw did not take), searched in scene space (and in the
+    # latent beside it with space "both"): pairs no setting was tuned on. 0: none.
     second_draw: int = 0
     # Ground truth (``ground_truth``): each controller toured in MJX on this many fresh
     # layouts per regime, no counterfactual. 0: not measured.
@@ -193,6 +193,19 @@ def sweep_and_verify(cfg: Config, prep: husky.Prepared, fns: dict, params, sc: d
                             np.repeat(sc["pose"], n_g, 0), np.tile(goals, (n_s, 1, 1)),
                             cfg.husky.verify, key=k_verify)
     return sw, v
+
+
+def _latent_summary(sw, v: dict) -> dict:
+    """One controller's latent sweep (``sweep_and_verify``'s pair) over all its pairs."""
+    return {"cf_loss": float(np.mean(sw.l_cgen)), "cf_loss_g": float(np.mean(sw.l_g)),
+            "cf_loss_p": float(np.mean(sw.l_p)), "cf_loss_c": float(np.mean(sw.l_c)),
+            "modifications_mean": float(np.mean(v["added"] + v["removed"] + v["moved"])),
+            "modifications": {k: float(np.mean(v[k])) for k in ("added", "removed", "moved")},
+            "verified_improvement_rate": float(np.mean(v["improved"])),
+            "verified_rate": float(np.mean(v["verified"])),
+            "unrealisable_rate": float(1.0 - np.mean(v["realisable"])),
+            "converged_rate": float(np.mean(sw.converged)),
+            "diverged_rate": float(np.mean(sw.diverged))}
 
 
 SPACES = ("scene", "latent", "both")
@@ -345,17 +358,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
             "unrealisable_rate": float(1.0 - np.mean(realisable[i])),
             "noise_eta_star_mean": float(np.mean(eta[i][finite[i]])) if finite[i].any() else None,
         } for i in range(n_s)]
-        latent = {"cf_loss": float(np.mean(sw.l_cgen)), "cf_loss_g": float(np.mean(sw.l_g)),
-               "cf_loss_p": float(np.mean(sw.l_p)), "cf_loss_c": float(np.mean(sw.l_c)),
-               "modifications_mean": float(np.mean(mods)),
-               "modifications": {k: float(np.mean(v[k])) for k in ("added", "removed",
-                                                                     "moved")},
-               "verified_improvement_rate": float(np.mean(improved)),
-               "verified_rate": float(np.mean(v["verified"])),
-               "unrealisable_rate": float(1.0 - np.mean(realisable)),
-               "converged_rate": float(np.mean(sw.converged)),
-               "diverged_rate": float(np.mean(sw.diverged)),
-               "per_scenario": per_scenario}
+        latent = _latent_summary(sw, v) | {"per_scenario": per_scenario}
         if space == "latent":
             row.update(latent)
             heat.append([r["cf_loss"] for r in per_scenario])
@@ -377,17 +380,25 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                                   "scenario_groups": sc2["group"].tolist(),
                                   "rule": "random held-out frames the first draw did not take",
                                   "controllers": {}}
-        k2 = husky.key_of(seed, "scene2")
+        k2, k2_latent = husky.key_of(seed, "scene2"), husky.key_of(seed, "latent2")
         for name in husky.CONTROLLERS:
             k2, k_n = jax.random.split(k2)
             decks = scene_sweep(cfg, prep, prep.controllers[name], sc2, goals, thetas, k_n,
                                 stages, f"{name}_draw2")
             th2 = np.tile(np.asarray(thetas), n2)
-            results["second_draw"]["controllers"][name] = {
+            row2 = results["second_draw"]["controllers"][name] = {
                 m: husky_scene.summarise(r, th2) for m, r in decks.items()}
             for m, r in decks.items():
                 log(f"[robustness] second draw {name} scene/{m}: verified "
-                    f"{results['second_draw']['controllers'][name][m]['verified_rate']:.2f}")
+                    f"{row2[m]['verified_rate']:.2f}")
+            if space == "both":  # the latent path beside, on the same held-out pairs
+                k2_latent, k_s, k_v = jax.random.split(k2_latent, 3)
+                sw, v = sweep_and_verify(cfg, prep, fns, prep.controllers[name], sc2, goals,
+                                         k_s, k_v, stages, f"{name}_draw2")
+                row2["latent"] = _latent_summary(sw, v)
+                log(f"[robustness] second draw {name} latent: verified "
+                    f"{row2['latent']['verified_rate']:.2f}, unrealisable "
+                    f"{row2['latent']['unrealisable_rate']:.2f}")
     if cfg.truth_layouts:
         with stages("ground_truth", f"ground truth: {len(prep.controllers)} controllers x "
                     f"{len(hk.REGIMES)} regimes x {cfg.truth_layouts} fresh layouts, toured "
