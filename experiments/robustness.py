@@ -3,19 +3,22 @@
 Generates the demonstrations of the three regimes in MJX, trains the controllers a / b / c,
 the shared VAE and the critic (or reuses them from an earlier run into the same folder, unless
 --fresh), then compares the controllers by the noise baseline (the critical gain η*) and by
-the counterfactual loss they need to reach goals (a latent search per scenario × goal), each
-counterfactual verified by rebuilding its deck in MJX and driving the controller. Writes
-DIR/results.json, noise.png, cf_heatmap.png, counterfactuals.png, counterfactuals.npz, data/
-and checkpoints/ (DIR: --out, default runs/robustness_<preset>). --augment adds the
-counterfactual data augmentation of controller b (or c): augment.png, augment_decks.png and
-results.json's "augment" block.
+the counterfactuals they need to reach goals: per scenario × goal, a search over the deck
+itself (--space scene, the default; the paper's VAE latent with --space latent or both), each
+counterfactual deck driven in MJX with the controller in the loop. Writes DIR/results.json,
+noise.png, cf_heatmap.png, counterfactuals.png, scene_*.png, counterfactuals.npz, data/ and
+checkpoints/ (DIR: --out, default runs/robustness_<preset>). --truth-layouts N tours every
+controller on N fresh layouts per regime (the ground truth); --variants adds controllers made
+to differ on purpose, and with the ground truth each measure's rank agreement with it.
+--augment adds the counterfactual data augmentation of controller b (or c): augment.png,
+augment_decks.png and results.json's "augment" block.
 """
 
 from __future__ import annotations
 
 import sys
 
-from cgen_jax.pipelines import robustness
+from cgen_jax.pipelines import husky, robustness
 from cgen_jax.pipelines.common import base_parser, main_guard
 
 
@@ -45,10 +48,20 @@ def main(argv=None) -> int:
                         "scored by the controller's kinematic closed loop, the best driven in "
                         "MJX) at these multiples of the gradient search's controller passes "
                         "(1x in the quick and gpu presets; pooled with the gradient search)")
+    p.add_argument("--truth-layouts", type=int, default=None, metavar="N",
+                   help="ground truth: tour every controller in MJX on N fresh layouts per "
+                        "regime, with no counterfactual")
+    p.add_argument("--variants", nargs="*", default=None, metavar="NAME",
+                   choices=list(husky.VARIANTS),
+                   help="also train and measure these extra controllers made to differ on "
+                        f"purpose ({', '.join(husky.VARIANTS)}; all when none is named); with "
+                        "--truth-layouts, each measure's rank agreement with the simulator")
     args = p.parse_args(argv)
 
     def run():
-        cfg = robustness.get_config(args.preset, second_draw=args.second_draw)
+        cfg = robustness.get_config(
+            args.preset, second_draw=args.second_draw, truth_layouts=args.truth_layouts,
+            variants=None if args.variants is None else tuple(args.variants or husky.VARIANTS))
         scene_kw = {k: tuple(v) for k, v in (("modes", args.modes),
                                              ("screened_budgets", args.screened)) if v}
         if scene_kw:

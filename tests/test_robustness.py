@@ -254,6 +254,58 @@ def test_space_both_reports_the_latent_path_on_the_second_draw(tiny_run, tmp_pat
         assert "latent" in res["controllers"][name]  # and beside the first draw's too
 
 
+@pytest.mark.slow
+def test_variants_are_measured_like_abc_and_ranked_against_the_ground_truth(tiny_run,
+                                                                            tmp_path):
+    """Extra controllers (``husky.VARIANTS``) get every measure a / b / c get, the ground
+    truth tours all of them, ``rank_agreement`` correlates each measure with it; a, b and c's
+    own numbers do not move."""
+    import dataclasses
+    import json
+    import shutil
+
+    from cgen_jax.pipelines import robustness
+    from cgen_jax.pipelines.common import without_timings
+    cfg, out, _ = tiny_run
+    shutil.copytree(out / "checkpoints", tmp_path / "checkpoints")
+    shutil.copytree(out / "data", tmp_path / "data")
+    res = robustness.run(dataclasses.replace(cfg, variants=("a_50", "a_plain")), tmp_path,
+                         seed=0, progress=False, log=lambda m: 0, preset="tiny")
+    names = ["a", "b", "c", "a_50", "a_plain"]
+    assert list(res["controllers"]) == names
+    assert res["controllers"]["a_plain"]["trained_on"] == "cones+barriers"
+    rep = res["training"]["controllers"]["a_plain"]
+    assert rep["base"] == "a" and rep["augmentation"] is False
+    assert sorted(res["ground_truth"]["overall"]) == sorted(names)
+    ra = res["rank_agreement"]
+    assert ra["controllers"] == names and len(ra["ground_truth"]["completion_rate"]) == 5
+    assert ra["ground_truth_cost"]["mjx_rollouts"] == 3 * cfg.truth_layouts
+    for m in ("noise_eta_star", "cf_loss", "pose_verified_rate"):
+        row = ra["measures"][m]
+        assert len(row["values"]) == 5
+        assert row["kendall_tau"] is None or -1.0 <= row["kendall_tau"] <= 1.0
+    assert ra["measures"]["cf_loss"]["mjx_rollouts"] == 0
+    assert ra["measures"]["pose_verified_rate"]["mjx_rollouts"] > 0
+    first = json.loads((out / "results.json").read_text())["controllers"]["a"]
+    assert without_timings(res["controllers"]["a"]) == without_timings(first)
+    with pytest.raises(ValueError, match="unknown controller variants"):
+        robustness.get_config("tiny", variants=("a_10",))
+
+
+def test_variant_demos_are_nested_subsets_of_the_base_controllers():
+    from cgen_jax.pipelines import husky
+    demo = np.repeat(np.arange(12), 5)  # 12 demos of 5 frames, 3 held out
+    held = np.isin(demo, [2, 7, 11])
+    prep = husky.Prepared(None, {"cones+barriers": {"demo": demo}},
+                          {"cones+barriers": held}, 0.9, None, {}, None, None, None, None, {})
+    cfg = husky.get_config("tiny")
+    m25, m50, mall = (husky.variant_train_mask(cfg, prep, n, 0)
+                      for n in ("a_25", "a_50", "a_plain"))
+    assert not (m50 & held).any() and (mall == ~held).all()
+    assert len(np.unique(demo[m25])) == 2 and len(np.unique(demo[m50])) == 4  # of 9
+    assert (m25 <= m50).all() and (m50 <= mall).all()
+
+
 def _fake_run(seed, eta, l_g, cf, removed=(1.0, 1.0, 2.0), added=(0.5, 0.5, 0.5)):
     ctl = {n: {"noise_eta_star_mean": eta[i], "cf_loss": cf[i], "cf_loss_g": l_g[i],
                "cf_loss_p": 0.05, "cf_loss_c": 0.03, "modifications_mean": 1.0,

@@ -38,6 +38,13 @@ from cgen_jax.sim import husky as hk
 
 # Controller name -> the regime of the demonstrations it learns from (the paper's a, b, c).
 CONTROLLERS = {"a": "cones+barriers", "b": "cones", "c": "none"}
+# Extra controllers made to differ on purpose, for testing whether a robustness measure ranks
+# controllers as the simulator does (``train_variants``). Name -> (the paper's controller whose
+# regime, network and key it shares, the share of that controller's training demos it sees
+# (whole demos; the smaller shares are subsets of the larger), whether it keeps the training
+# augmentation (pixel noise and brightness)).
+VARIANTS = {"a_25": ("a", 0.25, True), "a_50": ("a", 0.5, True), "a_plain": ("a", 1.0, False),
+            "b_50": ("b", 0.5, True), "b_plain": ("b", 1.0, False)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -377,6 +384,54 @@ def prepare(cfg: Config, out_dir, *, seed: int = 0, progress: bool = True, log=p
     reports["vae"].update(latent_dim=cfg.vae_arch.latent_dim, beta_kl=cfg.vae_beta_kl)
     return Prepared(scene, data, held, speed, pr.apply_fn(cfg.controller), params, vae,
                     vae_params, nets.apply_fn(C), critic_params, reports)
+
+
+def variant_train_mask(cfg: Config, prep: Prepared, name: str, seed: int) -> np.ndarray:
+    """The training frames of variant ``name`` (``VARIANTS``): the first ``share`` of its base
+    controller's training demos in an order drawn once per seed (nested across shares)."""
+    base, share, _ = VARIANTS[name]
+    regime = CONTROLLERS[base]
+    train = ~prep.held_out[regime]
+    demos = np.unique(prep.data[regime]["demo"][train])
+    order = np.asarray(jax.random.permutation(jax.random.fold_in(controller_key(seed, base), 1),
+                                              len(demos)))
+    keep = demos[order[:max(1, round(share * len(demos)))]]
+    return train & np.isin(prep.data[regime]["demo"], keep)
+
+
+def train_variants(cfg: Config, prep: Prepared, out_dir, names, *, seed: int = 0,
+                   progress: bool = True, stages: Stages | None = None) -> Prepared:
+    """``prep`` with the ``VARIANTS`` ``names`` trained (or restored from ``out_dir``) and
+    added to ``prep.controllers``. Each is its base controller's network and training key on a
+    subset of its training demos (``variant_train_mask``) and / or without the augmentation;
+    validated on the same held-out demos."""
+    if unknown := sorted(set(names) - set(VARIANTS)):
+        raise ValueError(f"unknown controller variants {unknown}: choose from "
+                         f"{', '.join(VARIANTS)}")
+    stages = stages or Stages("husky", print)
+    params, reports = dict(prep.controllers), dict(prep.reports)
+    reports["controllers"] = dict(reports.get("controllers", {}))
+    for name in names:
+        base, share, augment = VARIANTS[name]
+        regime = CONTROLLERS[base]
+        ctrl = cfg.controller if augment else dataclasses.replace(cfg.controller,
+                                                                  noise_std=0.0, brightness=0.0)
+        vcfg = dataclasses.replace(cfg, controller=ctrl)
+        mask = variant_train_mask(cfg, prep, name, seed)
+        spec = {**controller_spec(vcfg, seed, base), "variant": name, "share": share,
+                "augment": augment}
+        with stages(f"controller_{name}", f"controller {name}: {base}'s network on "
+                    f"{share:.0%} of its {regime} demos"
+                    + ("" if augment else ", no augmentation")):
+            params[name], rep = cached(
+                Path(out_dir) / "checkpoints" / f"controller_{name}", spec,
+                lambda vcfg=vcfg, mask=mask, regime=regime, base=base, name=name:
+                train_controller(vcfg, prep.scene, controller_key(seed, base),
+                                 prep.data[regime], mask, prep.held_out[regime], name,
+                                 progress))
+        reports["controllers"][name] = {**rep, "trained_on": regime, "base": base,
+                                        "share_of_demos": share, "augmentation": augment}
+    return prep._replace(controllers=params, reports=reports)
 
 
 # ----------------------------------------------------------------------------- scenarios

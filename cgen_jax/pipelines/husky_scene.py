@@ -384,6 +384,20 @@ def _outcome(r: dict, sel=None) -> dict:
     return out
 
 
+def verified_edits(r: dict) -> dict | None:
+    """The mean edits of the verified decks alone (what it took to reach the goal), with
+    ``obstacles``: cones and barriers added or removed a pair. None where none verified."""
+    v = np.asarray(r["verified"], bool)
+    if not v.any():
+        return None
+    e = {k: _mean(np.asarray(r[k], np.float64)[v]) for k in EDIT_KEYS}
+    e["robot_turn_abs_deg"] = _mean(np.abs(np.asarray(r["robot_turn_deg"], np.float64))[v])
+    e["obstacles"] = sum(e[k] for k in ("cones_added", "cones_removed", "barriers_added",
+                                        "barriers_removed"))
+    e["n"] = int(v.sum())
+    return e
+
+
 def summarise(res: dict, thetas) -> dict:
     """The numbers of one controller's scene counterfactuals (``counterfactual_decks``) for
     ``results.json``: outcome rates with Wilson intervals, the edits, P's goal error on the
@@ -404,7 +418,8 @@ def summarise(res: dict, thetas) -> dict:
            "search_s": round(float(res["search_s"]), 3),
            "verify_s": round(float(res["verify_s"]), 3),
            "evaluations_per_pair": int(res["evaluations_per_pair"]),
-           "restart_chosen": np.bincount(res["restart"]).tolist()}
+           "restart_chosen": np.bincount(res["restart"]).tolist(),
+           "verified_edits": verified_edits(res)}
     row["per_goal"] = [{"theta_deg": float(t), **_outcome(res, thetas == t)}
                        for t in np.unique(thetas)]
     for name in ("random", "screened"):  # "objective": the score the draws were ranked by
@@ -417,7 +432,8 @@ def summarise(res: dict, thetas) -> dict:
     if "pooled" in res:  # the gradient search's and the screened baseline's decks pooled
         p = res["pooled"]
         row["pooled"] = {"evaluations_per_pair": int(p["evaluations_per_pair"]),
-                         "from_screened_rate": float(np.mean(p["source"] == 1)), **_outcome(p)}
+                         "from_screened_rate": float(np.mean(p["source"] == 1)), **_outcome(p),
+                         "verified_edits": verified_edits(p)}
     return row
 
 

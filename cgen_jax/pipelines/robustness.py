@@ -85,6 +85,10 @@ class Config:
     # Ground truth (``ground_truth``): each controller toured in MJX on this many fresh
     # layouts per regime, no counterfactual. 0: not measured.
     truth_layouts: int = 0
+    # Extra controllers made to differ on purpose (``husky.VARIANTS`` names), measured like
+    # a / b / c; with ground truth, ``rank_agreement`` tests each measure's ranking of all of
+    # them against the simulator's.
+    variants: tuple[str, ...] = ()
 
     def __post_init__(self):
         if min(self.n_none, self.n_cones, self.n_barriers) < 0 or self.n_none < 1:
@@ -95,6 +99,9 @@ class Config:
             raise ValueError("n_goals must be positive")
         if self.truth_layouts < 0:
             raise ValueError(f"truth_layouts must be >= 0, got {self.truth_layouts}")
+        if unknown := sorted(set(self.variants) - set(husky.VARIANTS)):
+            raise ValueError(f"unknown controller variants {unknown}: choose from "
+                             f"{', '.join(husky.VARIANTS)}")
 
 
 PRESETS = {
@@ -195,6 +202,11 @@ def sweep_and_verify(cfg: Config, prep: husky.Prepared, fns: dict, params, sc: d
     return sw, v
 
 
+def _regime(name: str) -> str:
+    """The demonstrations' regime of controller ``name`` (a paper controller or a variant)."""
+    return husky.CONTROLLERS[husky.VARIANTS[name][0] if name in husky.VARIANTS else name]
+
+
 def _latent_summary(sw, v: dict) -> dict:
     """One controller's latent sweep (``sweep_and_verify``'s pair) over all its pairs."""
     return {"cf_loss": float(np.mean(sw.l_cgen)), "cf_loss_g": float(np.mean(sw.l_g)),
@@ -280,6 +292,10 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     stages = Stages("robustness", log)
     memory = {}
     prep = husky.prepare(cfg.husky, out, seed=seed, progress=progress, log=log, stages=stages)
+    if cfg.variants:
+        prep = husky.train_variants(cfg.husky, prep, out, cfg.variants, seed=seed,
+                                    progress=progress, stages=stages)
+    names = [*husky.CONTROLLERS, *cfg.variants]
     memory["prepare_peak_rss_gb"] = _peak_rss_gb()
     sc = scenarios(cfg, prep)
     thetas, goals = gl.goal_grid(cfg.n_goals, prep.speed)
@@ -300,7 +316,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                "controllers": {}, "training": prep.reports}
     arrays = {"originals": sc["images"], "goals": goals, "theta_deg": np.asarray(thetas)}
     noise_rows, heat, cf_examples, search_keys, scene_results = {}, [], {}, {}, {}
-    for name in husky.CONTROLLERS:
+    for name in names:
         params = prep.controllers[name]
         with stages(f"noise_{name}", f"controller {name}: noise baseline, {n_s} scenarios x "
                     f"{cfg.noise.draws} draws x {cfg.noise.n_etas} gains"):
@@ -311,7 +327,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         k_scene, k_sc = jax.random.split(k_scene)
         search_keys[name] = (k_s, k_v)
         finite = np.isfinite(eta)
-        row = {"trained_on": husky.CONTROLLERS[name],
+        row = {"trained_on": _regime(name),
                "noise_eta_star_mean": float(np.mean(eta[finite])) if finite.any() else None,
                "noise_eta_star_std": float(np.std(eta[finite])) if finite.any() else None,
                "noise_never_exceeded": float(np.mean(~finite))}
@@ -409,6 +425,11 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         log("[robustness] ground truth (completion over all regimes): " + ", ".join(
             f"{n} {r['completion_rate']:.2f}" for n, r in
             results["ground_truth"]["overall"].items()))
+        results["rank_agreement"] = rank_agreement(results, cfg.husky.verify.horizon_s)
+        log("[robustness] rank agreement with the ground truth (Kendall τ over "
+            f"{len(names)} controllers): " + ", ".join(
+                f"{m} {r['kendall_tau']:+.2f}" for m, r in
+                results["rank_agreement"]["measures"].items() if r["kendall_tau"] is not None))
     results["noise_paired"] = {  # the same scenarios and draws for every controller
         f"{u}-{v}": paired_difference(noise_rows[u][0], noise_rows[v][0])
         for u, v in (("a", "b"), ("a", "c"), ("b", "c"))}
@@ -429,7 +450,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     plots.noise_baseline({n: r[0] for n, r in noise_rows.items()},
                          {n: r[1] for n, r in noise_rows.items()}, cfg.noise.etas,
                          cfg.noise.epsilon, out / "noise.png")
-    plots.heatmap(np.asarray(heat).T, labels, list(husky.CONTROLLERS), out / "cf_heatmap.png",
+    plots.heatmap(np.asarray(heat).T, labels, names, out / "cf_heatmap.png",
                   title="mean counterfactual loss L_cgen over the goals (stronger red = higher)")
     mid = n_g // 2 + n_g // 4  # a goal to the left of straight ahead
     plots.counterfactual_rows(sc["images"], {f"controller {n}": x[:, mid] for n, x in
@@ -442,7 +463,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
             th = np.tile(np.asarray(thetas), n_s)
             husky_scene.figure(prep.scene, r, husky_scene.pick_examples(r, th),
                                out / f"scene_{name}_{m}.png",
-                               title=f"controller {name} ({husky.CONTROLLERS[name]}), scene "
+                               title=f"controller {name} ({_regime(name)}), scene "
                                      f"counterfactuals, {m}: original (rows 1, 3) and "
                                      f"counterfactual (rows 2, 4); driven in MJX")
     if scene_results:
@@ -516,6 +537,60 @@ def ground_truth(scene: hk.HuskyScene, predict, params: dict, key, n_layouts: in
     out["overall"] = overall
     out["rank"] = sorted(names, key=lambda n: (-overall[n]["completion_rate"],
                                                -overall[n]["mean_progress"]))
+    return out
+
+
+def _measures(row: dict) -> dict:
+    """One controller's robustness measures from its ``results.json`` row: name -> (value,
+    +1 where a larger value means a more robust controller, -1 where a smaller does, MJX
+    rollouts a pair it cost)."""
+    out = {"noise_eta_star": (row.get("noise_eta_star_mean"), 1, 0)}
+    for k in ("cf_loss", "cf_loss_g", "cf_loss_p"):  # the paper's, in the headline space
+        out[k] = (row.get(k), -1, 0)
+    for mode, r in row.get("scene", {}).items():
+        head = r.get("pooled", r)  # the default's decks: pooled where the baseline ran
+        rollouts = head["mjx_rollouts_per_pair"] + 1  # and the original's drive
+        edits = head.get("verified_edits") or {}
+        out[f"{mode}_verified_rate"] = (head["verified_rate"], 1, rollouts)
+        out[f"{mode}_obstacles_to_goal"] = (edits.get("obstacles"), -1, rollouts)
+        if mode == "pose":
+            out["pose_turn_to_goal_deg"] = (edits.get("robot_turn_abs_deg"), -1, rollouts)
+    if "latent" in row:
+        out["latent_cf_loss"] = (row["latent"]["cf_loss"], -1, 0)
+    return out
+
+
+def rank_agreement(results: dict, drive_s: float = 5.0) -> dict:
+    """Does each robustness measure rank the controllers as the simulator does? For every
+    measure of ``_measures`` (each oriented so that larger is more robust), Kendall's τ-b
+    between it and the ground truth's completion rate (and mean progress) over every
+    controller of ``results`` with both, and the simulation each cost: MJX rollouts and
+    simulated seconds per controller (the ground truth: its tours; a verified measure: its
+    ``drive_s`` drives)."""
+    gt = results["ground_truth"]
+    names = [n for n in results["controllers"] if n in gt["overall"]]
+    n_pairs = results["n_scenarios"] * results["n_goals"]
+    truth = {k: [gt["overall"][n][k] for n in names] for k in ("completion_rate",
+                                                                 "mean_progress")}
+    tours = gt["overall"][names[0]]["tours"] if names else 0
+    out = {"controllers": names, "ground_truth": truth,
+           "ground_truth_cost": {"mjx_rollouts": tours, "simulated_s": tours * gt["horizon_s"]},
+           "measures": {}}
+    per = {n: _measures(results["controllers"][n]) for n in names}
+    for m in per[names[0]] if names else ():
+        vals = [per[n].get(m, (None,))[0] for n in names]
+        sign, rollouts = per[names[0]][m][1], per[names[0]][m][2]
+        ok = [v is not None and np.isfinite(v) for v in vals]
+        row = {"values": vals, "larger_is_more_robust": sign > 0,
+               "mjx_rollouts": rollouts * n_pairs, "simulated_s": rollouts * n_pairs * drive_s,
+               "kendall_tau": None, "kendall_tau_progress": None, "n_controllers": sum(ok)}
+        if sum(ok) >= 2:
+            x = sign * np.asarray([v for v, o in zip(vals, ok) if o], np.float64)
+            for key, t in (("kendall_tau", "completion_rate"),
+                           ("kendall_tau_progress", "mean_progress")):
+                tau = metrics.kendall_tau(x, np.asarray(truth[t], np.float64)[ok])
+                row[key] = None if np.isnan(tau) else tau
+        out["measures"][m] = row
     return out
 
 
