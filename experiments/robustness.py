@@ -48,6 +48,8 @@ def main(argv=None) -> int:
                         "scored by the controller's kinematic closed loop, the best driven in "
                         "MJX) at these multiples of the gradient search's controller passes "
                         "(1x in the quick and gpu presets; pooled with the gradient search)")
+    p.add_argument("--goals", type=int, default=None, metavar="N",
+                   help="goal rays per scenario, evenly over [-45°, 45°] (default 19)")
     p.add_argument("--truth-layouts", type=int, default=None, metavar="N",
                    help="ground truth: tour every controller in MJX on N fresh layouts per "
                         "regime, with no counterfactual")
@@ -61,6 +63,7 @@ def main(argv=None) -> int:
     def run():
         cfg = robustness.get_config(
             args.preset, second_draw=args.second_draw, truth_layouts=args.truth_layouts,
+            n_goals=args.goals,
             variants=None if args.variants is None else tuple(args.variants or husky.VARIANTS))
         scene_kw = {k: tuple(v) for k, v in (("modes", args.modes),
                                              ("screened_budgets", args.screened)) if v}

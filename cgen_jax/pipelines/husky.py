@@ -103,11 +103,15 @@ def _controller(size: int, width: int, epochs: int, **kw) -> pr.PredictorConfig:
 
 
 PRESETS = {
-    # CPU default (this 2-core machine, about 15 minutes from nothing): 32-pixel frames.
-    # Its baseline is the screened one (random edits scored by the closed loop: the stronger
-    # and the cheaper of the two, docs/RESULTS.md), pooled with the gradient search.
+    # CPU default (this 2-core machine): 32-pixel frames. 96 demos a regime: with 32, the
+    # controller trained on cones + barriers completed 0.11 of its fresh tours, with 96 0.80
+    # (docs/results/controller_floor_trials); the VAE and critic keep about their number of
+    # updates on the 3x frames (epochs 10 -> 4, 3 -> 1). Its baseline is the screened one
+    # (random edits scored by the closed loop: the stronger and the cheaper of the two,
+    # docs/RESULTS.md), pooled with the gradient search.
     "quick": Config(hk.HuskyConfig(image_size=32), _controller(32, 16, 10),
                     nets.rgb_arch(32, 8, 32), nets.rgb_arch(32, 8), search.SearchConfig(),
+                    demos=96, vae_epochs=4, critic_epochs=1,
                     scene_search=husky_scene.SceneSearchConfig(random_budgets=(),
                                                                screened_budgets=(1.0,))),
     # The paper's size on a GPU: 64-pixel frames, wider networks, more scenarios and steps.
