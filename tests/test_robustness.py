@@ -306,6 +306,61 @@ def test_variant_demos_are_nested_subsets_of_the_base_controllers():
     assert (m25 <= m50).all() and (m50 <= mall).all()
 
 
+def test_fresh_scenarios_put_the_robot_on_the_walkway_clear_of_obstacles():
+    from cgen_jax.pipelines import husky, robustness
+    from cgen_jax.sim import husky as hk
+    scene = hk.HuskyScene(husky.get_config("tiny").scene)
+    sc = robustness.fresh_scenarios(scene, jax.random.key(0), 3)
+    assert sc["images"].shape == (9, 16, 16, 3) and list(sc["group"][::3]) == [
+        "none", "cones", "barriers"]
+    c = hk.corners(scene.cfg)
+    assert (np.linalg.norm(sc["pose"][:, None, :2] - c[None], axis=-1).min(1) >= 2.49).all()
+    for xy, m in ((sc["layout"].cone_xy, sc["layout"].cone_mask),
+                  (sc["layout"].barrier_xy, sc["layout"].barrier_mask)):
+        d = np.linalg.norm(xy - sc["pose"][:, None, :2], axis=-1)
+        assert (d[m] >= 1.0).all()
+    i = 7
+    lay = jax.tree.map(lambda a: a[i], sc["layout"])
+    np.testing.assert_allclose(sc["images"][i], scene.render_pose(lay, jnp.asarray(sc["pose"][i])),
+                               atol=1e-6)
+    with pytest.raises(ValueError, match="corner_clear_m"):
+        robustness.fresh_scenarios(scene, jax.random.key(0), 1, corner_clear_m=50.0)
+
+
+@pytest.mark.slow
+def test_controller_report_takes_any_predictor(tmp_path):
+    """Bring your own controller: two controllers as plain (params, images) -> waypoints
+    functions, the whole report (measures, ground truth, rank agreement, figures, JSON)."""
+    import json
+
+    from cgen_jax import search
+    from cgen_jax.control import predictors as pr
+    from cgen_jax.pipelines import husky, husky_scene, robustness
+    from cgen_jax.sim import husky as hk
+    cfg = husky.get_config("tiny")
+    scene = hk.HuskyScene(cfg.scene)
+    mod = pr.module(cfg.controller)
+    x0 = jnp.zeros((1, 16, 16, 3))
+    params = {n: mod.init(jax.random.key(i), x0)["params"] for i, n in enumerate(("mine", "yours"))}
+    ss = husky_scene.SceneSearchConfig(search=search.SearchConfig(steps=3, lr=0.1, p_unit=0.5),
+                                       restarts=2, random_budgets=(), screened_budgets=(1.0,),
+                                       modes=("pose",))
+    res = robustness.controller_report(pr.apply_fn(cfg.controller), params, tmp_path,
+                                       scene=scene, key=jax.random.key(0), truth_layouts=1,
+                                       scenarios_per_regime=1, n_goals=2, speed_mps=0.8,
+                                       scene_search=ss, log=lambda m: 0)
+    assert set(res["controllers"]) == {"mine", "yours"} and res["n_scenarios"] == 3
+    row = res["controllers"]["mine"]
+    assert row["scene"]["pose"]["n"] == 6 and "noise_eta_star_mean" in row
+    assert res["ground_truth"]["overall"]["mine"]["tours"] == 3
+    assert res["rank_agreement"]["controllers"] == ["mine", "yours"]
+    assert json.loads((tmp_path / "results.json").read_text())["n_goals"] == 2
+    assert (tmp_path / "scene_mine_pose.png").is_file()
+    with pytest.raises(ValueError, match="params is empty"):
+        robustness.controller_report(pr.apply_fn(cfg.controller), {}, scene=scene,
+                                     key=jax.random.key(0))
+
+
 def _fake_run(seed, eta, l_g, cf, removed=(1.0, 1.0, 2.0), added=(0.5, 0.5, 0.5)):
     ctl = {n: {"noise_eta_star_mean": eta[i], "cf_loss": cf[i], "cf_loss_g": l_g[i],
                "cf_loss_p": 0.05, "cf_loss_c": 0.03, "modifications_mean": 1.0,

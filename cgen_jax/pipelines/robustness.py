@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import metrics, plots, search
@@ -592,6 +593,132 @@ def rank_agreement(results: dict, drive_s: float = 5.0) -> dict:
                 row[key] = None if np.isnan(tau) else tau
         out["measures"][m] = row
     return out
+
+
+# ----------------------------------------------------------------------------- your controller
+def no_critic(params, images):
+    """A critic that cannot tell real from generated (logit 0 for every frame): the scene
+    search's L_c when you bring no critic (it is only reported in scene space)."""
+    return jnp.zeros((images.shape[0], 1), images.dtype)
+
+
+def fresh_scenarios(scene: hk.HuskyScene, key, per_regime: int, regimes=hk.REGIMES, *,
+                    corner_clear_m: float = 2.5, robot_clear_m: float = 1.0) -> dict:
+    """Scenarios that need no demonstrations: per regime ``per_regime`` fresh layouts, each
+    with the robot on the walkway's centre-line heading along the loop, at least
+    ``corner_clear_m`` along the walkway from a corner (a goal ray then means "turn by θ"),
+    and no obstacle within ``robot_clear_m`` of it (those are taken off the deck). Returns
+    ``scenarios``' fields: "images", "pose", "layout", "regime", "group"."""
+    cfg = scene.cfg
+    starts = hk.side_starts(cfg)
+    sides = np.diff(starts)
+    if sides.min() <= 2 * corner_clear_m:
+        raise ValueError(f"corner_clear_m={corner_clear_m} leaves no room on a "
+                         f"{sides.min():.1f} m side; lower it")
+    rows = []
+    for regime, k in zip(regimes, jax.random.split(key, len(regimes))):
+        k_lay, k_side, k_along = jax.random.split(k, 3)
+        lay = hk.sample_layouts(scene, jax.random.split(k_lay, per_regime), regime)
+        side = np.asarray(jax.random.randint(k_side, (per_regime,), 0, 4))
+        along = np.asarray(jax.random.uniform(k_along, (per_regime,)))
+        s_ = starts[side] + corner_clear_m + along * (sides[side] - 2 * corner_clear_m)
+        xy, heading = hk.loop_point(cfg, s_)
+        pose = np.concatenate([np.asarray(xy), np.asarray(heading)[:, None]], -1)
+        near = lambda c: np.linalg.norm(np.asarray(c) - pose[:, None, :2], axis=-1) < (  # noqa: E731
+            robot_clear_m)
+        lay = lay.replace(cone_mask=np.asarray(lay.cone_mask) & ~near(lay.cone_xy),
+                          barrier_mask=np.asarray(lay.barrier_mask) & ~near(lay.barrier_xy))
+        lay = jax.tree.map(np.asarray, lay)
+        images = np.asarray(jax.vmap(scene.render_pose)(lay, jnp.asarray(pose, jnp.float32)))
+        rows.append({"images": images, "pose": pose.astype(np.float32), "layout": lay,
+                     "regime": np.asarray([regime] * per_regime)})
+    out = husky.stack_frames(rows)
+    out["group"] = np.asarray([{"none": "none", "cones": "cones"}.get(r, "barriers")
+                               for r in out["regime"]])
+    return out
+
+
+def controller_report(predict, params: dict, out_dir=None, *, scene: hk.HuskyScene, key,
+                      truth_layouts: int = 64, scenarios_per_regime: int = 4, n_goals: int = 19,
+                      speed_mps: float | None = None,
+                      scene_search: husky_scene.SceneSearchConfig = husky_scene.SceneSearchConfig(
+                          modes=("pose", "environment"), random_budgets=(),
+                          screened_budgets=(1.0,)),
+                      noise: rb.NoiseConfig = rb.NoiseConfig(),
+                      verify: vh.HuskyVerifyConfig = vh.HuskyVerifyConfig(),
+                      critic=no_critic, critic_params=None, log=print) -> dict:
+    """The robustness report of any controllers, no training of ours needed.
+
+    Args:
+      predict: ``predict(params, images [B, H, W, 3] in [0, 1]) -> [B, 10]``, the robot's
+        positions at +1 .. +5 s in its own frame (x forward, y left, metres); any JAX
+        function, the same object for every controller (it is a static argument).
+      params: name -> that controller's params (one or more controllers).
+      out_dir: where ``results.json`` and the figures go (None: nothing written).
+      scene: the Husky scene the controllers see (``sim.husky.HuskyScene``: its image size is
+        theirs); key: the one PRNG key everything is drawn from.
+      truth_layouts: fresh layouts a regime for the ground truth (closed-loop tours in MJX).
+      scenarios_per_regime, n_goals: the counterfactual pairs (``fresh_scenarios`` × goal rays
+        over [-45°, 45°] at ``speed_mps``; default: the pace the controllers' own predictions
+        imply on the scenarios).
+      scene_search, noise, verify: how the counterfactuals are searched, the noise baseline,
+        the judge (defaults: the CPU default's).
+      critic, critic_params: a real-vs-generated critic for the reported L_c (default: one
+        that cannot tell, ``no_critic``).
+
+    Returns (and writes) {"controllers": name -> {"noise_eta_star_mean", "scene": mode ->
+    ``husky_scene.summarise``, "cf_loss" ...}, "ground_truth", "rank_agreement" (two
+    controllers or more), "provenance", "timings_s"}."""
+    if not params:
+        raise ValueError("params is empty: pass {name: controller params}")
+    stages = Stages("report", log)
+    k_sc, k_noise, k_search, k_truth = jax.random.split(key, 4)
+    sc = fresh_scenarios(scene, k_sc, scenarios_per_regime)
+    if speed_mps is None:
+        speed_mps = float(np.mean([gl.demonstrated_speed(np.asarray(predict(p, sc["images"])))
+                                   for p in params.values()]))
+    thetas, goals = gl.goal_grid(n_goals, speed_mps)
+    goals = np.asarray(goals)
+    n_s = len(sc["images"])
+    pairs = dict(layouts=jax.tree.map(lambda a: np.repeat(a, n_goals, 0), sc["layout"]),
+                 poses=np.repeat(sc["pose"], n_goals, 0), goals=np.tile(goals, (n_s, 1, 1)))
+    th = np.tile(np.asarray(thetas), n_s)
+    res = {"provenance": provenance(), "device": device_kind(), "n_scenarios": n_s,
+           "n_goals": n_goals, "speed_mps": speed_mps, "scenario_groups": sc["group"].tolist(),
+           "controllers": {}}
+    decks = {}
+    for name, p in params.items():
+        with stages(f"noise_{name}", f"controller {name}: noise baseline"):
+            eta = np.asarray(rb.noise_baseline(predict, p, sc["images"], k_noise, noise).eta_star)
+        fin = np.isfinite(eta)
+        row = {"noise_eta_star_mean": float(eta[fin].mean()) if fin.any() else None}
+        k_search, k = jax.random.split(k_search)
+        decks[name] = husky_scene.by_mode(
+            scene_search, scene, predict, critic, search.SearchParams(None, critic_params, p),
+            pairs["layouts"], pairs["poses"], pairs["goals"], k, verify=verify, thetas=th,
+            stages=stages, name=name)
+        row["scene"] = {m: husky_scene.summarise(r, th) for m, r in decks[name].items()}
+        row.update(_scene_row(decks[name][scene_search.modes[0]], n_s, n_goals, sc))
+        res["controllers"][name] = row
+        log(f"[report] {name}: " + ", ".join(f"{m} verified {r['verified_rate']:.2f}"
+                                             for m, r in row["scene"].items()))
+    with stages("ground_truth", f"ground truth: {len(params)} controllers x "
+                f"{truth_layouts} fresh layouts a regime, toured in MJX"):
+        res["ground_truth"] = ground_truth(scene, predict, params, k_truth, truth_layouts)
+    if len(params) >= 2:
+        res["rank_agreement"] = rank_agreement(res, verify.horizon_s)
+    res["timings_s"] = stages.timings_s
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, d in decks.items():
+            for m, r in d.items():
+                husky_scene.figure(scene, r, husky_scene.pick_examples(r, th),
+                                   out / f"scene_{name}_{m}.png",
+                                   title=f"controller {name}, scene counterfactuals, {m}: "
+                                         f"original (rows 1, 3), counterfactual (rows 2, 4)")
+        write_json(out / "results.json", res)
+    return res
 
 
 # ----------------------------------------------------------------------------- augmentation
