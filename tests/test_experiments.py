@@ -150,7 +150,9 @@ def test_notebook_executes(mnist_dir, tmp_path, monkeypatch):
 @pytest.mark.parametrize("name, made", [
     ("02_husky_latent_search", ["runs/notebook_husky_tiny/notebook_counterfactuals.png"]),
     ("03_robustness_sweep", ["runs/notebook_robustness_tiny/notebook_noise.png",
-                             "runs/notebook_robustness_tiny/notebook_heatmap.png"])])
+                             "runs/notebook_robustness_tiny/notebook_heatmap.png"]),
+    ("04_bring_your_own_controller", ["runs/notebook_byo_tiny/results.json",
+                                      "runs/notebook_byo_tiny/scene_all_demos_pose.png"])])
 def test_husky_notebooks_execute(name, made, tmp_path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")

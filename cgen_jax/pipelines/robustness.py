@@ -22,12 +22,13 @@ import resource
 import shutil
 import time
 from pathlib import Path
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cgen_jax import metrics, plots, search
+from cgen_jax import metrics, nets, plots, search
 from cgen_jax import robustness as rb
 from cgen_jax import verify_husky as vh
 from cgen_jax.control import goals as gl
@@ -602,6 +603,19 @@ def no_critic(params, images):
     return jnp.zeros((images.shape[0], 1), images.dtype)
 
 
+@dataclasses.dataclass(frozen=True)
+class Batched:
+    """A predictor written for batches, ``[B, H, W, 3] -> [B, 10]``, that also takes one frame
+    ``[H, W, 3] -> [10]`` (the closed loop's call). Hashable, equal for the same function."""
+
+    predict: Callable
+
+    def __call__(self, params, images):
+        if images.ndim == 3:
+            return self.predict(params, images[None])[0]
+        return self.predict(params, images)
+
+
 def fresh_scenarios(scene: hk.HuskyScene, key, per_regime: int, regimes=hk.REGIMES, *,
                     corner_clear_m: float = 2.5, robot_clear_m: float = 1.0) -> dict:
     """Scenarios that need no demonstrations: per regime ``per_regime`` fresh layouts, each
@@ -652,7 +666,8 @@ def controller_report(predict, params: dict, out_dir=None, *, scene: hk.HuskySce
     Args:
       predict: ``predict(params, images [B, H, W, 3] in [0, 1]) -> [B, 10]``, the robot's
         positions at +1 .. +5 s in its own frame (x forward, y left, metres); any JAX
-        function, the same object for every controller (it is a static argument).
+        function, the same object for every controller (it is a static argument; wrapped in
+        ``Batched`` for the closed loop's single frames).
       params: name -> that controller's params (one or more controllers).
       out_dir: where ``results.json`` and the figures go (None: nothing written).
       scene: the Husky scene the controllers see (``sim.husky.HuskyScene``: its image size is
@@ -671,6 +686,7 @@ def controller_report(predict, params: dict, out_dir=None, *, scene: hk.HuskySce
     controllers or more), "provenance", "timings_s"}."""
     if not params:
         raise ValueError("params is empty: pass {name: controller params}")
+    predict = predict if isinstance(predict, (Batched, nets.ModuleApply)) else Batched(predict)
     stages = Stages("report", log)
     k_sc, k_noise, k_search, k_truth = jax.random.split(key, 4)
     sc = fresh_scenarios(scene, k_sc, scenarios_per_regime)
