@@ -176,6 +176,44 @@ def test_augmentation_retrains_on_demos_of_the_counterfactual_decks(tiny_run, mo
     assert max(jax.tree.leaves(diff)) > 0
 
 
+@pytest.mark.slow
+def test_scene_augmentation_compares_counterfactual_random_and_source_decks(tiny_run,
+                                                                            monkeypatch):
+    """The scene-space augmentation's plumbing with every searched deck made verified (one
+    cone taken away): demos on the counterfactual, random and source decks, three retrained
+    controllers, every model toured on the same layouts, paired differences."""
+    from cgen_jax.pipelines import husky, husky_scene, robustness
+    from cgen_jax.pipelines.common import Stages
+
+    cfg, out, _ = tiny_run
+    real = husky_scene.counterfactual_decks
+
+    def verified(*args, **kw):
+        r = real(*args, **kw)
+        lay = args[5]
+        r["layout"] = dataclasses.replace(lay, cone_mask=np.asarray(lay.cone_mask) & (
+            np.arange(lay.cone_mask.shape[1]) > 0))
+        r["verified"] = np.ones_like(r["verified"])
+        r["cones_removed"] = np.ones_like(r["cones_removed"])
+        r.pop("pooled", None)
+        return r
+
+    monkeypatch.setattr(husky_scene, "counterfactual_decks", verified)
+    prep = husky.prepare(cfg.husky, out, seed=0, progress=False, log=lambda m: 0)
+    block = robustness.augment_scene(cfg, prep, out / "aug_scene", seed=0, name="b",
+                                     stages=Stages("t", lambda m: 0), log=lambda m: 0,
+                                     progress=False)
+    assert block["selected"] == 4 and block["selected_edits"]["cones_removed"] == 1.0
+    assert block["demos"]["cf"]["decks"] == block["demos"]["random"]["decks"] == 4
+    assert set(block["models"]) <= {"b", "b+cf", "b+random", "b+source", "a"}
+    assert {"b", "a"} <= set(block["models"])
+    tours = {m: r["tours"] for m, r in block["models"].items()}
+    assert all(t["n_layouts"] == 2 for t in tours.values())
+    if {"b+cf", "b+random"} <= set(tours):
+        assert "b+cf - b+random" in block["paired_progress"]
+    assert (out / "aug_scene" / "augment.png").is_file()
+
+
 def test_ground_truth_tours_every_controller_on_the_same_fresh_layouts(tiny_run):
     from cgen_jax.control import mpc
     from cgen_jax.pipelines import husky, robustness

@@ -436,7 +436,10 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         f"{u}-{v}": paired_difference(noise_rows[u][0], noise_rows[v][0])
         for u, v in (("a", "b"), ("a", "c"), ("b", "c"))}
     results["findings"] = findings(results)
-    if augment is not None:
+    if augment is not None and space != "latent":
+        results["augment"] = augment_scene(cfg, prep, out, seed=seed, name=augment,
+                                           stages=stages, log=log, progress=progress)
+    elif augment is not None:
         results["augment"] = augment_controller(
             cfg, prep, out, seed=seed, name=augment, sc=sc, goals=goals, fns=fns,
             search_keys=search_keys[augment],
@@ -874,6 +877,128 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
     for m, r in block["models"].items():
         log(f"[robustness] augment {m}: tours {r['tours']['completion_rate']:.2f} "
             f"{r['tours']['completion_ci']}, cf loss {r['cf_loss']}")
+    return block
+
+
+def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, name: str,
+                  stages: Stages, log=print, progress: bool = True) -> dict:
+    """Counterfactual data augmentation as KING did it, in scene space: controller ``name``'s
+    goal-reaching counterfactual decks (obstacle edits only: a deck the demonstrator can tour;
+    ``SceneSearchConfig``'s search pooled with its screened baseline, every deck verified in
+    MJX) on training-side cones + barriers frames with a barrier in view (``AugmentConfig``:
+    ``pool_frames`` × ``pool_goals``), kept when verified, edited by at least
+    ``min_modifications`` obstacles and failed by the controller on the original (driven error
+    above ``fail_m``). The demonstrator tours each kept deck; ``name`` is retrained (its key,
+    its demos plus those) three ways: + the counterfactual decks' demos, + as many random
+    cones + barriers decks' (the same planning key), + the source decks'. Every model tours
+    the same ``tour_layouts`` fresh cones + barriers layouts.
+
+    Returns the ``"augment"`` block of ``results.json`` (pool, selection, demos, per model the
+    tours, paired progress differences against ``name`` and between the augmentations);
+    writes ``augment.png`` and ``augment_decks.png``."""
+    acfg, hcfg = cfg.augment, cfg.husky
+    regime = "cones+barriers"
+    k_search, k_demo, k_rand, k_tours = jax.random.split(husky.key_of(seed, "augment"), 4)
+    pool = husky.held_out_frames(hcfg, prep, regime, acfg.pool_frames,
+                                 _in_view(cfg, prep.data[regime], "barrier"),
+                                 what="the augmentation pool", held=False)
+    thetas, pool_goals = gl.goal_grid(acfg.pool_goals, prep.speed)
+    n_f, n_g = acfg.pool_frames, acfg.pool_goals
+    src_all = jax.tree.map(lambda a: np.repeat(a, n_g, 0), pool["layout"])
+    ss = dataclasses.replace(hcfg.scene_search, random_budgets=())
+    with stages(f"augment_pool_{name}", f"controller {name}: {n_f * n_g} scene searches "
+                f"(environment) on training frames for the augmentation"):
+        r = husky_scene.counterfactual_decks(
+            ss, prep.scene, prep.predict, prep.critic,
+            search.SearchParams(None, prep.critic_params, prep.controllers[name]), src_all,
+            np.repeat(pool["pose"], n_g, 0), np.tile(np.asarray(pool_goals), (n_f, 1, 1)),
+            k_search, mode="environment", verify=hcfg.verify,
+            thetas=np.tile(np.asarray(thetas), n_f))
+    best = r.get("pooled", r)
+    mods = sum(np.asarray(best[k]) for k in ("cones_added", "cones_removed", "barriers_added",
+                                              "barriers_removed", "moved"))
+    fails = np.asarray(best["error_before"]) > acfg.fail_m
+    ok = np.asarray(best["verified"], bool)
+    pick_ = ok & (mods >= acfg.min_modifications) & fails
+    n_pick = int(pick_.sum())
+    block = {"controller": name, "space": "scene (environment edits)",
+             "config": dataclasses.asdict(acfg),
+             "pool": {"frames": n_f, "goals": n_g, "searches": int(len(mods)),
+                      "verified_rate": float(ok.mean()),
+                      "from": f"training demos of {regime}, a barrier in view"},
+             "selected": n_pick,
+             "not_selected": {"not_verified": int((~ok).sum()),
+                              "unmodified": int((ok & (mods < acfg.min_modifications)).sum()),
+                              "goal_already_met": int((ok & (mods >= acfg.min_modifications)
+                                                       & ~fails).sum())},
+             "selected_edits": husky_scene.verified_edits(
+                 {**best, "verified": pick_})}
+    log(f"[robustness] augment {name}: {n_pick} of {len(mods)} counterfactual decks selected "
+        f"({block['not_selected']})")
+    if not n_pick:
+        block["result"] = "no counterfactual deck qualified: nothing to add, nothing retrained"
+        return block
+    decks = {"cf": jax.tree.map(lambda a: np.asarray(a)[pick_], best["layout"]),
+             "random": jax.tree.map(np.asarray, hk.sample_layouts(
+                 prep.scene, jax.random.split(k_rand, n_pick), regime)),
+             "source": jax.tree.map(lambda a: a[pick_], src_all)}
+    demo_kw = dict(batch_size=hcfg.demo_batch, record_every=hcfg.record_every,
+                   progress=progress)
+    with stages(f"augment_demos_{name}", f"the demonstrator on {n_pick} counterfactual, "
+                f"random and source decks each"):  # one planning key: only the decks differ
+        extra = {k: ds.husky_demos_on(prep.scene, k_demo, d, regime=k, **demo_kw)[0]
+                 for k, d in decks.items()}
+    block["demos"] = {k: {"decks": int(len(e["demo_completed"])),
+                          "completed_without_collision": int(
+                              np.sum(e["demo_completed"] & (e["demo_collisions"] == 0))),
+                          "frames": int(len(e["images"]))} for k, e in extra.items()}
+    own, held = prep.data[_regime(name)], prep.held_out[_regime(name)]
+    models = {name: prep.controllers[name]}
+    for kind, e in extra.items():
+        if len(e["images"]) == 0:
+            log(f"[robustness] augment {name}+{kind}: no demo completed; not retrained")
+            continue
+        joined = ds.concat_demos([own, e])
+        tr = np.concatenate([~held, np.ones(len(e["images"]), bool)])
+        va = np.concatenate([held, np.zeros(len(e["images"]), bool)])
+        spec = {**husky.controller_spec(hcfg, seed, name), "augment": kind, "space": "scene",
+                "augment_config": acfg, "husky": hcfg}
+        with stages(f"retrain_{name}_{kind}", f"controller {name} + {len(e['images'])} "
+                    f"{kind} frames"):
+            models[f"{name}+{kind}"], _ = cached(
+                out / "checkpoints" / f"controller_{name}_scene_{kind}", spec,
+                lambda joined=joined, tr=tr, va=va, kind=kind: husky.train_controller(
+                    hcfg, prep.scene, husky.controller_key(seed, name), joined, tr, va,
+                    f"{name}+{kind}", progress))
+    with stages(f"tours_{name}", f"{len(models) + 1} models x {acfg.tour_layouts} held-out "
+                f"cones+barriers tours"):
+        tours = _tours(cfg, prep, {**models, "a": prep.controllers["a"]}, k_tours)
+    block["models"] = {m: {"tours": t} for m, t in tours.items()}
+    block["paired_progress"] = {f"{m} - {name}": paired_difference(
+        tours[m]["progress"], tours[name]["progress"]) for m in tours if m != name}
+    if f"{name}+cf" in tours and f"{name}+random" in tours:
+        block["paired_progress"][f"{name}+cf - {name}+random"] = paired_difference(
+            tours[f"{name}+cf"]["progress"], tours[f"{name}+random"]["progress"])
+    block["held_out_layouts"] = acfg.tour_layouts
+    plots.augmentation({m: {"completion_rate": t["completion_rate"],
+                            "completion_ci": t["completion_ci"],
+                            "mean_progress": t["mean_progress"], "cf_loss": None}
+                        for m, t in tours.items()}, out / "augment.png",
+                       title=f"scene-space counterfactual augmentation of controller {name} "
+                             f"({n_pick} decks each; ± 95 % interval over "
+                             f"{acfg.tour_layouts} held-out layouts)")
+    k = min(6, n_pick)
+    over = jax.vmap(lambda lay, pose: prep.scene.render_overview(lay, pose))
+    poses = jnp.asarray(np.repeat(pool["pose"], n_g, 0)[pick_][:k])
+    take = lambda t: jax.tree.map(lambda a: jnp.asarray(a[:k]), t)  # noqa: E731
+    plots.counterfactual_rows(np.asarray(over(take(decks["source"]), poses)),
+                              {"counterfactual deck": np.asarray(over(take(decks["cf"]), poses))},
+                              out / "augment_decks.png",
+                              title="source decks (top) and the counterfactual decks the "
+                                    "demonstrator toured")
+    for m, t in tours.items():
+        log(f"[robustness] augment {m}: tours {t['completion_rate']:.2f} "
+            f"{t['completion_ci']}, progress {t['mean_progress']:.3f}")
     return block
 
 
