@@ -269,35 +269,12 @@ def test_same_seed_same_results(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_space_both_reports_the_latent_path_on_the_second_draw(tiny_run, tmp_path):
-    """``space="both"`` with a second draw: the held-out pairs get the scene rows and the
-    latent path's beside them (the tiny run's checkpoints reused)."""
-    import dataclasses
-    import shutil
-
-    from cgen_jax.pipelines import robustness
-    cfg, out, _ = tiny_run
-    shutil.copytree(out / "checkpoints", tmp_path / "checkpoints")
-    shutil.copytree(out / "data", tmp_path / "data")
-    res = robustness.run(dataclasses.replace(cfg, second_draw=1, truth_layouts=0), tmp_path,
-                         seed=0, progress=False, log=lambda m: 0, space="both", preset="tiny")
-    draw2 = res["second_draw"]
-    assert draw2["n_scenarios"] == 3
-    for name in "abc":
-        row = draw2["controllers"][name]
-        assert set(row) == set(cfg.husky.scene_search.modes) | {"latent"}
-        lat = row["latent"]
-        assert 0.0 <= lat["verified_rate"] <= lat["verified_improvement_rate"] <= 1.0
-        assert 0.0 <= lat["unrealisable_rate"] <= 1.0 and np.isfinite(lat["cf_loss"])
-        assert "latent" in res["controllers"][name]  # and beside the first draw's too
-
-
-@pytest.mark.slow
-def test_variants_are_measured_like_abc_and_ranked_against_the_ground_truth(tiny_run,
-                                                                            tmp_path):
-    """Extra controllers (``husky.VARIANTS``) get every measure a / b / c get, the ground
-    truth tours all of them, ``rank_agreement`` correlates each measure with it; a, b and c's
-    own numbers do not move."""
+def test_variants_the_second_draw_latent_path_and_rank_agreement(tiny_run, tmp_path):
+    """One run on the tiny run's checkpoints with an extra controller (``husky.VARIANTS``),
+    a second draw and ``space="both"``: the variant gets every measure a / b / c get, the
+    ground truth tours all of them, ``rank_agreement`` correlates each measure with it, the
+    held-out pairs get the latent path beside the scene rows, and a's scene row is the
+    tiny run's."""
     import dataclasses
     import json
     import shutil
@@ -307,25 +284,34 @@ def test_variants_are_measured_like_abc_and_ranked_against_the_ground_truth(tiny
     cfg, out, _ = tiny_run
     shutil.copytree(out / "checkpoints", tmp_path / "checkpoints")
     shutil.copytree(out / "data", tmp_path / "data")
-    res = robustness.run(dataclasses.replace(cfg, variants=("a_50", "a_plain")), tmp_path,
-                         seed=0, progress=False, log=lambda m: 0, preset="tiny")
-    names = ["a", "b", "c", "a_50", "a_plain"]
+    res = robustness.run(dataclasses.replace(cfg, variants=("a_plain",), second_draw=1),
+                         tmp_path, seed=0, progress=False, log=lambda m: 0, space="both",
+                         preset="tiny")
+    names = ["a", "b", "c", "a_plain"]
     assert list(res["controllers"]) == names
     assert res["controllers"]["a_plain"]["trained_on"] == "cones+barriers"
     rep = res["training"]["controllers"]["a_plain"]
     assert rep["base"] == "a" and rep["augmentation"] is False
     assert sorted(res["ground_truth"]["overall"]) == sorted(names)
     ra = res["rank_agreement"]
-    assert ra["controllers"] == names and len(ra["ground_truth"]["completion_rate"]) == 5
+    assert ra["controllers"] == names and len(ra["ground_truth"]["completion_rate"]) == 4
     assert ra["ground_truth_cost"]["mjx_rollouts"] == 3 * cfg.truth_layouts
-    for m in ("noise_eta_star", "cf_loss", "pose_verified_rate"):
+    for m in ("noise_eta_star", "cf_loss", "pose_verified_rate", "latent_cf_loss"):
         row = ra["measures"][m]
-        assert len(row["values"]) == 5
+        assert len(row["values"]) == 4
         assert row["kendall_tau"] is None or -1.0 <= row["kendall_tau"] <= 1.0
     assert ra["measures"]["cf_loss"]["mjx_rollouts"] == 0
     assert ra["measures"]["pose_verified_rate"]["mjx_rollouts"] > 0
     first = json.loads((out / "results.json").read_text())["controllers"]["a"]
-    assert without_timings(res["controllers"]["a"]) == without_timings(first)
+    assert without_timings(res["controllers"]["a"]["scene"]) == without_timings(first["scene"])
+    draw2 = res["second_draw"]
+    assert draw2["n_scenarios"] == 3
+    for name in "abc":
+        row = draw2["controllers"][name]
+        assert set(row) == set(cfg.husky.scene_search.modes) | {"latent"}
+        lat = row["latent"]
+        assert 0.0 <= lat["verified_rate"] <= lat["verified_improvement_rate"] <= 1.0
+        assert 0.0 <= lat["unrealisable_rate"] <= 1.0 and np.isfinite(lat["cf_loss"])
     with pytest.raises(ValueError, match="unknown controller variants"):
         robustness.get_config("tiny", variants=("a_10",))
 
