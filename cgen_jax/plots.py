@@ -368,6 +368,37 @@ def augmentation(models: dict, path, *, title: str = "") -> Path:
     return write_figure(fig, path)
 
 
+def rank_agreement(ra: dict, path, *, title: str = "") -> Path:
+    """Each robustness measure against the ground truth's tour completion, one panel a measure,
+    each controller a labelled point; the panel's title gives Kendall's τ and the MJX rollouts
+    the measure cost (``pipelines.robustness.rank_agreement``'s result)."""
+    names, truth = ra["controllers"], np.asarray(ra["ground_truth"]["completion_rate"])
+    measures = list(ra["measures"])
+    cols = min(4, len(measures))
+    rows = -(-len(measures) // cols)
+    fig, axes = _figure(rows, cols, (3.0 * cols, 3.2 * rows), gridspec_kw={"hspace": 0.6})
+    for ax, m in zip(axes.ravel(), measures):
+        r = ra["measures"][m]
+        ok = [v is not None for v in r["values"]]
+        x = np.asarray([v for v, o in zip(r["values"], ok) if o], np.float64)
+        y = truth[np.asarray(ok, bool)]
+        ax.scatter(x, y, s=18, color="tab:blue")
+        for xi, yi, n in zip(x, y, [n for n, o in zip(names, ok) if o]):
+            ax.annotate(n, (xi, yi), fontsize=6, xytext=(2, 2), textcoords="offset points")
+        tau = "n/a" if r["kendall_tau"] is None else f"{r['kendall_tau']:+.2f}"
+        ax.set_title(f"{m}\nτ {tau}, {r['mjx_rollouts']:,} MJX rollouts", fontsize=7)
+        ax.set_xlabel(("larger" if r["larger_is_more_robust"] else "smaller")
+                      + " = more robust", fontsize=6)
+        ax.set_ylabel("tours completed (truth)", fontsize=6)
+        ax.tick_params(labelsize=6)
+    for ax in axes.ravel()[len(measures):]:
+        ax.axis("off")
+    fig.suptitle(title or f"each measure against the ground truth "
+                          f"({ra['ground_truth_cost']['mjx_rollouts']:,} tours a controller)",
+                 fontsize=8)
+    return write_figure(fig, path)
+
+
 def seed_summary(summary: dict, path, *, title: str = "",
                  keys=("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p")) -> Path:
     """Per controller, mean ± std over seeds of each number in ``keys``

@@ -302,6 +302,7 @@ def test_variants_the_second_draw_latent_path_and_rank_agreement(tiny_run, tmp_p
         assert row["kendall_tau"] is None or -1.0 <= row["kendall_tau"] <= 1.0
     assert ra["measures"]["cf_loss"]["mjx_rollouts"] == 0
     assert ra["measures"]["pose_verified_rate"]["mjx_rollouts"] > 0
+    assert (tmp_path / "rank_agreement.png").stat().st_size > 1000
     first = json.loads((out / "results.json").read_text())["controllers"]["a"]
     assert without_timings(res["controllers"]["a"]["scene"]) == without_timings(first["scene"])
     draw2 = res["second_draw"]

@@ -471,6 +471,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                                title=f"controller {name} ({_regime(name)}), scene "
                                      f"counterfactuals, {m}: original (rows 1, 3) and "
                                      f"counterfactual (rows 2, 4); driven in MJX")
+    if "rank_agreement" in results:
+        plots.rank_agreement(results["rank_agreement"], out / "rank_agreement.png")
     if scene_results:
         husky_scene.soft_hard_figure({f"{n} {m}": r for n, d in scene_results.items()
                                       for m, r in d.items()}, out / "soft_hard_gap.png",

@@ -5,7 +5,8 @@ held-out second draw of 21 x 19), with robustness.run's keys:
 python run.py CKPT_DIR OUT_DIR [MODE [DRAW ...]]  (MODE pose (default) or environment; DRAW
 first and / or second, both by default; CKPT_DIR: a finished `experiments/robustness.py` run's
 --out, whose controllers it loads; an empty or new folder: trained there first). The preset is
-``PRESET`` from the environment, quick by default (gpu: the GPU preset's draws and search)."""
+``PRESET`` from the environment, quick by default (gpu: the GPU preset's draws and search);
+``SCREENED`` the screened budgets, "1,2" by default ("1": the CPU default's alone)."""
 import dataclasses
 import os
 import sys
@@ -25,7 +26,8 @@ preset = os.environ.get("PRESET", "quick")
 cfg = robustness.get_config(preset, second_draw=7)
 h = cfg.husky
 cfg = dataclasses.replace(cfg, husky=dataclasses.replace(h, scene_search=dataclasses.replace(
-    h.scene_search, modes=(mode,), random_budgets=(), screened_budgets=(1.0, 2.0))))
+    h.scene_search, modes=(mode,), random_budgets=(),
+    screened_budgets=tuple(float(b) for b in os.environ.get("SCREENED", "1,2").split(",")))))
 stages = Stages("pooled", print)
 prep = husky.prepare(cfg.husky, ckpt, seed=0, progress=False, log=print, stages=stages)
 sc = robustness.scenarios(cfg, prep)
@@ -47,6 +49,7 @@ for draw, (s, key) in ((d, draws[d]) for d in which):
         r = husky_scene.summarise(decks[mode], np.tile(np.asarray(thetas), n_s))
         res["draws"][draw]["controllers"][name] = r
         print(f"[pooled] {mode} {draw} {name}: gradient {r['verified_rate']:.3f}, screened "
-              f"{r['screened']['1x']['verified_rate']:.3f} / 2x {r['screened']['2x']['verified_rate']:.3f}, pooled "
-              f"{r['pooled']['verified_rate']:.3f} {r['pooled']['verified_ci']}", flush=True)
+              + ", ".join(f"{b} {x['verified_rate']:.3f}" for b, x in r["screened"].items())
+              + f", pooled {r['pooled']['verified_rate']:.3f} {r['pooled']['verified_ci']}",
+              flush=True)
         write_json(f"{out}/results.json", {**res, "timings_s": stages.timings_s})
