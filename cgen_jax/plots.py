@@ -391,6 +391,7 @@ def rank_agreement(ra: dict, path, *, title: str = "") -> Path:
                       + " = more robust", fontsize=6)
         ax.set_ylabel("tours completed (truth)", fontsize=6)
         ax.tick_params(labelsize=6)
+        ax.locator_params(axis="x", nbins=4)
     for ax in axes.ravel()[len(measures):]:
         ax.axis("off")
     fig.suptitle(title or f"each measure against the ground truth "
