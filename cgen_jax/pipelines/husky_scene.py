@@ -379,9 +379,16 @@ def _outcome(r: dict, sel=None) -> dict:
            "new_collision_rate": float(np.mean(r["collided_after"][sel]
                                                & ~r["collided_before"][sel])),
            "closed_loop_error_before": _mean(e0), "closed_loop_error_after": _mean(e1[ok]),
-           "edits": {k: _mean(np.asarray(r[k], np.float64)[sel]) for k in EDIT_KEYS}}
-    out["edits"]["robot_turn_abs_deg"] = _mean(np.abs(np.asarray(r["robot_turn_deg"])[sel]))
+           "edits": _mean_edits(r, sel)}
     return out
+
+
+def _mean_edits(r: dict, sel) -> dict:
+    """The mean of each of ``EDIT_KEYS`` and of the robot's absolute turn over the pairs
+    ``sel`` (bool [N])."""
+    e = {k: _mean(np.asarray(r[k], np.float64)[sel]) for k in EDIT_KEYS}
+    e["robot_turn_abs_deg"] = _mean(np.abs(np.asarray(r["robot_turn_deg"])[sel]))
+    return e
 
 
 def verified_edits(r: dict) -> dict | None:
@@ -390,8 +397,7 @@ def verified_edits(r: dict) -> dict | None:
     v = np.asarray(r["verified"], bool)
     if not v.any():
         return None
-    e = {k: _mean(np.asarray(r[k], np.float64)[v]) for k in EDIT_KEYS}
-    e["robot_turn_abs_deg"] = _mean(np.abs(np.asarray(r["robot_turn_deg"], np.float64))[v])
+    e = _mean_edits(r, v)
     e["obstacles"] = sum(e[k] for k in ("cones_added", "cones_removed", "barriers_added",
                                         "barriers_removed"))
     e["n"] = int(v.sum())

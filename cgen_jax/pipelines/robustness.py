@@ -757,6 +757,57 @@ def _tours(cfg: Config, prep: husky.Prepared, params: dict, key) -> dict:
     return out
 
 
+def _demo_counts(extra: dict) -> dict:
+    """Per added demo set (``husky_demos_on`` arrays): decks, clean tours, frames."""
+    return {k: {"decks": int(len(e["demo_completed"])),
+                "completed_without_collision": int(
+                    np.sum(e["demo_completed"] & (e["demo_collisions"] == 0))),
+                "frames": int(len(e["images"]))} for k, e in extra.items()}
+
+
+def _retrain_on(cfg: Config, prep: husky.Prepared, out: Path, seed: int, name: str,
+                extra: dict, spec_extra: dict, tag: str, stages: Stages, log,
+                progress: bool) -> dict:
+    """Controller ``name`` retrained (its key, its own demos plus each set of ``extra``: kind
+    -> ``husky_demos_on`` arrays) once per kind, cached under
+    ``checkpoints/controller_<name>_<tag><kind>``, keyed by everything upstream (the decks
+    come from the search) plus ``spec_extra``. Returns "<name>+<kind>" -> params (kinds with
+    no completed demo are skipped, and said so)."""
+    hcfg = cfg.husky
+    own, held = prep.data[_regime(name)], prep.held_out[_regime(name)]
+    models = {}
+    for kind, e in extra.items():
+        if len(e["images"]) == 0:
+            log(f"[robustness] augment {name}+{kind}: no demo completed; not retrained")
+            continue
+        joined = ds.concat_demos([own, e])
+        tr = np.concatenate([~held, np.ones(len(e["images"]), bool)])
+        va = np.concatenate([held, np.zeros(len(e["images"]), bool)])
+        spec = {**husky.controller_spec(hcfg, seed, name), "augment": kind, **spec_extra,
+                "augment_config": cfg.augment, "husky": hcfg}
+        with stages(f"retrain_{name}_{kind}", f"controller {name} + {len(e['images'])} "
+                    f"{kind} frames"):
+            models[f"{name}+{kind}"], _ = cached(
+                out / "checkpoints" / f"controller_{name}_{tag}{kind}", spec,
+                lambda joined=joined, tr=tr, va=va, kind=kind: husky.train_controller(
+                    hcfg, prep.scene, husky.controller_key(seed, name), joined, tr, va,
+                    f"{name}+{kind}", progress))
+    return models
+
+
+def _decks_figure(prep: husky.Prepared, src, cf, poses, path, k: int = 6,
+                  title: str = "source decks (top) and the counterfactual decks the "
+                               "demonstrator toured") -> None:
+    """The first ``k`` source decks (top) over their counterfactual decks, from above."""
+    k = min(k, len(poses))
+    over = jax.vmap(lambda lay, pose: prep.scene.render_overview(lay, pose))
+    take = lambda t: jax.tree.map(lambda a: jnp.asarray(a[:k]), t)  # noqa: E731
+    poses = jnp.asarray(poses[:k])
+    plots.counterfactual_rows(np.asarray(over(take(src), poses)),
+                              {"counterfactual deck": np.asarray(over(take(cf), poses))},
+                              path, title=title)
+
+
 def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, name: str,
                        sc: dict, goals, fns: dict, search_keys: tuple, before: dict,
                        stages: Stages, log=print, progress: bool = True) -> dict:
@@ -815,30 +866,9 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
                                          **demo_kw)[0],
                  "source": ds.husky_demos_on(prep.scene, k_demo, src, regime="source",
                                              **demo_kw)[0]}
-    block["demos"] = {k: {"decks": int(len(e["demo_completed"])),
-                          "completed_without_collision": int(
-                              np.sum(e["demo_completed"] & (e["demo_collisions"] == 0))),
-                          "frames": int(len(e["images"]))} for k, e in extra.items()}
-    own = prep.data[husky.CONTROLLERS[name]]
-    held = prep.held_out[husky.CONTROLLERS[name]]
-    models = {name: params}
-    for kind, e in extra.items():
-        if len(e["images"]) == 0:
-            log(f"[robustness] augment {name}+{kind}: no demo completed; not retrained")
-            continue
-        joined = ds.concat_demos([own, e])
-        tr = np.concatenate([~held, np.ones(len(e["images"]), bool)])
-        va = np.concatenate([held, np.zeros(len(e["images"]), bool)])
-        # Keyed by everything upstream: the decks come from the VAE, critic and search.
-        spec = {**husky.controller_spec(hcfg, seed, name), "augment": kind,
-                "augment_config": acfg, "husky": hcfg}
-        with stages(f"retrain_{name}_{kind}", f"controller {name} + {len(e['images'])} "
-                    f"{kind} frames"):
-            models[f"{name}+{kind}"], _ = cached(
-                out / "checkpoints" / f"controller_{name}_{kind}", spec,
-                lambda joined=joined, tr=tr, va=va, kind=kind: husky.train_controller(
-                    hcfg, prep.scene, husky.controller_key(seed, name), joined, tr, va,
-                    f"{name}+{kind}", progress))
+    block["demos"] = _demo_counts(extra)
+    models = {name: params, **_retrain_on(cfg, prep, out, seed, name, extra, {}, "",
+                                           stages, log, progress)}
     rows = {}
     for m, p in models.items():
         if m == name and before is not None:
@@ -867,15 +897,9 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
                        title=f"counterfactual data augmentation of controller {name} "
                              f"({block['selected']} decks; ± 95 % interval over "
                              f"{acfg.tour_layouts} held-out layouts)")
-    k = min(6, int(pick_.sum()))
-    over = jax.vmap(lambda lay, pose: prep.scene.render_overview(lay, pose))
-    poses = np.repeat(pool["pose"], n_g, 0)[pick_][:k]
-    take = lambda t: jax.tree.map(lambda a: jax.numpy.asarray(a[:k]), t)  # noqa: E731
-    plots.counterfactual_rows(np.asarray(over(take(src), poses)),
-                              {"counterfactual deck": np.asarray(over(take(cf), poses))},
-                              out / "augment_decks.png",
-                              title="source decks (top) and the counterfactual decks the "
-                                    "demonstrator was run on")
+    _decks_figure(prep, src, cf, np.repeat(pool["pose"], n_g, 0)[pick_],
+                  out / "augment_decks.png", title="source decks (top) and the counterfactual "
+                                                   "decks the demonstrator was run on")
     for m, r in block["models"].items():
         log(f"[robustness] augment {m}: tours {r['tours']['completion_rate']:.2f} "
             f"{r['tours']['completion_ci']}, cf loss {r['cf_loss']}")
@@ -950,28 +974,10 @@ def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, na
                 f"random and source decks each"):  # one planning key: only the decks differ
         extra = {k: ds.husky_demos_on(prep.scene, k_demo, d, regime=k, **demo_kw)[0]
                  for k, d in decks.items()}
-    block["demos"] = {k: {"decks": int(len(e["demo_completed"])),
-                          "completed_without_collision": int(
-                              np.sum(e["demo_completed"] & (e["demo_collisions"] == 0))),
-                          "frames": int(len(e["images"]))} for k, e in extra.items()}
-    own, held = prep.data[_regime(name)], prep.held_out[_regime(name)]
-    models = {name: prep.controllers[name]}
-    for kind, e in extra.items():
-        if len(e["images"]) == 0:
-            log(f"[robustness] augment {name}+{kind}: no demo completed; not retrained")
-            continue
-        joined = ds.concat_demos([own, e])
-        tr = np.concatenate([~held, np.ones(len(e["images"]), bool)])
-        va = np.concatenate([held, np.zeros(len(e["images"]), bool)])
-        spec = {**husky.controller_spec(hcfg, seed, name), "augment": kind, "space": "scene",
-                "augment_config": acfg, "husky": hcfg}
-        with stages(f"retrain_{name}_{kind}", f"controller {name} + {len(e['images'])} "
-                    f"{kind} frames"):
-            models[f"{name}+{kind}"], _ = cached(
-                out / "checkpoints" / f"controller_{name}_scene_{kind}", spec,
-                lambda joined=joined, tr=tr, va=va, kind=kind: husky.train_controller(
-                    hcfg, prep.scene, husky.controller_key(seed, name), joined, tr, va,
-                    f"{name}+{kind}", progress))
+    block["demos"] = _demo_counts(extra)
+    models = {name: prep.controllers[name],
+              **_retrain_on(cfg, prep, out, seed, name, extra, {"space": "scene"}, "scene_",
+                            stages, log, progress)}
     with stages(f"tours_{name}", f"{len(models) + 1} models x {acfg.tour_layouts} held-out "
                 f"cones+barriers tours"):
         tours = _tours(cfg, prep, {**models, "a": prep.controllers["a"]}, k_tours)
@@ -989,15 +995,8 @@ def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, na
                        title=f"scene-space counterfactual augmentation of controller {name} "
                              f"({n_pick} decks each; ± 95 % interval over "
                              f"{acfg.tour_layouts} held-out layouts)")
-    k = min(6, n_pick)
-    over = jax.vmap(lambda lay, pose: prep.scene.render_overview(lay, pose))
-    poses = jnp.asarray(np.repeat(pool["pose"], n_g, 0)[pick_][:k])
-    take = lambda t: jax.tree.map(lambda a: jnp.asarray(a[:k]), t)  # noqa: E731
-    plots.counterfactual_rows(np.asarray(over(take(decks["source"]), poses)),
-                              {"counterfactual deck": np.asarray(over(take(decks["cf"]), poses))},
-                              out / "augment_decks.png",
-                              title="source decks (top) and the counterfactual decks the "
-                                    "demonstrator toured")
+    _decks_figure(prep, decks["source"], decks["cf"], np.repeat(pool["pose"], n_g, 0)[pick_],
+                  out / "augment_decks.png")
     for m, t in tours.items():
         log(f"[robustness] augment {m}: tours {t['completion_rate']:.2f} "
             f"{t['completion_ci']}, progress {t['mean_progress']:.3f}")
