@@ -1,6 +1,26 @@
 """cgen_jax: counterfactual generation (cGen) for robustness in robot control, in JAX / Flax."""
 
 import importlib
+import importlib.metadata
+import os
+
+
+def _avoid_known_xla_cpu_crash() -> None:
+    """jaxlib 0.10.2 to 0.11.x's XLA:CPU "ynn" fusion segfaults, on a worker thread, on some
+    rank >= 7 multiply-reduce programs (jax-ml/jax#39257, #40412); the fault lands wherever the
+    main thread is, e.g. compiling the next program (it killed a CI run here). XLA reads its
+    flags when its CPU client starts, after this import: the flag below turns that fusion off
+    on the affected versions, unless the user's own ``XLA_FLAGS`` names it."""
+    try:
+        v = tuple(int(x) for x in importlib.metadata.version("jaxlib").split(".")[:3])
+    except (importlib.metadata.PackageNotFoundError, ValueError):
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    if (0, 10, 2) <= v < (0, 11, 2) and "xla_cpu_experimental_ynn_fusion_type" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_experimental_ynn_fusion_type=".strip()
+
+
+_avoid_known_xla_cpu_crash()
 
 from cgen_jax import cgen, checkpoint, data, io, losses, metrics, nets, train
 from cgen_jax.cgen import CGenSteps, make_cgen_steps, train_cgen

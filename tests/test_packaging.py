@@ -1,5 +1,9 @@
-"""The install a user runs is the one CI runs, and its pins sit inside the package's bounds."""
+"""The install a user runs is the one CI runs, its pins sit inside the package's bounds, and it
+runs around the known crash of the jaxlib it pins."""
+import os
 import re
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -36,3 +40,15 @@ def test_every_pin_is_within_the_packages_bounds():
         assert name in pins, f"{name} is not pinned in constraints.txt"
         assert reqs[name].specifier.contains(pins[name]), (name, pins[name], reqs[name])
         assert re.search(r"<", str(reqs[name].specifier)), f"{name} has no upper bound"
+
+
+def test_importing_the_package_avoids_the_known_xla_cpu_crash():
+    # jax-ml/jax#40412's reproducer: a segfault on jaxlib 0.10.2 unless `import cgen_jax` has
+    # turned XLA:CPU's ynn fusion off (the test run's own XLA_FLAGS are left out here).
+    prog = ("import cgen_jax, jax, jax.numpy as jnp\n"
+            "u, v = jax.random.normal(jax.random.key(0), (2, 3, 1, 2, 2, 8, 8, 8))\n"
+            "print(jax.jit(lambda a, b: jnp.sum(a * b, axis=3))(u, v).shape)\n")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    run = subprocess.run([sys.executable, "-c", prog], env={**env, "JAX_PLATFORMS": "cpu"},
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0 and "(3, 1, 2, 8, 8, 8)" in run.stdout, run.stderr[-2000:]
