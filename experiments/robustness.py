@@ -8,7 +8,8 @@ itself (--space scene, the default; the paper's VAE latent with --space latent o
 counterfactual deck driven in MJX with the controller in the loop. Writes DIR/results.json,
 noise.png, cf_heatmap.png, counterfactuals.png, scene_*.png, counterfactuals.npz, data/ and
 checkpoints/ (DIR: --out, default runs/robustness_<preset>). --truth-layouts N tours every
-controller on N fresh layouts per regime (the ground truth); --variants adds controllers made
+controller on N fresh layouts per regime (the ground truth); --failure-decks N finds each
+controller's smallest failure-inducing deck edit on N fresh decks per regime; --variants adds controllers made
 to differ on purpose, and with the ground truth each measure's rank agreement with it.
 --augment adds the counterfactual data augmentation of controller b (or c): augment.png,
 augment_decks.png and results.json's "augment" block.
@@ -53,6 +54,10 @@ def main(argv=None) -> int:
     p.add_argument("--truth-layouts", type=int, default=None, metavar="N",
                    help="ground truth: tour every controller in MJX on N fresh layouts per "
                         "regime, with no counterfactual")
+    p.add_argument("--failure-decks", type=int, default=None, metavar="N",
+                   help="the smallest failure-inducing edit of N fresh decks per regime for "
+                        "every controller: random obstacle edits ranked by its kinematic drive, "
+                        "the best driven in MJX, the expert touring each")
     p.add_argument("--variants", nargs="*", default=None, metavar="NAME",
                    choices=list(husky.VARIANTS),
                    help="also train and measure these extra controllers made to differ on "
@@ -63,7 +68,7 @@ def main(argv=None) -> int:
     def run():
         cfg = robustness.get_config(
             args.preset, second_draw=args.second_draw, truth_layouts=args.truth_layouts,
-            n_goals=args.goals,
+            n_goals=args.goals, failure_decks=args.failure_decks,
             variants=None if args.variants is None else tuple(args.variants or husky.VARIANTS))
         scene_kw = {k: tuple(v) for k, v in (("modes", args.modes),
                                              ("screened_budgets", args.screened)) if v}

@@ -271,8 +271,8 @@ def test_same_seed_same_results(tiny_run, tmp_path):
 @pytest.mark.slow
 def test_variants_the_second_draw_latent_path_and_rank_agreement(tiny_run, tmp_path):
     """One run on the tiny run's checkpoints with an extra controller (``husky.VARIANTS``),
-    a second draw and ``space="both"``: the variant gets every measure a / b / c get, the
-    ground truth tours all of them, ``rank_agreement`` correlates each measure with it, the
+    a second draw, the failure edits and ``space="both"``: the variant gets every measure a /
+    b / c get, the ground truth tours all of them, ``rank_agreement`` correlates each measure with it, the
     held-out pairs get the latent path beside the scene rows, and a's scene row is the
     tiny run's."""
     import dataclasses
@@ -284,7 +284,10 @@ def test_variants_the_second_draw_latent_path_and_rank_agreement(tiny_run, tmp_p
     cfg, out, _ = tiny_run
     shutil.copytree(out / "checkpoints", tmp_path / "checkpoints")
     shutil.copytree(out / "data", tmp_path / "data")
-    res = robustness.run(dataclasses.replace(cfg, variants=("a_plain",), second_draw=1),
+    from cgen_jax.pipelines import husky_failure
+    small = husky_failure.FailureConfig(draws=2, keep=1, horizon_s=2.0)
+    res = robustness.run(dataclasses.replace(cfg, variants=("a_plain",), second_draw=1,
+                                             failure_decks=1, failure=small),
                          tmp_path, seed=0, progress=False, log=lambda m: 0, space="both",
                          preset="tiny")
     names = ["a", "b", "c", "a_plain"]
@@ -296,7 +299,16 @@ def test_variants_the_second_draw_latent_path_and_rank_agreement(tiny_run, tmp_p
     ra = res["rank_agreement"]
     assert ra["controllers"] == names and len(ra["ground_truth"]["completion_rate"]) == 4
     assert ra["ground_truth_cost"]["mjx_rollouts"] == 3 * cfg.truth_layouts
-    for m in ("noise_eta_star", "cf_loss", "pose_verified_rate", "latent_cf_loss"):
+    for name in names:  # one deck a regime, the same for every controller
+        f = res["controllers"][name]["failure"]
+        assert f["decks"] == 3 and sorted(f["regimes"]) == sorted(("none", "cones",
+                                                                   "cones+barriers"))
+        assert 0.0 <= f["min_edits_mean"] <= f["censored_at"]
+        assert f["failed_before_rate"] + f["broken_rate"] + f["held_rate"] == pytest.approx(1.0)
+    f = ra["measures"]["failure_min_edits"]  # one deck a regime, one kept edit
+    assert 3 * 2 <= f["mjx_rollouts"] <= 3 * 3 and f["simulated_s"] > 0
+    for m in ("noise_eta_star", "cf_loss", "pose_verified_rate", "latent_cf_loss",
+              "failure_min_edits"):
         row = ra["measures"][m]
         assert len(row["values"]) == 4
         assert row["kendall_tau"] is None or -1.0 <= row["kendall_tau"] <= 1.0

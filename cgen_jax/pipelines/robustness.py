@@ -35,7 +35,7 @@ from cgen_jax.control import goals as gl
 from cgen_jax.control import mpc
 from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
-from cgen_jax.pipelines import husky, husky_scene
+from cgen_jax.pipelines import husky, husky_failure, husky_scene
 from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
@@ -87,6 +87,11 @@ class Config:
     # Ground truth (``ground_truth``): each controller toured in MJX on this many fresh
     # layouts per regime, no counterfactual. 0: not measured.
     truth_layouts: int = 0
+    # The smallest failure-inducing deck edit (``husky_failure``): searched and confirmed in
+    # MJX on this many fresh layouts per regime (the same decks for every controller). 0: not
+    # measured.
+    failure_decks: int = 0
+    failure: husky_failure.FailureConfig = husky_failure.FailureConfig()
     # Extra controllers made to differ on purpose (``husky.VARIANTS`` names), measured like
     # a / b / c; with ground truth, ``rank_agreement`` tests each measure's ranking of all of
     # them against the simulator's.
@@ -99,8 +104,9 @@ class Config:
             raise ValueError("the rule asks for at least two scenarios with barriers")
         if self.n_goals < 1:
             raise ValueError("n_goals must be positive")
-        if self.truth_layouts < 0:
-            raise ValueError(f"truth_layouts must be >= 0, got {self.truth_layouts}")
+        if self.truth_layouts < 0 or self.failure_decks < 0:
+            raise ValueError(f"truth_layouts and failure_decks must be >= 0, got "
+                             f"{self.truth_layouts}, {self.failure_decks}")
         if unknown := sorted(set(self.variants) - set(husky.VARIANTS)):
             raise ValueError(f"unknown controller variants {unknown}: choose from "
                              f"{', '.join(husky.VARIANTS)}")
@@ -417,6 +423,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                 log(f"[robustness] second draw {name} latent: verified "
                     f"{row2['latent']['verified_rate']:.2f}, unrealisable "
                     f"{row2['latent']['unrealisable_rate']:.2f}")
+    if cfg.failure_decks:
+        failures(cfg, prep, results, husky.key_of(seed, "failure"), stages, log)
     if cfg.truth_layouts:
         with stages("ground_truth", f"ground truth: {len(prep.controllers)} controllers x "
                     f"{len(hk.REGIMES)} regimes x {cfg.truth_layouts} fresh layouts, toured "
@@ -483,6 +491,40 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     return results
 
 
+# ----------------------------------------------------------------------------- failure edits
+def failures(cfg: Config, prep: husky.Prepared, results: dict, key, stages, log) -> None:
+    """The smallest verified failure-inducing edit (``husky_failure.failure_edits``) of every
+    controller of ``prep`` on ``cfg.failure_decks`` fresh layouts per regime (the same decks and
+    world keys for each), into ``results["controllers"][name]["failure"]``: over all regimes
+    (``husky_failure.summarise``) and per regime."""
+    decks = {}
+    for regime, k in zip(hk.REGIMES, jax.random.split(key, len(hk.REGIMES))):
+        k_lay, k_run = jax.random.split(k)
+        decks[regime] = (hk.sample_layouts(prep.scene, jax.random.split(
+            k_lay, cfg.failure_decks), regime), k_run)
+    for name, params in prep.controllers.items():
+        with stages(f"failure_{name}", f"controller {name}: the smallest failure-inducing "
+                    f"edit of {cfg.failure_decks} fresh decks a regime ({cfg.failure.draws} "
+                    f"random edits each, the best {cfg.failure.keep} driven in MJX)"):
+            per = {r: husky_failure.failure_edits(cfg.failure, prep.scene, prep.predict, params,
+                                                  lay, k) for r, (lay, k) in decks.items()}
+        every = {k_: np.concatenate([np.atleast_1d(p[k_]) for p in per.values()]) for k_ in
+                 ("min_edits", "failed_before", "found", "candidates_unrealisable",
+                  "candidates_expert_failed", "mjx_rollouts", "simulated_s")}
+        first = next(iter(per.values()))
+        every.update({k_: first[k_] for k_ in ("censored_at", "evaluations_per_deck")},
+                     search_s=sum(p["search_s"] for p in per.values()),
+                     verify_s=sum(p["verify_s"] for p in per.values()))
+        row = results["controllers"][name]["failure"] = {
+            **husky_failure.summarise(every),
+            "regimes": {r: husky_failure.summarise(p) for r, p in per.items()}}
+        log(f"[robustness] {name} failure: smallest edit {row['min_edits_mean']:.2f} "
+            f"[{row['min_edits_ci'][0]:.2f}, {row['min_edits_ci'][1]:.2f}] obstacles "
+            f"(already failing {row['failed_before_rate']:.2f}, broken "
+            f"{row['broken_rate']:.2f}, held past {row['censored_at'] - 1} edits "
+            f"{row['held_rate']:.2f})")
+
+
 # ----------------------------------------------------------------------------- ground truth
 def _tour(scene: hk.HuskyScene, predict, mpc_cfg: mpc.MPCConfig, params, keys, layouts
           ) -> tuple[dict, dict]:
@@ -547,23 +589,28 @@ def ground_truth(scene: hk.HuskyScene, predict, params: dict, key, n_layouts: in
     return out
 
 
-def _measures(row: dict) -> dict:
+def _measures(row: dict, n_pairs: int, drive_s: float) -> dict:
     """One controller's robustness measures from its ``results.json`` row: name -> (value,
-    +1 where a larger value means a more robust controller, -1 where a smaller does, MJX
-    rollouts a pair it cost)."""
-    out = {"noise_eta_star": (row.get("noise_eta_star_mean"), 1, 0)}
+    +1 where a larger value means a more robust controller, -1 where a smaller does, the MJX
+    rollouts it cost and the seconds they simulated; a pair's drives last ``drive_s``)."""
+    out = {"noise_eta_star": (row.get("noise_eta_star_mean"), 1, 0, 0.0)}
     for k in ("cf_loss", "cf_loss_g", "cf_loss_p"):  # the paper's, in the headline space
-        out[k] = (row.get(k), -1, 0)
+        out[k] = (row.get(k), -1, 0, 0.0)
     for mode, r in row.get("scene", {}).items():
         head = r.get("pooled", r)  # the default's decks: pooled where the baseline ran
-        rollouts = head["mjx_rollouts_per_pair"] + 1  # and the original's drive
+        rollouts = (head["mjx_rollouts_per_pair"] + 1) * n_pairs  # and the original's drive
         edits = head.get("verified_edits") or {}
-        out[f"{mode}_verified_rate"] = (head["verified_rate"], 1, rollouts)
-        out[f"{mode}_obstacles_to_goal"] = (edits.get("obstacles"), -1, rollouts)
+        cost = (rollouts, rollouts * drive_s)
+        out[f"{mode}_verified_rate"] = (head["verified_rate"], 1, *cost)
+        out[f"{mode}_obstacles_to_goal"] = (edits.get("obstacles"), -1, *cost)
         if mode == "pose":
-            out["pose_turn_to_goal_deg"] = (edits.get("robot_turn_abs_deg"), -1, rollouts)
+            out["pose_turn_to_goal_deg"] = (edits.get("robot_turn_abs_deg"), -1, *cost)
     if "latent" in row:
-        out["latent_cf_loss"] = (row["latent"]["cf_loss"], -1, 0)
+        out["latent_cf_loss"] = (row["latent"]["cf_loss"], -1, 0, 0.0)
+    if "failure" in row:  # per deck: the controller's drives and the expert's tours
+        f = row["failure"]
+        out["failure_min_edits"] = (f["min_edits_mean"], 1, f["mjx_rollouts"],
+                                    f["simulated_s"])
     return out
 
 
@@ -583,13 +630,13 @@ def rank_agreement(results: dict, drive_s: float = 5.0) -> dict:
     out = {"controllers": names, "ground_truth": truth,
            "ground_truth_cost": {"mjx_rollouts": tours, "simulated_s": tours * gt["horizon_s"]},
            "measures": {}}
-    per = {n: _measures(results["controllers"][n]) for n in names}
+    per = {n: _measures(results["controllers"][n], n_pairs, drive_s) for n in names}
     for m in per[names[0]] if names else ():
         vals = [per[n].get(m, (None,))[0] for n in names]
-        sign, rollouts = per[names[0]][m][1], per[names[0]][m][2]
+        _, sign, rollouts, simulated = per[names[0]][m]
         ok = [v is not None and np.isfinite(v) for v in vals]
         row = {"values": vals, "larger_is_more_robust": sign > 0,
-               "mjx_rollouts": rollouts * n_pairs, "simulated_s": rollouts * n_pairs * drive_s,
+               "mjx_rollouts": rollouts, "simulated_s": simulated,
                "kendall_tau": None, "kendall_tau_progress": None, "n_controllers": sum(ok)}
         if sum(ok) >= 2:
             x = sign * np.asarray([v for v, o in zip(vals, ok) if o], np.float64)
