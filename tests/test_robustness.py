@@ -265,6 +265,9 @@ def test_same_seed_same_results(tiny_run, tmp_path):
     a = json.loads((out / "results.json").read_text())
     b = json.loads((tmp_path / "results.json").read_text())
     assert "timings_s" in a and "timings_s" not in without_timings(a)
+    # the commit and the tree's state may move between the two runs (a commit during the tests)
+    prov_a, prov_b = a.pop("provenance"), b.pop("provenance")
+    assert prov_a["versions"] == prov_b["versions"]
     assert without_timings(a) == without_timings(b)
 
 
