@@ -3,24 +3,14 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-# One persistent XLA compilation cache for the whole test run: its xdist workers, the notebook
-# kernels and the subprocesses inherit it. The end-to-end, same-seed and notebook tests compile
-# the same tiny programs again and again; on two CPU cores compiling is a third of their time.
-_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ  # ours to remove at the end
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(
-    Path(tempfile.gettempdir())
-    / f"cgen_jax_tests_xla_cache_{os.environ.get('PYTEST_XDIST_TESTRUNUID', os.getpid())}"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
-# A size limit turns on JAX's file lock around every read and write of an entry (the `filelock`
-# package): without it two workers compiling the same program could read an entry half
-# written by the other, a segfault (seen once in a full run here, 2026-12-17).
-os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 << 30))
+# No persistent XLA compilation cache: with one shared by the xdist workers (it made the suite
+# 27 -> 17 min), full runs of 2026-12-21 and 22 lost a worker to a segfault four times, each
+# in jaxlib 0.10.2's compile_or_get_cached (three compiling an entry to write, one
+# deserialising one), each in a test that passes alone.
 # The tiny test programs spend far longer being compiled than run, so the test run compiles
 # for speed of compiling (a flag the user's own XLA_FLAGS sets wins):
 # - LLVM at -O1 instead of -O2 (a tiny CelebA run from nothing: 163 s -> 108 s on two cores);
@@ -53,14 +43,8 @@ if _SPEED and "CGEN_XLA_PROBED" not in os.environ and _xla_takes(_WITH_SPEED):
     os.environ["XLA_FLAGS"] = _WITH_SPEED
 os.environ["CGEN_XLA_PROBED"] = "1"  # once per test run, whatever the answer
 
-import jax  # noqa: E402  (after the cache's settings)
+import jax  # noqa: E402  (after the XLA flags)
 import pytest  # noqa: E402
-
-
-def pytest_sessionfinish(session):
-    """The controller (not an xdist worker) removes the cache it made."""
-    if _OWN_CACHE and not hasattr(session.config, "workerinput"):
-        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 
 REPO = Path(__file__).resolve().parents[1]

@@ -244,10 +244,8 @@ def test_killed_training_resumes_to_the_same_parameters(tmp_path):
     assert ra == rb
 
 
-def test_the_shared_compilation_cache_locks_its_entries():
-    """The test run's one persistent XLA cache (conftest), shared by the xdist workers, the
-    notebook kernels and subprocesses, has a size limit, which turns on JAX's file lock around
-    each entry's read and write: no worker reads an entry another is half-way through writing."""
-    import filelock  # noqa: F401  (JAX's lock needs it; the test extra installs it)
-    assert jax.config.jax_compilation_cache_dir
-    assert jax.config.jax_compilation_cache_max_size > 0
+def test_the_test_run_has_no_persistent_compilation_cache():
+    """conftest leaves JAX's persistent cache off: shared by the xdist workers, it went with four
+    worker segfaults in full runs on jaxlib 0.10.2 (three while compiling an entry to write, one
+    while deserialising one)."""
+    assert not jax.config.jax_compilation_cache_dir
