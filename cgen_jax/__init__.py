@@ -6,7 +6,7 @@ import os
 
 
 def _avoid_known_xla_cpu_crash() -> None:
-    """jaxlib 0.10.2 to 0.11.x's XLA:CPU "ynn" fusion segfaults, on a worker thread, on some
+    """jaxlib 0.10.2 to 0.11.1's XLA:CPU "ynn" fusion segfaults, on a worker thread, on some
     rank >= 7 multiply-reduce programs (jax-ml/jax#39257, #40412); the fault lands wherever the
     main thread is, e.g. compiling the next program (it killed a CI run here). XLA reads its
     flags when its CPU client starts, after this import: the flag below turns that fusion off

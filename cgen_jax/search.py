@@ -596,6 +596,12 @@ class RandomResult(NamedTuple):
     evaluations: np.ndarray
 
 
+def no_critic(params, images):
+    """A critic that cannot tell real from generated (logit 0 for every frame): L_c when
+    there is no critic (a scene search only reports it), or when a score does not use it."""
+    return jnp.zeros((images.shape[0], 1), images.dtype)
+
+
 def objective_score(space, critic: Apply, predict: Apply, params: SearchParams,
                     cfg: SearchConfig, x, goal, aux, z) -> jax.Array:
     """A random draw's score by default: the objective the gradient search minimises

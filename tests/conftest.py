@@ -18,11 +18,10 @@ from pathlib import Path
 #   11 s -> 5.4 s to compile, the same 2.5 ms to run; the tiny CelebA run 87 s -> 72 s).
 # An XLA build that does not know a flag aborts the process, so the controller tries them once
 # in a subprocess first (about 2 s); the xdist workers inherit the result.
-# - and, as `import cgen_jax` does on the jaxlib versions it names, XLA:CPU's "ynn" fusion off:
-#   it segfaults on some rank >= 7 programs (a full run here lost a worker to it, 2026-12-21).
+# (XLA:CPU's "ynn" fusion is turned off by `import cgen_jax` itself, on the jaxlib versions
+# whose fusion segfaults; every test module imports it before any test runs.)
 _SPEED = [f"--{f}={v}" for f, v in (("xla_backend_optimization_level", "1"),
-                                    ("xla_cpu_use_fusion_emitters", "false"),
-                                    ("xla_cpu_experimental_ynn_fusion_type", ""))
+                                    ("xla_cpu_use_fusion_emitters", "false"))
           if f not in os.environ.get("XLA_FLAGS", "")]
 
 

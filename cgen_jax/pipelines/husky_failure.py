@@ -78,26 +78,26 @@ def _penetration(space: hs.SceneSpace, deck: hs.Deck, pose) -> jax.Array:
     """How far (m) the robot's footprint at ``pose`` reaches into the nearest present
     obstacle (negative: the gap to it; -10 with none present)."""
     rx, ry = space.scene.cfg.robot_half_m
-    cc, cr, bc, br = hs._discs(space, deck)
-    centres = jnp.concatenate([cc.reshape(-1, 2), bc.reshape(-1, 2)])
-    radii = jnp.concatenate([cr.reshape(-1), br.reshape(-1)])
-    present = jnp.concatenate([jnp.repeat(deck.cone_p, cc.shape[1]),
-                               jnp.repeat(deck.barrier_p, bc.shape[1])]) > 0.5
+    centres, radii, p = hs._flat_discs(space, deck)
     zero = jnp.zeros(centres.shape[:-1], jnp.float32)
     sd = rd.signed_distance(centres, pose[:2], jnp.asarray([rx, ry]), zero + pose[2], zero)
-    return jnp.maximum(jnp.max(jnp.where(present, radii - sd, -jnp.inf)), -10.0)
+    return jnp.maximum(jnp.max(jnp.where(p > 0.5, radii - sd, -jnp.inf)), -10.0)
+
+
+def _count(parts: dict, x: hs.SceneInstance, deck: hs.Deck) -> jax.Array:
+    """``edit_count`` from the deck's ``husky_space.edit_parts`` (hard)."""
+    lay = x.layout
+    far = lambda a, b: jnp.linalg.norm(a - b, axis=-1) > hs.MOVED_MIN_M  # noqa: E731
+    moved = (jnp.sum(jnp.asarray(lay.cone_mask) * deck.cone_p * far(deck.cone_xy, lay.cone_xy))
+             + jnp.sum(jnp.asarray(lay.barrier_mask) * deck.barrier_p
+                       * far(deck.barrier_xy, lay.barrier_xy)))
+    return jnp.round(parts["added"] + parts["removed"] + moved)
 
 
 def edit_count(space: hs.SceneSpace, x: hs.SceneInstance, deck: hs.Deck) -> jax.Array:
     """Obstacle edits of a hard deck against the original (an integer): added, removed and
-    moved (by more than ``husky_space.moved_count``'s 0.35 m) obstacles."""
-    e = hs.edit_parts(space, x, deck, hard=True)
-    lay = x.layout
-    far = lambda a, b: jnp.linalg.norm(a - b, axis=-1) > 0.35  # noqa: E731
-    moved = (jnp.sum(jnp.asarray(lay.cone_mask) * deck.cone_p * far(deck.cone_xy, lay.cone_xy))
-             + jnp.sum(jnp.asarray(lay.barrier_mask) * deck.barrier_p
-                       * far(deck.barrier_xy, lay.barrier_xy)))
-    return jnp.round(e["added"] + e["removed"] + moved)
+    moved (by more than ``husky_space.MOVED_MIN_M``) obstacles."""
+    return _count(hs.edit_parts(space, x, deck, hard=True), x, deck)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,8 +119,8 @@ class FailureScore:
                                      mpc.MPCConfig(horizon_s=self.horizon_s), d.layout(),
                                      d.pose)
         reach = jnp.max(jax.vmap(lambda p: _penetration(space, d, p))(path))  # m
-        moved_m = hs.edit_parts(space, x, d, hard=True)["moved_m"]
-        score = jnp.where(reach > 0.0, edit_count(space, x, d) + 0.01 * moved_m,
+        parts = hs.edit_parts(space, x, d, hard=True)
+        score = jnp.where(reach > 0.0, _count(parts, x, d) + 0.01 * parts["moved_m"],
                           _PASSED - reach)
         return jnp.where(hs.plausibility(space, d) > 1e-6, jnp.inf, score)
 
@@ -177,7 +177,7 @@ def failure_edits(cfg: FailureConfig, scene: hk.HuskyScene, predict, params, lay
     xs = hs.instances(space, jax.tree.map(jnp.asarray, layouts), poses)
     sp = search.SearchParams(None, None, params)
     t0 = time.perf_counter()
-    rr = search.random_search(space, _no_critic, predict, sp, xs, jnp.zeros((n, 10)),
+    rr = search.random_search(space, search.no_critic, predict, sp, xs, jnp.zeros((n, 10)),
                               jax.random.split(k_draw, n), cfg=search.SearchConfig(),
                               budgets=(cfg.draws,), keep=cfg.keep,
                               score=FailureScore(cfg.horizon_s), evaluations_per_draw=round(
@@ -198,31 +198,28 @@ def failure_edits(cfg: FailureConfig, scene: hk.HuskyScene, predict, params, lay
     hit = _drive(scene, predict, params, keys_all, both,
                  np.concatenate([poses, np.repeat(poses, k, 0)]), cfg.horizon_s)
     before, after = hit[:n], hit[n:].reshape(n, k) & ok
+    broke = after & ~before[:, None]  # realisable, and a collision the original did not have
     # the expert drives only the candidates that broke the controller, a little further
-    need = np.flatnonzero((after & ~before[:, None]).reshape(-1))
+    need = np.flatnonzero(broke.reshape(-1))
     expert = np.zeros(n * k, bool)
     expert_s = cfg.horizon_s + EXPERT_EXTRA_S
     if need.size:
         expert[need] = _expert_passes(scene, jnp.repeat(keys, k, 0)[need], jax.tree.map(
             lambda a: np.asarray(a)[need], pj["layout"]), expert_s)
     expert = expert.reshape(n, k)
-    tours = (after & ~before[:, None]).sum(1)
-    verified = ok & after & expert & ~before[:, None]
+    tours = broke.sum(1)
+    verified = broke & expert
     censored = cfg.space.start_edits + 1
     smallest = np.where(verified, count, np.inf).min(1)
     min_edits = np.where(before, 0.0, np.where(np.isfinite(smallest), smallest, censored))
     return {"min_edits": min_edits, "failed_before": before, "found": verified.any(1),
             "candidates_failed": after.sum(1), "candidates_unrealisable": (~ok).sum(1),
-            "candidates_expert_failed": (after & ~before[:, None] & ~expert).sum(1),
+            "candidates_expert_failed": (broke & ~expert).sum(1),
             "layout": pj["layout"], "pose": pj["pose"], "censored_at": censored,
             "mjx_rollouts": 1 + k + tours,
             "simulated_s": (1 + k) * cfg.horizon_s + tours * expert_s,
             "evaluations_per_deck": int(rr.evaluations[0]),
             "search_s": t_search, "verify_s": time.perf_counter() - t0}
-
-
-def _no_critic(params, images):
-    return jnp.zeros((images.shape[0], 1), images.dtype)
 
 
 def summarise(res: dict) -> dict:

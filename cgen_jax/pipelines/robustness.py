@@ -648,13 +648,22 @@ def rank_agreement(results: dict, drive_s: float = 5.0) -> dict:
     return out
 
 
+def measures_table(ra: dict) -> str:
+    """``rank_agreement``'s measures as a Markdown table: Kendall τ against completion and
+    progress, and the MJX rollouts and simulated seconds each cost, the ground truth's last."""
+    fmt = lambda v: "n/a" if v is None else f"{v:+.2f}"  # noqa: E731
+    rows = ["| measure | Kendall τ vs completion | vs progress | MJX rollouts a controller | "
+            "simulated s |", "|---|---|---|---|---|"]
+    rows += [f"| {m} | {fmt(x['kendall_tau'])} | {fmt(x['kendall_tau_progress'])} | "
+             f"{x['mjx_rollouts']:,} | {x['simulated_s']:,.0f} |"
+             for m, x in ra["measures"].items()]
+    c = ra["ground_truth_cost"]
+    rows.append(f"| ground truth (the tours) | | | {c['mjx_rollouts']:,} | "
+                f"{c['simulated_s']:,.0f} |")
+    return "\n".join(rows)
+
+
 # ----------------------------------------------------------------------------- your controller
-def no_critic(params, images):
-    """A critic that cannot tell real from generated (logit 0 for every frame): the scene
-    search's L_c when you bring no critic (it is only reported in scene space)."""
-    return jnp.zeros((images.shape[0], 1), images.dtype)
-
-
 @dataclasses.dataclass(frozen=True)
 class Batched:
     """A predictor written for batches, ``[B, H, W, 3] -> [B, 10]``, that also takes one frame
@@ -712,7 +721,7 @@ def controller_report(predict, params: dict, out_dir=None, *, scene: hk.HuskySce
                           screened_budgets=(1.0,)),
                       noise: rb.NoiseConfig = rb.NoiseConfig(),
                       verify: vh.HuskyVerifyConfig = vh.HuskyVerifyConfig(),
-                      critic=no_critic, critic_params=None, log=print) -> dict:
+                      critic=search.no_critic, critic_params=None, log=print) -> dict:
     """The robustness report of any controllers, no training of ours needed.
 
     Args:
@@ -731,7 +740,7 @@ def controller_report(predict, params: dict, out_dir=None, *, scene: hk.HuskySce
       scene_search, noise, verify: how the counterfactuals are searched, the noise baseline,
         the judge (defaults: the CPU default's).
       critic, critic_params: a real-vs-generated critic for the reported L_c (default: one
-        that cannot tell, ``no_critic``).
+        that cannot tell, ``search.no_critic``).
 
     Returns (and writes) {"controllers": name -> {"noise_eta_star_mean", "scene": mode ->
     ``husky_scene.summarise``, "cf_loss" ...}, "ground_truth", "rank_agreement" (two

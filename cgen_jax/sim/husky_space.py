@@ -466,20 +466,25 @@ def _discs(space: SceneSpace, deck: Deck):
             bar, jnp.full(deck.barrier_p.shape + (5,), hy))
 
 
+def _flat_discs(space: SceneSpace, deck: Deck):
+    """``_discs`` flattened: centres [K, 2], radii [K] and each disc's presence [K], the cones'
+    discs first, then the barriers' (five each, slot-major)."""
+    cc, cr, bc, br = _discs(space, deck)
+    return (jnp.concatenate([cc.reshape(-1, 2), bc.reshape(-1, 2)]),
+            jnp.concatenate([cr.reshape(-1), br.reshape(-1)]),
+            jnp.concatenate([jnp.repeat(deck.cone_p, cc.shape[1]),
+                             jnp.repeat(deck.barrier_p, bc.shape[1])]))
+
+
 def plausibility(space: SceneSpace, deck: Deck) -> jax.Array:
     """The plausibility price of a deck (0 for every deck the scene draws): footprints off the
     walkway, overlaps between obstacles of different slots, two obstacles in one slot,
     obstacles within ``clearance_m`` of the robot, the robot off the walkway; metres weighted
     by the presences."""
     c = space.cfg
-    cfg = space.scene.cfg
-    cc, cr, bc, br = _discs(space, deck)
-    centres = jnp.concatenate([cc.reshape(-1, 2), bc.reshape(-1, 2)])
-    radii = jnp.concatenate([cr.reshape(-1), br.reshape(-1)])
+    centres, radii, p = _flat_discs(space, deck)
     s = space.n_slots
-    owner = jnp.concatenate([jnp.arange(s), s + jnp.repeat(jnp.arange(s), 5)])
-    slot = owner % s
-    p = jnp.concatenate([deck.cone_p, deck.barrier_p])[owner]
+    slot = jnp.concatenate([jnp.arange(s), jnp.repeat(jnp.arange(s), 5)])
     relu = jax.nn.relu
     off = jnp.sum(p * relu(_sd_walkway(space, centres) + radii - c.walkway_tol_m))
     gap = jnp.sqrt(jnp.sum((centres[:, None] - centres[None]) ** 2, -1) + 1e-12)
@@ -496,11 +501,7 @@ def _robot_clearance(space: SceneSpace, deck: Deck, pose) -> jax.Array:
     robot's footprint at ``pose``, plus those of its outline off the walkway."""
     c = space.cfg
     rx, ry = space.scene.cfg.robot_half_m
-    cc, cr, bc, br = _discs(space, deck)
-    centres = jnp.concatenate([cc.reshape(-1, 2), bc.reshape(-1, 2)])
-    radii = jnp.concatenate([cr.reshape(-1), br.reshape(-1)])
-    p = jnp.concatenate([jnp.repeat(deck.cone_p, cc.shape[1]),
-                         jnp.repeat(deck.barrier_p, bc.shape[1])])
+    centres, radii, p = _flat_discs(space, deck)
     zero = jnp.zeros(centres.shape[:-1], jnp.float32)
     sd_robot = rd.signed_distance(centres, pose[:2], jnp.asarray([rx, ry]), zero + pose[2],
                                   zero)
@@ -627,7 +628,11 @@ def project_batch(space: SceneSpace, xs: SceneInstance, z: DeckVars) -> dict:
     return jax.vmap(one)(xs, z)
 
 
-def moved_count(layout0: hk.Layout, layout1: hk.Layout, min_m: float = 0.35) -> np.ndarray:
+MOVED_MIN_M = 0.35  # an obstacle present before and after counts as moved past this
+
+
+def moved_count(layout0: hk.Layout, layout1: hk.Layout, min_m: float = MOVED_MIN_M
+                ) -> np.ndarray:
     """Obstacles present in both decks that moved more than ``min_m`` (or a barrier turned by
     more than 10°), per deck [B]."""
     l0, l1 = jax.tree.map(np.asarray, layout0), jax.tree.map(np.asarray, layout1)

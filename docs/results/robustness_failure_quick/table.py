@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 from cgen_jax import plots
+from cgen_jax.pipelines import robustness
 
 here = Path(__file__).parent
 r = json.loads((here / "results.json").read_text())
@@ -21,13 +22,5 @@ for n in names:
           f" | " + " / ".join(f"{v['min_edits_mean']:.2f}" for v in f["regimes"].values())
           + f" | {f['failed_before_rate']:.2f} | {f['broken_rate']:.2f} | {f['held_rate']:.2f} |")
 print()
-print("| measure | Kendall τ vs completion | vs progress | MJX rollouts a controller | "
-      "simulated s |")
-print("|---|---|---|---|---|")
-fmt = lambda v: "n/a" if v is None else f"{v:+.2f}"  # noqa: E731
-for m, x in ra["measures"].items():
-    print(f"| {m} | {fmt(x['kendall_tau'])} | {fmt(x['kendall_tau_progress'])} | "
-          f"{x['mjx_rollouts']:,} | {x['simulated_s']:,.0f} |")
-c = ra["ground_truth_cost"]
-print(f"| ground truth (the tours) | | | {c['mjx_rollouts']:,} | {c['simulated_s']:,.0f} |")
+print(robustness.measures_table(ra))
 plots.rank_agreement(ra, here / "rank_agreement.png")

@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 from cgen_jax import plots
+from cgen_jax.pipelines import robustness
 
 here = Path(__file__).parent
 r = json.loads((here / "results.json").read_text())
@@ -20,13 +21,5 @@ for n in gt["rank"]:
             f"{o['completion_ci'][1]:.3f}] | {o['mean_progress']:.3f} | "
             f"{o['tours_with_collision']:.3f} |")
 print()
-print("| measure | Kendall τ vs completion | vs progress | MJX rollouts a controller | "
-      "simulated s |")
-print("|---|---|---|---|---|")
-fmt = lambda v: "n/a" if v is None else f"{v:+.2f}"  # noqa: E731
-for m, x in ra["measures"].items():
-    print(f"| {m} | {fmt(x['kendall_tau'])} | {fmt(x['kendall_tau_progress'])} | "
-          f"{x['mjx_rollouts']:,} | {x['simulated_s']:,.0f} |")
-c = ra["ground_truth_cost"]
-print(f"| ground truth (the tours) | | | {c['mjx_rollouts']:,} | {c['simulated_s']:,.0f} |")
+print(robustness.measures_table(ra))
 plots.rank_agreement(ra, here / "rank_agreement.png")
