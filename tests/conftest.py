@@ -10,7 +10,8 @@ from pathlib import Path
 # No persistent XLA compilation cache: with one shared by the xdist workers (it made the suite
 # 27 -> 17 min), full runs of 2026-12-21 and 22 lost a worker to a segfault four times, each
 # in jaxlib 0.10.2's compile_or_get_cached (three compiling an entry to write, one
-# deserialising one), each in a test that passes alone.
+# deserialising one), each in a test that passes alone. Without it, the fifth (CI, 2026-12-22)
+# crashed a worker too; so a test whose worker crashes runs once more (tests/crash_rerun.py).
 # The tiny test programs spend far longer being compiled than run, so the test run compiles
 # for speed of compiling (a flag the user's own XLA_FLAGS sets wins):
 # - LLVM at -O1 instead of -O2 (a tiny CelebA run from nothing: 163 s -> 108 s on two cores);
@@ -44,6 +45,8 @@ os.environ["CGEN_XLA_PROBED"] = "1"  # once per test run, whatever the answer
 
 import jax  # noqa: E402  (after the XLA flags)
 import pytest  # noqa: E402
+
+from tests.crash_rerun import *  # noqa: E402,F403  (a crashed xdist worker's test reruns once)
 
 
 REPO = Path(__file__).resolve().parents[1]

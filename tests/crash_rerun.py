@@ -1,0 +1,50 @@
+"""A test whose xdist worker crashed runs once more on a fresh worker; its rerun decides.
+
+jaxlib 0.10.2's XLA:CPU compiler segfaults now and then (five full runs of 2026-12-21 to 22 lost
+a worker, each in a test that passes alone and passed again when xdist put it back in the
+queue). The test is not at fault, so a first crash is reported as ``rerun`` ("R") and the
+test's second run gives its result; a second crash of the same test fails the run. Only a crash
+of the whole worker process counts: a failing test is never rerun.
+
+xdist's ``loadfile`` / ``loadscope`` schedulers already re-queue the crashed test with the rest
+of its file; ``load`` and ``worksteal`` need ``mark_test_pending``.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+MAX_RERUNS = 1
+_crashes: dict[str, int] = {}
+
+
+@pytest.hookimpl(optionalhook=True)  # an xdist hook: absent without xdist
+def pytest_handlecrashitem(crashitem, report, sched):
+    _crashes[crashitem] = _crashes.get(crashitem, 0) + 1
+    if _crashes[crashitem] > MAX_RERUNS:
+        return None  # crashed again: the report stays 'failed'
+    if not hasattr(sched, "workqueue"):  # load / worksteal do not re-queue it themselves
+        try:
+            sched.mark_test_pending(crashitem)
+        except NotImplementedError:
+            return None
+    report.outcome = "rerun"
+    return None
+
+
+def pytest_report_teststatus(report):
+    if report.outcome == "rerun":
+        return "rerun", "R", ("RERUN", {"yellow": True})
+    return None
+
+
+def pytest_terminal_summary(terminalreporter):
+    reran = [k for k, n in _crashes.items() if n <= MAX_RERUNS]
+    if reran:
+        terminalreporter.write_sep("=", "worker crashed; the test ran again on a fresh worker",
+                                   yellow=True)
+        for nodeid in reran:
+            terminalreporter.write_line(f"RERUN {nodeid}")
+
+
+__all__ = ["pytest_handlecrashitem", "pytest_report_teststatus", "pytest_terminal_summary"]
