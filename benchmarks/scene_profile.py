@@ -11,6 +11,8 @@ over the batch and timed alone (median of ``--repeats`` calls, compile excluded)
   deck's objective, ``search._evaluate``), Adam excluded;
 - ``soft_render`` / ``soft_render_grad``: the relaxed deck drawn at the mid-anneal softness,
   forward alone and forward with its gradient in the deck variables;
+  ``soft_render_grad_autodiff``: the same gradient through ``render.render_reference`` (the
+  drawing differentiated by autodiff), against ``render``'s hand-written backward pass;
 - ``hard_render``: the projected deck drawn exactly;
 - ``controller`` / ``controller_grad``: the controller on the frames, forward alone and with its
   gradient in the frame;
@@ -52,6 +54,7 @@ from cgen_jax.io import write_json  # noqa: E402
 from cgen_jax.pipelines import husky, husky_scene  # noqa: E402
 from cgen_jax.sim import husky as hk  # noqa: E402
 from cgen_jax.sim import husky_space as hs  # noqa: E402
+from cgen_jax.sim import render as rd  # noqa: E402
 
 
 def _time(f, args, repeats: int) -> float:
@@ -103,6 +106,15 @@ def main(argv=None) -> dict:
 
     w = jax.random.uniform(jax.random.key(4), (size, size, 3))
     soft_grad = jax.value_and_grad(lambda x, z: jnp.sum(soft(x, z) * w), 1)
+
+    def by_autodiff(f):  # traced with render.render_reference in render's place
+        def g(*a):
+            saved, rd.render = rd.render, rd.render_reference
+            try:
+                return f(*a)
+            finally:
+                rd.render = saved
+        return g
     hard = lambda x, z: space.render(None, x, z, None, 1.0, scfg, hard=True)  # noqa: E731
     one = lambda pp, im: predict(pp, im[None])[0]  # noqa: E731
     wp = jax.random.uniform(jax.random.key(5), (10,))
@@ -119,6 +131,7 @@ def main(argv=None) -> dict:
         "step": (v(step), (xs, goals, zs)),
         "soft_render": (v(soft), (xs, zs)),
         "soft_render_grad": (v(soft_grad), (xs, zs)),
+        "soft_render_grad_autodiff": (v(by_autodiff(soft_grad)), (xs, zs)),
         "hard_render": (v(hard), (xs, zs)),
         "controller": (v(one, (None, 0)), (params.predictor, images)),
         "controller_grad": (v(ctrl_grad, (0, None)), (images, params.predictor)),
@@ -154,7 +167,7 @@ def main(argv=None) -> dict:
             row["mflop_per_instance"] = float(xla_cost(f, *a)["flops"]) / args.batch / 1e6
             row["gflops"] = row["mflop_per_instance"] * args.batch / s / 1e3
         res["parts"][name] = row
-        print(f"  {name:17s} {row['us_per_instance']:9.1f} us/instance"
+        print(f"  {name:26s} {row['us_per_instance']:9.1f} us/instance"
               + (f"  {row['mflop_per_instance']:8.2f} MFLOP  {row['gflops']:8.1f} GFLOP/s"
                  if "gflops" in row else ""), flush=True)
         write_json(out, res)
@@ -165,6 +178,11 @@ def main(argv=None) -> dict:
         res["bf16_waypoint_error_m"] = {"mean": float(err.mean()), "max": float(err.max())}
         print(f"  bf16 vs f32 waypoints: mean {err.mean():.4f} m, max {err.max():.4f} m",
               flush=True)
+    if {"soft_render_grad", "soft_render_grad_autodiff"} <= set(res["parts"]):
+        r = (res["parts"]["soft_render_grad_autodiff"]["us_per_instance"]
+             / res["parts"]["soft_render_grad"]["us_per_instance"])
+        res["render_backward_speedup"] = r
+        print(f"  the renderer's hand-written backward pass: {r:.1f}x autodiff's", flush=True)
     if "step" in res["parts"]:
         st = res["parts"]["step"]["us_per_instance"]
         res["share_of_step"] = {k: r["us_per_instance"] / st for k, r in res["parts"].items()

@@ -18,6 +18,8 @@ coverage has the closed form ``σ·[softplus((½ − d)/σ) − softplus((−½ 
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -134,22 +136,57 @@ def signed_distance(p: jax.Array, xy, half, yaw, rounding) -> jax.Array:
     ``rounding`` ([...]) broadcast against ``p``'s leading axes, so one call scores many boxes
     against many points; the components are written out (no stacking), which XLA fuses well.
     """
+    return _signed_distance(p, xy, half, yaw, rounding)[0]
+
+
+def _signed_distance(p, xy, half, yaw, rounding, partials: bool = False):
+    """``signed_distance`` and, with ``partials``, its partial derivatives in the point's offset
+    from the centre (dx, dy), the yaw, the two half sizes and the rounding (ties of the max
+    and the |.| go to one side: a set of measure zero)."""
     c, s = jnp.cos(yaw), jnp.sin(yaw)
     dx, dy = p[..., 0] - xy[..., 0], p[..., 1] - xy[..., 1]
-    ex = jnp.abs(dx * c + dy * s) - half[..., 0] + rounding
-    ey = jnp.abs(dy * c - dx * s) - half[..., 1] + rounding
-    outside = jnp.sqrt(jnp.maximum(ex, 0.0) ** 2 + jnp.maximum(ey, 0.0) ** 2 + 1e-12)
-    return outside + jnp.minimum(jnp.maximum(ex, ey), 0.0) - rounding
+    qx, qy = dx * c + dy * s, dy * c - dx * s
+    ex = jnp.abs(qx) - half[..., 0] + rounding
+    ey = jnp.abs(qy) - half[..., 1] + rounding
+    mx, my = jnp.maximum(ex, 0.0), jnp.maximum(ey, 0.0)
+    outside = jnp.sqrt(mx ** 2 + my ** 2 + 1e-12)
+    inner = jnp.maximum(ex, ey)
+    sd = outside + jnp.minimum(inner, 0.0) - rounding
+    if not partials:
+        return sd, None
+    inside = inner < 0
+    d_ex = mx / outside + jnp.where(inside & (ex >= ey), 1.0, 0.0)
+    d_ey = my / outside + jnp.where(inside & (ey > ex), 1.0, 0.0)
+    gx, gy = d_ex * jnp.sign(qx), d_ey * jnp.sign(qy)
+    d_dx, d_dy = gx * c - gy * s, gx * s + gy * c
+    return sd, (d_dx, d_dy, dy * d_dx - dx * d_dy, -d_ex, -d_ey, d_ex + d_ey - 1.0)
 
 
 def edge_coverage(d: jax.Array, softness=0.0) -> jax.Array:
     """A pixel's coverage from its centre's signed distance ``d`` in pixels: the box filter
     ``clip(½ − d, 0, 1)`` (``softness`` 0, a Python number: exact), else that box filter of a
     logistic edge of scale ``softness`` pixels (traced values welcome; see the module doc)."""
-    if isinstance(softness, (int, float)) and softness == 0:
-        return jnp.clip(0.5 - d, 0.0, 1.0)
+    return _edge_coverage(d, softness)[0]
+
+
+def _exact(softness) -> bool:
+    return isinstance(softness, (int, float)) and softness == 0
+
+
+def _edge_coverage(d, softness, partials: bool = False):
+    """``edge_coverage`` and, with ``partials``, its derivatives in ``d`` and in the softness."""
+    if _exact(softness):
+        cov = jnp.clip(0.5 - d, 0.0, 1.0)
+        return cov, (jnp.where(jnp.abs(d) < 0.5, -1.0, 0.0), None) if partials else None
     s = jnp.maximum(jnp.asarray(softness, jnp.float32), 1e-4)
-    return s * (jax.nn.softplus((0.5 - d) / s) - jax.nn.softplus((-0.5 - d) / s))
+    a, b = (0.5 - d) / s, (-0.5 - d) / s
+    spa, spb = jax.nn.softplus(a), jax.nn.softplus(b)
+    cov = s * (spa - spb)
+    if not partials:
+        return cov, None
+    sga, sgb = jax.nn.sigmoid(a), jax.nn.sigmoid(b)
+    d_s = jnp.where(softness > 1e-4, (spa - spb) - (sga * a - sgb * b), 0.0)
+    return cov, (sgb - sga, d_s)
 
 
 def coverage(shapes: Shapes, cam: Camera, height: int, width: int, softness=0.0) -> jax.Array:
@@ -171,14 +208,104 @@ def render(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
     """Draw ``shapes`` in order over ``background``. Returns [H, W, 3] float32 in [0, 1].
     ``softness`` > 0 blurs the edges (``coverage``); 0 is the exact renderer.
 
+    Differentiable in every float input (the shapes, a float ``mask``, the camera, the
+    softness, the background) through a hand-written vector-Jacobian product (``_draw``): the
+    derivatives autodiff of the drawing gives, in a few passes over the shapes' pixels instead
+    of the tens autodiff's chain over the shapes takes (benchmarks/scene_profile.py).
+
     Example:
       >>> img = render(discs([[0., 0.]], 1.0, (1., .5, 0.)), camera([0., 0.], jnp.pi / 2, 4.))
     """
-    alpha = coverage(shapes, cam, height, width, softness)  # [N, H, W]
+    exact = _exact(softness)
+    soft = jnp.float32(0.0) if exact else jnp.asarray(softness, jnp.float32)
+    bg = jnp.broadcast_to(jnp.asarray(background, jnp.float32), (3,))
+    img = _draw((exact, height, width), shapes.xy, shapes.half, shapes.yaw, shapes.rounding,
+                shapes.rgb, shapes.mask.astype(jnp.float32), cam.center, cam.yaw,
+                cam.extent_m, soft, bg)
+    return jnp.clip(img, 0.0, 1.0)
+
+
+def render_reference(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
+                     background=(0.0, 0.0, 0.0), softness=0.0) -> jax.Array:
+    """``render`` written plainly (the coverages, then "over" in order) and differentiated by
+    autodiff: the reference ``render``'s backward pass is tested and benchmarked against."""
+    alpha = coverage(shapes, cam, height, width, softness)
     img = jnp.broadcast_to(jnp.asarray(background, jnp.float32), (height, width, 3))
+    for i in range(alpha.shape[0]):
+        img = img * (1.0 - alpha[i][..., None]) + alpha[i][..., None] * shapes.rgb[i]
+    return jnp.clip(img, 0.0, 1.0)
+
+
+def _over(static, xy, half, yaw, rounding, rgb, opacity, center, cam_yaw, extent, soft, bg,
+          partials: bool = False):
+    """The drawing: the image, the coverages [N, H, W] and the image under each shape
+    (``below[i]``: before shape i is drawn); with ``partials``, the parts of the signed
+    distance's and the coverage's derivatives the backward pass needs."""
+    exact, height, width = static
+    p = pixel_world_xy(Camera(center, cam_yaw, extent), height, width)
+    px = extent[0] / width
+    e = lambda a: a[:, None, None]  # noqa: E731  (shapes on a leading axis, pixels after)
+    # Shapes broadcast against the [H, W] pixels (about 2x faster on the CPU than a vmap).
+    sd, d_sd = _signed_distance(p[None], xy[:, None, None], half[:, None, None], e(yaw),
+                                e(rounding), partials)
+    cov, d_cov = _edge_coverage(sd / px, 0.0 if exact else soft, partials)
+    alpha = cov * e(opacity)
+    img = jnp.broadcast_to(bg, (height, width, 3))
+    below = []
     # "Over" compositing, unrolled over the (few, static) shapes: XLA fuses the chain into one
     # loop over pixels, several times faster on the CPU than a scan or a cumulative product.
     for i in range(alpha.shape[0]):
+        below.append(img)
         a = alpha[i][..., None]
-        img = img * (1.0 - a) + a * shapes.rgb[i]
-    return jnp.clip(img, 0.0, 1.0)
+        img = img * (1.0 - a) + a * rgb[i]
+    return img, alpha, below, (p, px, sd, cov, d_sd, d_cov)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _draw(static, *args):
+    return _over(static, *args)[0]
+
+
+def _draw_fwd(static, *args):
+    return _draw(static, *args), args  # the backward pass draws again (cheaper than storing)
+
+
+def _draw_bwd(static, args, g):
+    xy, half, yaw, rounding, rgb, opacity, center, cam_yaw, extent, soft, bg = args
+    exact, height, width = static
+    _, alpha, below, (p, px, sd, cov, d_sd, (d_d, d_s)) = _over(static, *args, partials=True)
+    # out = below_i (1 - a_i) T_i + a_i rgb_i T_i + (the shapes above), T_i = prod_j>i (1 - a_j)
+    g_alpha, g_rgb = [None] * len(below), [None] * len(below)
+    g_img = g  # dL/d(the image once shape i is drawn) = g T_i
+    for i in reversed(range(len(below))):
+        a = alpha[i][..., None]
+        g_alpha[i] = jnp.sum(g_img * (rgb[i] - below[i]), -1)
+        g_rgb[i] = jnp.sum(g_img * a, (0, 1))
+        g_img = g_img * (1.0 - a)
+    g_alpha = jnp.stack(g_alpha)
+    e = lambda a: a[:, None, None]  # noqa: E731
+    w = g_alpha * e(opacity) * d_d / px  # dL/d(signed distance)
+    d_dx, d_dy, d_yaw, d_hx, d_hy, d_r = (w * t for t in d_sd)
+    over_pixels = lambda t: jnp.sum(t, (1, 2))  # noqa: E731
+    g_xy = -jnp.stack([over_pixels(d_dx), over_pixels(d_dy)], -1)
+    g_yaw = over_pixels(d_yaw)
+    # The camera: moving it moves every pixel, the same as moving every shape the other way,
+    # so its derivatives follow from the shapes' (no sum over the shapes at every pixel).
+    g_center = -jnp.sum(g_xy, 0)
+    rel = xy - center
+    g_cam_yaw = -jnp.sum(g_yaw) + jnp.sum(rel[:, 1] * g_xy[:, 0] - rel[:, 0] * g_xy[:, 1])
+    # The extent scales the pixels' offsets from the centre and the pixel size.
+    g_p = jnp.stack([jnp.sum(d_dx, 0), jnp.sum(d_dy, 0)], -1)  # [H, W, 2]
+    up = jnp.stack([jnp.cos(cam_yaw), jnp.sin(cam_yaw)])
+    right = jnp.stack([jnp.sin(cam_yaw), -jnp.cos(cam_yaw)])
+    off = p - center
+    g_px = jnp.sum(w * sd) / -px
+    g_extent = jnp.stack([jnp.sum((off @ right) * (g_p @ right)) / extent[0] + g_px / width,
+                          jnp.sum((off @ up) * (g_p @ up)) / extent[1]])
+    g_soft = jnp.zeros_like(soft) if exact else jnp.sum(g_alpha * e(opacity) * d_s)
+    return (g_xy, jnp.stack([over_pixels(d_hx), over_pixels(d_hy)], -1), g_yaw,
+            over_pixels(d_r), jnp.stack(g_rgb), over_pixels(g_alpha * cov), g_center,
+            g_cam_yaw, g_extent, g_soft, jnp.sum(g_img, (0, 1)))
+
+
+_draw.defvjp(_draw_fwd, _draw_bwd)
