@@ -22,14 +22,13 @@ _crashes: dict[str, int] = {}
 def pytest_handlecrashitem(crashitem, report, sched):
     _crashes[crashitem] = _crashes.get(crashitem, 0) + 1
     if _crashes[crashitem] > MAX_RERUNS:
-        return None  # crashed again: the report stays 'failed'
+        return  # crashed again: the report stays 'failed'
     if not hasattr(sched, "workqueue"):  # load / worksteal do not re-queue it themselves
         try:
             sched.mark_test_pending(crashitem)
         except NotImplementedError:
-            return None
+            return
     report.outcome = "rerun"
-    return None
 
 
 def pytest_report_teststatus(report):

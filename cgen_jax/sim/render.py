@@ -271,8 +271,8 @@ def _draw_fwd(static, *args):
 
 
 def _draw_bwd(static, args, g):
-    xy, half, yaw, rounding, rgb, opacity, center, cam_yaw, extent, soft, bg = args
-    exact, height, width = static
+    xy, rgb, opacity, center, cam_yaw, extent, soft = (args[i] for i in (0, 4, 5, 6, 7, 8, 9))
+    exact, width = static[0], static[2]
     _, alpha, below, (p, px, sd, cov, d_sd, (d_d, d_s)) = _over(static, *args, partials=True)
     # out = below_i (1 - a_i) T_i + a_i rgb_i T_i + (the shapes above), T_i = prod_j>i (1 - a_j)
     g_alpha, g_rgb = [None] * len(below), [None] * len(below)
