@@ -472,6 +472,41 @@ def husky_scene_counterfactuals(originals, counterfactuals, pred0, pred, goal, o
     return write_figure(fig, path)
 
 
+def husky_decks(overview0, overview1, extent, path0, path1, edits, path, *,
+                captions: Sequence[str] | None = None,
+                labels: tuple[str, str] = ("original deck", "edited deck"),
+                title: str = "") -> Path:
+    """Whole decks before (top) and after (bottom) an edit, one deck per column, with the
+    MJX-driven paths (white before, cyan after) and the edits (green +: added, red x: removed,
+    orange o: moved). ``overview0 / 1`` [N, h, w, 3] renders of ``extent`` (x0, x1, y0, y1);
+    ``path0 / 1`` per deck [T, 2] world positions; ``edits`` per deck (x, y, kind) marks."""
+    n = len(overview0)
+    fig, axes = _figure(2, n, (2.3 * n, 4.6))
+    marks = {"added": ("+", "lime"), "removed": ("x", "red"), "moved": ("o", "orange")}
+    x0, x1, y0, y1 = extent
+    for j in range(n):
+        for i, (img, trail, colour) in enumerate(((overview0[j], path0[j], "white"),
+                                                   (overview1[j], path1[j], "cyan"))):
+            ax = axes[i, j]
+            ax.imshow(np.clip(np.asarray(img), 0, 1), extent=(x0, x1, y0, y1), origin="upper")
+            ax.plot(*np.asarray(trail).T, "-", color=colour, lw=1.2)
+            if i == 1:
+                for x, y, kind in edits[j]:
+                    m, c = marks[kind]
+                    ax.plot([x], [y], m, color=c, ms=7, mew=1.8, mfc="none")
+            ax.set_xlim(x0, x1)
+            ax.set_ylim(y0, y1)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        if captions is not None:
+            axes[1, j].set_xlabel(captions[j], fontsize=7)
+    for i, label in enumerate(labels):
+        axes[i, 0].set_ylabel(label, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return write_figure(fig, path)
+
+
 def soft_hard_gap(points: dict, path, *, title: str = "") -> Path:
     """P's goal error (m) on the relaxed deck at the search's end (x) against the projected
     deck (y), one panel per label; the diagonal is no gap."""

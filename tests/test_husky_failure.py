@@ -42,7 +42,8 @@ def _cone_ahead(layout, pose, metres=3.0):
     return lay
 
 
-def test_a_controller_blind_to_obstacles_is_broken_by_one_edit_and_confirmed_in_mjx(scene):
+def test_a_controller_blind_to_obstacles_is_broken_by_one_edit_and_confirmed_in_mjx(scene,
+                                                                                 tmp_path):
     cfg = hf.FailureConfig(draws=24, keep=4, horizon_s=HORIZON)
     layouts = hk.sample_layouts(scene, jax.random.split(jax.random.key(0), 2), "none")
     res = hf.failure_edits(cfg, scene, straight, None, layouts, jax.random.key(1))
@@ -55,6 +56,15 @@ def test_a_controller_blind_to_obstacles_is_broken_by_one_edit_and_confirmed_in_
     assert (res["mjx_rollouts"] >= 1 + cfg.keep + 1).all()
     assert s["mjx_rollouts"] == int(res["mjx_rollouts"].sum()) <= 2 * (1 + 2 * cfg.keep)
     assert s["evaluations_per_deck"] == cfg.draws * round(HORIZON / scene.cfg.control_dt_s)
+    # the chosen decks are the smallest failures, with the MJX drives from the same start
+    steps = round(HORIZON / scene.cfg.control_dt_s)
+    assert res["path_before"].shape == res["path_chosen"].shape == (2, steps + 1, 3)
+    np.testing.assert_array_equal(res["edits_chosen"], res["min_edits"])
+    np.testing.assert_allclose(res["path_chosen"][:, 0], res["pose_before"], atol=1e-5)
+    assert (res["layout_chosen"].cone_mask.sum(1) + res["layout_chosen"].barrier_mask.sum(1)
+            == 1).all()  # one obstacle added to the empty deck
+    png = hf.figure(scene, res, tmp_path / "failure.png")
+    assert png is not None and png.stat().st_size > 0
 
 
 def test_a_deck_it_already_fails_costs_no_edit_and_the_score_ranks_failures_first(scene):

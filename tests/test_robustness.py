@@ -308,6 +308,9 @@ def test_variants_the_second_draw_latent_path_and_rank_agreement(tiny_run, tmp_p
                                                                    "cones+barriers"))
         assert 0.0 <= f["min_edits_mean"] <= f["censored_at"]
         assert f["failed_before_rate"] + f["broken_rate"] + f["held_rate"] == pytest.approx(1.0)
+        decks = np.load(tmp_path / f"failure_{name}.npz")
+        assert decks["cones/min_edits"].shape == (1,)
+        assert decks["cones+barriers/layout_chosen/cone_mask"].shape[0] == 1
     f = ra["measures"]["failure_min_edits"]  # one deck a regime, one kept edit
     assert 3 * 2 <= f["mjx_rollouts"] <= 3 * 3 and f["simulated_s"] > 0
     for m in ("noise_eta_star", "cf_loss", "pose_verified_rate", "latent_cf_loss",

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cgen_jax import metrics, search
+from cgen_jax import metrics, plots, search
 from cgen_jax.control import mpc
 from cgen_jax.pipelines import husky_scene
 from cgen_jax.sim import demos
@@ -131,11 +131,12 @@ def start_poses(scene: hk.HuskyScene, keys, layouts: hk.Layout) -> np.ndarray:
         keys, layouts))
 
 
-def _drive(scene, predict, params, keys, layouts, poses, horizon_s) -> np.ndarray:
-    """The controller in MJX from ``poses``: whether it collided within ``horizon_s``."""
+def _drive(scene, predict, params, keys, layouts, poses, horizon_s):
+    """The controller in MJX from ``poses`` for ``horizon_s``: whether it collided, and the
+    poses it drove [N, T + 1, 3]."""
     out = mpc.batch_rollout(scene, predict, mpc.MPCConfig(horizon_s=horizon_s), params, keys,
                             jax.tree.map(jnp.asarray, layouts), poses=jnp.asarray(poses))
-    return np.asarray(out["collisions"]) > 0
+    return np.asarray(out["collisions"]) > 0, np.asarray(out["pose"])
 
 
 def _expert_passes(scene, keys, layouts, horizon_s: float) -> np.ndarray:
@@ -162,7 +163,11 @@ def failure_edits(cfg: FailureConfig, scene: hk.HuskyScene, predict, params, lay
 
     Returns NumPy arrays per deck: ``min_edits`` (the measure: 0 already failing, the number
     of obstacle edits of the smallest verified failure, ``start_edits + 1`` none found),
-    ``failed_before``, ``found``, ``candidates_failed`` / ``candidates_unrealisable`` /
+    ``failed_before``, ``found``, the original decks (``layout_before``, ``pose_before``)
+    and the controller's MJX path on them (``path_before`` [N, T + 1, 3]), per deck the
+    smallest verified failure's candidate (``chosen``; the first kept one where none is
+    verified), its deck, path and edit count (``layout_chosen``, ``path_chosen``,
+    ``edits_chosen``), ``candidates_failed`` / ``candidates_unrealisable`` /
     ``candidates_expert_failed`` (of the ``keep`` driven a deck), the kept decks' ``layout``
     and ``pose``, ``mjx_rollouts`` (the controller's drives and the expert's) and the seconds
     they simulate (``simulated_s``); and
@@ -195,8 +200,8 @@ def failure_edits(cfg: FailureConfig, scene: hk.HuskyScene, predict, params, lay
     ok = (reasons == "").reshape(n, k)
     both = jax.tree.map(lambda a, b: np.concatenate([a, b]), layouts, pj["layout"])
     keys_all = jnp.concatenate([keys, jnp.repeat(keys, k, 0)])
-    hit = _drive(scene, predict, params, keys_all, both,
-                 np.concatenate([poses, np.repeat(poses, k, 0)]), cfg.horizon_s)
+    hit, paths = _drive(scene, predict, params, keys_all, both,
+                        np.concatenate([poses, np.repeat(poses, k, 0)]), cfg.horizon_s)
     before, after = hit[:n], hit[n:].reshape(n, k) & ok
     broke = after & ~before[:, None]  # realisable, and a collision the original did not have
     # the expert drives only the candidates that broke the controller, a little further
@@ -212,7 +217,14 @@ def failure_edits(cfg: FailureConfig, scene: hk.HuskyScene, predict, params, lay
     censored = cfg.space.start_edits + 1
     smallest = np.where(verified, count, np.inf).min(1)
     min_edits = np.where(before, 0.0, np.where(np.isfinite(smallest), smallest, censored))
+    # per deck the smallest verified failure's candidate (else the first kept one)
+    chosen = np.argmin(np.where(verified, count, np.inf), 1)
+    rows = np.arange(n) * k + chosen
     return {"min_edits": min_edits, "failed_before": before, "found": verified.any(1),
+            "layout_before": layouts, "pose_before": poses, "path_before": paths[:n],
+            "chosen": chosen, "layout_chosen": jax.tree.map(lambda a: np.asarray(a)[rows],
+                                                           pj["layout"]),
+            "path_chosen": paths[n:][rows], "edits_chosen": count[np.arange(n), chosen],
             "candidates_failed": after.sum(1), "candidates_unrealisable": (~ok).sum(1),
             "candidates_expert_failed": (broke & ~expert).sum(1),
             "layout": pj["layout"], "pose": pj["pose"], "censored_at": censored,
@@ -243,3 +255,27 @@ def summarise(res: dict) -> dict:
             "simulated_s": float(np.sum(res["simulated_s"])),
             "evaluations_per_deck": res["evaluations_per_deck"],
             "search_s": round(res["search_s"], 2), "verify_s": round(res["verify_s"], 2)}
+
+
+def figure(scene: hk.HuskyScene, res: dict, path, *, k: int = 6, title: str = ""):
+    """The smallest verified failures of ``res`` (``failure_edits``; up to ``k`` decks, the
+    smallest edits first, then the deck order): each deck before and after the edit, with the
+    controller's MJX drive from the same start (white before, cyan after) and the edits
+    marked. Returns the path, or None when no failure was verified."""
+    broken = np.flatnonzero(np.asarray(res["found"]) & ~np.asarray(res["failed_before"]))
+    if not broken.size:
+        return None
+    picks = broken[np.argsort(np.asarray(res["min_edits"])[broken], kind="stable")][:k]
+    take = lambda lay: jax.tree.map(lambda a: jnp.asarray(np.asarray(a)[picks]), lay)  # noqa
+    over = jax.vmap(scene.render_overview)
+    poses = jnp.asarray(np.asarray(res["pose_before"])[picks])
+    ov0 = np.asarray(over(take(res["layout_before"]), poses))
+    ov1 = np.asarray(over(take(res["layout_chosen"]), poses))
+    marks = {"layout_before": res["layout_before"], "layout": res["layout_chosen"]}
+    caps = [f"{int(res['min_edits'][i])} obstacle edit(s)" for i in picks]
+    return plots.husky_decks(
+        ov0, ov1, scene.overview_extent(),
+        [np.asarray(res["path_before"][i])[:, :2] for i in picks],
+        [np.asarray(res["path_chosen"][i])[:, :2] for i in picks],
+        [husky_scene.edit_marks(marks, int(i)) for i in picks], path, captions=caps,
+        labels=("original deck", "smallest failing edit"), title=title)

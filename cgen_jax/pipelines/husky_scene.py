@@ -478,11 +478,12 @@ def figure(scene: hk.HuskyScene, res: dict, picks, path, *, title: str = ""):
         [res["path_after"][i][:, :2] for i in picks],
         [goal_world(res["pose_before"][i], goals[j]) for j, i in enumerate(picks)],
         [goal_world(res["pose"][i], goals[j]) for j, i in enumerate(picks)],
-        [_edit_marks(res, i) for i in picks], path, captions=caps, title=title)
+        [edit_marks(res, i) for i in picks], path, captions=caps, title=title)
 
 
-def _edit_marks(res: dict, i: int) -> list[tuple[float, float, str]]:
-    """(x, y, "added" | "removed" | "moved") world marks of pair ``i``'s edits."""
+def edit_marks(res: dict, i: int) -> list[tuple[float, float, str]]:
+    """(x, y, "added" | "removed" | "moved") world marks of deck ``i``'s edits, from the
+    hard layouts ``res["layout_before"]`` and ``res["layout"]``."""
     b = jax.tree.map(lambda a: np.asarray(a)[i], res["layout_before"])
     a = jax.tree.map(lambda a_: np.asarray(a_)[i], res["layout"])
     marks = []
@@ -493,7 +494,7 @@ def _edit_marks(res: dict, i: int) -> list[tuple[float, float, str]]:
                 marks.append((*xy1[s], "added"))
             elif m0[s] and not m1[s]:
                 marks.append((*xy0[s], "removed"))
-            elif m0[s] and m1[s] and np.linalg.norm(xy1[s] - xy0[s]) > 0.35:
+            elif m0[s] and m1[s] and np.linalg.norm(xy1[s] - xy0[s]) > hs.MOVED_MIN_M:
                 marks.append((*xy1[s], "moved"))
     return marks
 

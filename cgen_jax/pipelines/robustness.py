@@ -424,7 +424,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                     f"{row2['latent']['verified_rate']:.2f}, unrealisable "
                     f"{row2['latent']['unrealisable_rate']:.2f}")
     if cfg.failure_decks:
-        failures(cfg, prep, results, husky.key_of(seed, "failure"), stages, log)
+        failures(cfg, prep, results, husky.key_of(seed, "failure"), stages, log, out=out)
     if cfg.truth_layouts:
         with stages("ground_truth", f"ground truth: {len(prep.controllers)} controllers x "
                     f"{len(hk.REGIMES)} regimes x {cfg.truth_layouts} fresh layouts, toured "
@@ -492,11 +492,14 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
 
 
 # ----------------------------------------------------------------------------- failure edits
-def failures(cfg: Config, prep: husky.Prepared, results: dict, key, stages, log) -> None:
+def failures(cfg: Config, prep: husky.Prepared, results: dict, key, stages, log, *,
+             out: Path | None = None) -> None:
     """The smallest verified failure-inducing edit (``husky_failure.failure_edits``) of every
     controller of ``prep`` on ``cfg.failure_decks`` fresh layouts per regime (the same decks and
     world keys for each), into ``results["controllers"][name]["failure"]``: over all regimes
-    (``husky_failure.summarise``) and per regime."""
+    (``husky_failure.summarise``) and per regime. With ``out``: each controller's decks, the
+    chosen failing edits and the MJX paths in ``failure_<name>.npz`` and its smallest failures
+    of the cones + barriers decks in ``failure_<name>.png``."""
     decks = {}
     for regime, k in zip(hk.REGIMES, jax.random.split(key, len(hk.REGIMES))):
         k_lay, k_run = jax.random.split(k)
@@ -518,6 +521,18 @@ def failures(cfg: Config, prep: husky.Prepared, results: dict, key, stages, log)
         row = results["controllers"][name]["failure"] = {
             **husky_failure.summarise(every),
             "regimes": {r: husky_failure.summarise(p) for r, p in per.items()}}
+        if out is not None:
+            keep = ("min_edits", "failed_before", "found", "pose_before", "path_before",
+                    "chosen", "path_chosen", "edits_chosen")
+            write_npz(out / f"failure_{name}.npz", **{
+                f"{r}/{k_}": np.asarray(p[k_]) for r, p in per.items() for k_ in keep}, **{
+                f"{r}/{which}/{f}": np.asarray(v) for r, p in per.items()
+                for which in ("layout_before", "layout_chosen")
+                for f, v in ((f.name, getattr(p[which], f.name))
+                                for f in dataclasses.fields(p[which]))})
+            husky_failure.figure(prep.scene, per[hk.REGIMES[-1]], out / f"failure_{name}.png",
+                                 title=f"controller {name}: the smallest verified failing "
+                                       f"edits ({hk.REGIMES[-1]} decks)")
         log(f"[robustness] {name} failure: smallest edit {row['min_edits_mean']:.2f} "
             f"[{row['min_edits_ci'][0]:.2f}, {row['min_edits_ci'][1]:.2f}] obstacles "
             f"(already failing {row['failed_before_rate']:.2f}, broken "

@@ -1,7 +1,8 @@
 """The smallest failure-inducing deck edit of the rank study's six controllers, against the
 rank study's ground truth (the same checkpoints, seed 0, the quick preset at 96 demos):
-python docs/results/robustness_failure_quick/run.py CKPT_DIR DECKS OUT_JSON
-(CKPT_DIR: `robustness.py --variants --truth-layouts 64`'s --out; DECKS: fresh decks a regime).
+python docs/results/robustness_failure_quick/run.py CKPT_DIR DECKS OUT_JSON [FIG_DIR]
+(CKPT_DIR: `robustness.py --variants --truth-layouts 64`'s --out; DECKS: fresh decks a regime;
+FIG_DIR: also write each controller's failure_<name>.npz / .png there).
 It reruns only `robustness.failures` (the keys `robustness.run` uses, "failure") on the loaded
 controllers, adds each controller's "failure" row to the rank study's results.json and
 recomputes `rank_agreement` with it."""
@@ -23,7 +24,8 @@ prep = husky.train_variants(cfg.husky, prep, ckpt, cfg.variants, seed=0, progres
 rank = json.loads((here.parent / "robustness_rank_quick" / "results.json").read_text())
 assert list(rank["controllers"]) == list(prep.controllers), (list(rank["controllers"]),
                                                              list(prep.controllers))
-robustness.failures(cfg, prep, rank, husky.key_of(0, "failure"), stages, print)
+robustness.failures(cfg, prep, rank, husky.key_of(0, "failure"), stages, print,
+                    out=Path(sys.argv[4]) if len(sys.argv) > 4 else None)
 res = {"preset": "quick", "seed": 0, "provenance": provenance(),
        "rank_study_provenance": rank["provenance"], "failure_decks": decks,
        "failure_config": {"draws": cfg.failure.draws, "keep": cfg.failure.keep,
