@@ -417,6 +417,26 @@ def seed_summary(summary: dict, path, *, title: str = "",
     return write_figure(fig, path)
 
 
+_EDIT_MARKS = {"added": ("+", "lime"), "removed": ("x", "red"), "moved": ("o", "orange")}
+
+
+def _deck(ax, img, extent, trail, colour: str, edits=(), goal=None) -> None:
+    """A whole-deck render over ``extent`` (x0, x1, y0, y1) with a driven path, the goal's
+    world points (red) and the edits' marks (``_EDIT_MARKS``)."""
+    x0, x1, y0, y1 = extent
+    ax.imshow(np.clip(np.asarray(img), 0, 1), extent=(x0, x1, y0, y1), origin="upper")
+    ax.plot(*np.asarray(trail).T, "-", color=colour, lw=1.2)
+    if goal is not None:
+        ax.plot(*np.asarray(goal).T, "o", color="red", ms=2)
+    for x, y, kind in edits:
+        m, c = _EDIT_MARKS[kind]
+        ax.plot([x], [y], m, color=c, ms=7, mew=1.8, mfc="none")
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
 def husky_scene_counterfactuals(originals, counterfactuals, pred0, pred, goal, overview0,
                                 overview1, extent, path0, path1, goal_world0, goal_world1,
                                 edits, path, *, captions: Sequence[str] | None = None,
@@ -436,8 +456,6 @@ def husky_scene_counterfactuals(originals, counterfactuals, pred0, pred, goal, o
     """
     n = len(originals)
     fig, axes = _figure(4, n, (2.3 * n, 8.6))
-    marks = {"added": ("+", "lime"), "removed": ("x", "red"), "moved": ("o", "orange")}
-    x0, x1, y0, y1 = extent
     for j in range(n):
         for i, (img, p) in enumerate(((originals[j], pred0[j]), (counterfactuals[j], pred[j]))):
             ax = axes[i, j]
@@ -447,21 +465,8 @@ def husky_scene_counterfactuals(originals, counterfactuals, pred0, pred, goal, o
             ax.plot(p[:, 1], p[:, 0], "o", color="yellow", ms=3, mec="black", mew=0.3)
             ax.set_xlim(-0.5, size - 0.5)
             ax.set_ylim(size - 0.5, -0.5)
-        for i, (img, trail, colour, g) in enumerate(
-                ((overview0[j], path0[j], "white", goal_world0[j]),
-                 (overview1[j], path1[j], "cyan", goal_world1[j])), start=2):
-            ax = axes[i, j]
-            ax.imshow(np.clip(np.asarray(img), 0, 1), extent=(x0, x1, y0, y1), origin="upper")
-            ax.plot(*np.asarray(trail).T, "-", color=colour, lw=1.2)
-            ax.plot(*np.asarray(g).T, "o", color="red", ms=2)
-            if i == 3:
-                for x, y, kind in edits[j]:
-                    m, c = marks[kind]
-                    ax.plot([x], [y], m, color=c, ms=7, mew=1.8, mfc="none")
-            ax.set_xlim(x0, x1)
-            ax.set_ylim(y0, y1)
-            ax.set_xticks([])
-            ax.set_yticks([])
+        _deck(axes[2, j], overview0[j], extent, path0[j], "white", goal=goal_world0[j])
+        _deck(axes[3, j], overview1[j], extent, path1[j], "cyan", edits[j], goal_world1[j])
         if captions is not None:
             axes[3, j].set_xlabel(captions[j], fontsize=6)
     for i, label in enumerate(("original view", "counterfactual view", "original deck",
@@ -482,22 +487,9 @@ def husky_decks(overview0, overview1, extent, path0, path1, edits, path, *,
     ``path0 / 1`` per deck [T, 2] world positions; ``edits`` per deck (x, y, kind) marks."""
     n = len(overview0)
     fig, axes = _figure(2, n, (2.3 * n, 4.6))
-    marks = {"added": ("+", "lime"), "removed": ("x", "red"), "moved": ("o", "orange")}
-    x0, x1, y0, y1 = extent
     for j in range(n):
-        for i, (img, trail, colour) in enumerate(((overview0[j], path0[j], "white"),
-                                                   (overview1[j], path1[j], "cyan"))):
-            ax = axes[i, j]
-            ax.imshow(np.clip(np.asarray(img), 0, 1), extent=(x0, x1, y0, y1), origin="upper")
-            ax.plot(*np.asarray(trail).T, "-", color=colour, lw=1.2)
-            if i == 1:
-                for x, y, kind in edits[j]:
-                    m, c = marks[kind]
-                    ax.plot([x], [y], m, color=c, ms=7, mew=1.8, mfc="none")
-            ax.set_xlim(x0, x1)
-            ax.set_ylim(y0, y1)
-            ax.set_xticks([])
-            ax.set_yticks([])
+        _deck(axes[0, j], overview0[j], extent, path0[j], "white")
+        _deck(axes[1, j], overview1[j], extent, path1[j], "cyan", edits[j])
         if captions is not None:
             axes[1, j].set_xlabel(captions[j], fontsize=7)
     for i, label in enumerate(labels):
