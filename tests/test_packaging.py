@@ -54,7 +54,7 @@ def test_importing_the_package_avoids_the_known_xla_cpu_crash():
     assert run.returncode == 0 and "(3, 1, 2, 8, 8, 8)" in run.stdout, run.stderr[-2000:]
 
 
-def _pytest_in(folder: Path, *args: str) -> subprocess.CompletedProcess:
+def _pytest_in(folder: Path, *args: str, always: bool = False) -> subprocess.CompletedProcess:
     (folder / "conftest.py").write_text(
         f"import sys\nsys.path.insert(0, {str(REPO)!r})\nfrom tests.crash_rerun import *\n")
     (folder / "test_it.py").write_text(
@@ -68,24 +68,21 @@ def _pytest_in(folder: Path, *args: str) -> subprocess.CompletedProcess:
                            "--dist", "loadfile", "-q", "-c", "/dev/null", "--rootdir",
                            str(folder), *args, str(folder)],
                           cwd=folder, capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "CRASH_MARK": str(folder / "crashed")})
+                          env={**os.environ, "CRASH_MARK": str(folder / "crashed"),
+                               "CRASH_ALWAYS": "1" if always else "0"})
 
 
 def test_a_crashed_worker_reruns_its_test_once(tmp_path):
     # A first crash of the worker process is a rerun, decided by the test's second run; a test
     # that crashes its worker again fails the run (xdist then re-queues it until its
-    # worker-restart limit).
-    once = tmp_path / "once"
-    once.mkdir()
-    os.environ["CRASH_ALWAYS"] = "0"
-    try:
-        run = _pytest_in(once)
-        assert run.returncode == 0, run.stdout[-3000:]
-        assert "1 rerun" in run.stdout and "RERUN test_it.py::test_crashes" in run.stdout
-        always = tmp_path / "always"
-        always.mkdir()
-        os.environ["CRASH_ALWAYS"] = "1"
-        run = _pytest_in(always)
-        assert run.returncode == 1 and " failed" in run.stdout, run.stdout[-3000:]
-    finally:
-        os.environ.pop("CRASH_ALWAYS")
+    # worker-restart limit), and so does a crash whose test never runs again.
+    for name in ("once", "always", "no_restart"):
+        (tmp_path / name).mkdir()
+    run = _pytest_in(tmp_path / "once")
+    assert run.returncode == 0, run.stdout[-3000:]
+    assert "1 rerun" in run.stdout and "RERUN test_it.py::test_crashes" in run.stdout
+    run = _pytest_in(tmp_path / "always", always=True)
+    assert run.returncode == 1 and " failed" in run.stdout, run.stdout[-3000:]
+    run = _pytest_in(tmp_path / "no_restart", "--max-worker-restart", "0")
+    assert run.returncode == 1 and "CRASHED test_it.py::test_crashes" in run.stdout, \
+        run.stdout[-3000:]

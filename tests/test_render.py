@@ -68,31 +68,42 @@ def test_image_is_differentiable_in_pose():
 
 @pytest.mark.parametrize("softness", [0.0, 0.8])
 def test_render_gradient_matches_autodiff_of_the_drawing(softness):
-    # The hand-written backward pass against autodiff, in every float input: the shapes (boxes
-    # and discs, float opacities), the camera (centre, yaw, extent), the softness, the colours.
+    # The hand-written backward pass against autodiff, in every float input: the shapes (discs
+    # and rounded boxes, float opacities), the camera (centre, yaw, extent), the softness, the
+    # colours and the background.
     k = jax.random.split(jax.random.key(0), 7)
     n = 8
     half = jax.random.uniform(k[1], (n, 2), minval=0.2, maxval=0.6)
     disc = jnp.arange(n) % 2 == 0
     half = jnp.where(disc[:, None], half[:, :1], half)
+    rounding = jnp.where(disc, half[:, 0], 0.3 * jnp.min(half, -1))
 
-    def loss(xy, half, yaw, rgb, opacity, center, cam_yaw, extent, soft, render):
-        shapes = rd.Shapes(xy, half, yaw, jnp.where(disc, half[:, 0], 0.0), rgb, opacity)
+    def loss(xy, half, yaw, rounding, rgb, opacity, center, cam_yaw, extent, soft, bg, render):
+        shapes = rd.Shapes(xy, half, yaw, rounding, rgb, opacity)
         cam = rd.Camera(center, cam_yaw, extent)
-        img = render(shapes, cam, height=20, width=24, background=(0.1, 0.3, 0.6),
+        img = render(shapes, cam, height=20, width=24, background=bg,
                      softness=soft if softness else 0.0)
         return jnp.sum(img * jnp.linspace(-1.0, 2.0, img.size).reshape(img.shape))
 
     args = (jax.random.uniform(k[0], (n, 2), minval=-1.5, maxval=1.5), half,
-            jax.random.uniform(k[2], (n,), minval=-3.0, maxval=3.0),
+            jax.random.uniform(k[2], (n,), minval=-3.0, maxval=3.0), rounding,
             jax.random.uniform(k[3], (n, 3)), jax.random.uniform(k[4], (n,)),
             jnp.array([0.2, -0.1]), jnp.float32(0.7), jnp.array([4.0, 3.5]),
-            jnp.float32(softness))
+            jnp.float32(softness), jnp.array([0.1, 0.3, 0.6]))
     grad = lambda r: jax.jit(jax.value_and_grad(  # noqa: E731
-        lambda *a: loss(*a, r), tuple(range(9))))(*args)
+        lambda *a: loss(*a, r), tuple(range(11))))(*args)
     (v, g), (v_ref, g_ref) = grad(rd.render), grad(rd.render_reference)
     np.testing.assert_allclose(v, v_ref, rtol=1e-6)
-    for name, a, b in zip(("xy", "half", "yaw", "rgb", "opacity", "center", "cam_yaw",
-                           "extent", "softness"), g, g_ref):
+    for name, a, b in zip(("xy", "half", "yaw", "rounding", "rgb", "opacity", "center",
+                           "cam_yaw", "extent", "softness", "background"), g, g_ref):
+        if name != "softness" or softness:
+            assert float(jnp.max(jnp.abs(b))) > 0, name  # the test would see a wrong one
         np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-4 * float(jnp.max(jnp.abs(b))),
                                    err_msg=name)
+
+
+def test_render_of_no_shapes_is_the_background_and_differentiable():
+    none = rd.discs(jnp.zeros((0, 2)), 0.5, (1.0, 1.0, 1.0))
+    g = jax.grad(lambda c: jnp.sum(rd.render(none, rd.camera(c, 0.0, 4.0), height=4, width=4,
+                                              background=(0.2, 0.4, 0.6))))(jnp.zeros(2))
+    np.testing.assert_array_equal(g, 0.0)

@@ -211,7 +211,8 @@ def render(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
     Differentiable in every float input (the shapes, a float ``mask``, the camera, the
     softness, the background) through a hand-written vector-Jacobian product (``_draw``): the
     derivatives autodiff of the drawing gives, in a few passes over the shapes' pixels instead
-    of the tens autodiff's chain over the shapes takes (benchmarks/scene_profile.py).
+    of the tens autodiff's chain over the shapes takes (benchmarks/scene_profile.py). Reverse
+    mode only: ``jax.jvp`` / ``jacfwd`` through it raise (``render_reference`` takes them).
 
     Example:
       >>> img = render(discs([[0., 0.]], 1.0, (1., .5, 0.)), camera([0., 0.], jnp.pi / 2, 4.))
@@ -219,6 +220,8 @@ def render(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
     exact = _exact(softness)
     soft = jnp.float32(0.0) if exact else jnp.asarray(softness, jnp.float32)
     bg = jnp.broadcast_to(jnp.asarray(background, jnp.float32), (3,))
+    if shapes.xy.shape[0] == 0:  # nothing to draw
+        return jnp.clip(jnp.broadcast_to(bg, (height, width, 3)), 0.0, 1.0)
     img = _draw((exact, height, width), shapes.xy, shapes.half, shapes.yaw, shapes.rounding,
                 shapes.rgb, shapes.mask.astype(jnp.float32), cam.center, cam.yaw,
                 cam.extent_m, soft, bg)
