@@ -528,8 +528,7 @@ def failures(cfg: Config, prep: husky.Prepared, results: dict, key, stages, log,
                 f"{r}/{k_}": np.asarray(p[k_]) for r, p in per.items() for k_ in keep}, **{
                 f"{r}/{which}/{f}": np.asarray(v) for r, p in per.items()
                 for which in ("layout_before", "layout_chosen")
-                for f, v in ((f.name, getattr(p[which], f.name))
-                                for f in dataclasses.fields(p[which]))})
+                for f, v in dataclasses.asdict(p[which]).items()})
             husky_failure.figure(prep.scene, per[hk.REGIMES[-1]], out / f"failure_{name}.png",
                                  title=f"controller {name}: the smallest verified failing "
                                        f"edits ({hk.REGIMES[-1]} decks)")

@@ -193,14 +193,24 @@ def coverage(shapes: Shapes, cam: Camera, height: int, width: int, softness=0.0)
     """Per-shape pixel coverage in [0, 1], scaled by each shape's opacity (``mask``; 0 for
     masked shapes). ``softness``: edge blur in pixels (``edge_coverage``). Returns [N, H, W]
     float32."""
+    return _coverage(shapes.xy, shapes.half, shapes.yaw, shapes.rounding,
+                     shapes.mask.astype(jnp.float32), cam, height, width, softness)[0]
+
+
+def _coverage(xy, half, yaw, rounding, opacity, cam: Camera, height: int, width: int, softness,
+              partials: bool = False):
+    """``coverage`` from the shapes' arrays, with the pixels' world points ``p`` [H, W, 2], the
+    pixel size ``px``, the signed distances ``sd`` and the coverages before the opacity
+    ``cov`` [N, H, W]; with ``partials``, ``_signed_distance``'s and ``_edge_coverage``'s
+    derivatives (the backward pass's parts)."""
     p = pixel_world_xy(cam, height, width)
     px = cam.extent_m[0] / width
-    # Shapes on a leading axis broadcast against the [H, W] pixels (about 2x faster on the CPU
-    # than vmapping over shapes).
-    sd = signed_distance(p[None], shapes.xy[:, None, None], shapes.half[:, None, None],
-                         shapes.yaw[:, None, None], shapes.rounding[:, None, None])
-    opacity = shapes.mask.astype(jnp.float32)[:, None, None]
-    return edge_coverage(sd / px, softness) * opacity
+    e = lambda a: a[:, None, None]  # noqa: E731  (shapes on a leading axis, pixels after)
+    # Shapes broadcast against the [H, W] pixels (about 2x faster on the CPU than a vmap).
+    sd, d_sd = _signed_distance(p[None], xy[:, None, None], half[:, None, None], e(yaw),
+                                e(rounding), partials)
+    cov, d_cov = _edge_coverage(sd / px, softness, partials)
+    return cov * e(opacity), (p, px, sd, cov, d_sd, d_cov)
 
 
 def render(shapes: Shapes, cam: Camera, *, height: int = 64, width: int = 64,
@@ -245,14 +255,8 @@ def _over(static, xy, half, yaw, rounding, rgb, opacity, center, cam_yaw, extent
     (``below[i]``: before shape i is drawn); with ``partials``, the parts of the signed
     distance's and the coverage's derivatives the backward pass needs."""
     exact, height, width = static
-    p = pixel_world_xy(Camera(center, cam_yaw, extent), height, width)
-    px = extent[0] / width
-    e = lambda a: a[:, None, None]  # noqa: E731  (shapes on a leading axis, pixels after)
-    # Shapes broadcast against the [H, W] pixels (about 2x faster on the CPU than a vmap).
-    sd, d_sd = _signed_distance(p[None], xy[:, None, None], half[:, None, None], e(yaw),
-                                e(rounding), partials)
-    cov, d_cov = _edge_coverage(sd / px, 0.0 if exact else soft, partials)
-    alpha = cov * e(opacity)
+    alpha, parts = _coverage(xy, half, yaw, rounding, opacity, Camera(center, cam_yaw, extent),
+                             height, width, 0.0 if exact else soft, partials)
     img = jnp.broadcast_to(bg, (height, width, 3))
     below = []
     # "Over" compositing, unrolled over the (few, static) shapes: XLA fuses the chain into one
@@ -261,7 +265,7 @@ def _over(static, xy, half, yaw, rounding, rgb, opacity, center, cam_yaw, extent
         below.append(img)
         a = alpha[i][..., None]
         img = img * (1.0 - a) + a * rgb[i]
-    return img, alpha, below, (p, px, sd, cov, d_sd, d_cov)
+    return img, alpha, below, parts
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
