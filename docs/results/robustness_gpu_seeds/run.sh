@@ -13,7 +13,7 @@ S=${SEED:-0}
 nvidia-smi --query-gpu=name --format=csv,noheader > $OUT/gpu.txt
 python3 -c "import jax, mujoco; print(jax.__version__, mujoco.__version__, jax.devices())" >> $OUT/gpu.txt 2>&1
 R=runs/robustness_gpu_seed_$S; mkdir -p $R
-/usr/bin/time -v timeout ${T:-560} python3 experiments/robustness.py --preset gpu --seed $S \
+$([ -x /usr/bin/time ] && echo /usr/bin/time -v) timeout ${T:-560} python3 experiments/robustness.py --preset gpu --seed $S \
     --out $R --no-progress ${EXTRA} > $OUT/robustness.log 2>&1; echo "rc $?" >> $OUT/robustness.log
 cp $R/results.json $OUT/ 2>/dev/null
 tar czf $OUT/results.tgz -C $R --exclude=checkpoints --exclude=data --exclude=counterfactuals.npz . 2>/dev/null
