@@ -267,7 +267,8 @@ def bootstrap_mean_ci(d, *, n_boot: int = 2000, seed: int = 0, level: float = 0.
     return float(d.mean()), float(np.quantile(boot, q)), float(np.quantile(boot, 1 - q))
 
 
-def verdict(diffs, *, tol: float | None = None, n_boot: int = 2000, seed: int = 0) -> dict:
+def verdict(diffs, *, tol: float | None = None, n_boot: int = 2000, seed: int = 0,
+            min_n: int = 3) -> dict:
     """A claim tested over paired samples (seeds): ``diffs`` [S, K], one column per
     inequality of the claim, each oriented so that the claim says it is positive (e.g. for
     "a < b < c" the columns b - a and c - b), or, with ``tol``, a similarity claim whose
@@ -276,11 +277,12 @@ def verdict(diffs, *, tol: float | None = None, n_boot: int = 2000, seed: int = 
     Each column's mean gets a bootstrap interval (``bootstrap_mean_ci``). The verdict is
     "holds" when every interval lies on the claim's side (above 0; inside ± tol), "reversed"
     when some interval lies wholly on the other side (below 0; beyond ± tol), else "not
-    resolved" (also with fewer than two finite samples in a column)."""
+    resolved" (also with fewer than ``min_n`` finite samples in a column: two seeds' bootstrap
+    interval is only the span between them)."""
     d = np.asarray(diffs, np.float64)
     d = d.reshape(len(d), -1)
     cols = [bootstrap_mean_ci(d[:, k], n_boot=n_boot, seed=seed) for k in range(d.shape[1])]
-    enough = all(np.sum(np.isfinite(d[:, k])) >= 2 for k in range(d.shape[1]))
+    enough = all(np.sum(np.isfinite(d[:, k])) >= min_n for k in range(d.shape[1]))
     if tol is None:
         ok = [lo > 0 for _, lo, _ in cols]
         bad = [hi < 0 for _, _, hi in cols]

@@ -82,6 +82,11 @@ def main(argv=None) -> int:
                   augment=args.augment, space=args.space)
         if args.seeds:
             summary = robustness.run_seeds(cfg, out, args.seeds, **kw)
+            for m, rows in summary.get("scene", {}).items():
+                print(f"pooled verified, {m}: " + ", ".join(
+                    f"{n} {r['pooled_verified_rate']['mean']:.3f}" + (
+                        " [{:.3f}, {:.3f}]".format(*r["pooled_verified_rate"]["ci"])
+                        if r["pooled_verified_rate"]["ci"] else "") for n, r in rows.items()))
             for f, r in summary["findings"].items():
                 ci = ", ".join(f"{d['mean']:+.3g} [{d['ci'][0]:+.3g}, {d['ci'][1]:+.3g}]"
                                for d in r["differences"])

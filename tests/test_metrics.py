@@ -219,6 +219,8 @@ def test_verdict_from_intervals():
     assert metrics.verdict(near, tol=0.1)["verdict"] == "holds"
     assert metrics.verdict(near + 0.5, tol=0.1)["verdict"] == "reversed"
     assert metrics.verdict([[0.3]])["verdict"] == "not resolved"  # one seed: no interval
+    assert metrics.verdict(up[:2])["verdict"] == "not resolved"  # two: only their span
+    assert metrics.verdict(up[:3])["verdict"] == "holds"
     v = metrics.verdict(up)
     assert v["n"] == 5 and len(v["differences"]) == 2
     assert v["differences"][0]["ci"][0] <= v["differences"][0]["mean"] <= v["differences"][0]["ci"][1]

@@ -452,6 +452,54 @@ def test_findings_and_their_summary_over_seeds():
     assert split["cf_loss_a_lt_b_lt_c"]["verdict"] == "not resolved"
 
 
+def test_seed_summary_of_scene_rates_and_finished_runs_are_read_back(tmp_path):
+    import json
+
+    from cgen_jax.pipelines import robustness
+    runs = [_fake_run(i, (0.1, 0.11, 0.12), (0.1, 0.2, 0.3), (1.0, 2.0, 3.0)) for i in range(3)]
+    for i, r in enumerate(runs):  # scene rows of two modes; the pooled rate 0.1 above
+        for n, c in r["controllers"].items():
+            c["scene"] = {m: {"verified_rate": 0.5 + 0.1 * i,
+                              "pooled": {"verified_rate": 0.6 + 0.1 * i}}
+                          for m in ("pose", "environment")}
+    s = robustness.summarise_seeds(runs)["scene"]
+    assert set(s) == {"pose", "environment"}
+    v = s["pose"]["b"]["pooled_verified_rate"]
+    assert v["mean"] == pytest.approx(0.7) and v["std"] == pytest.approx(0.1)
+    assert v["per_seed"] == pytest.approx([0.6, 0.7, 0.8])
+    assert v["ci"][0] == pytest.approx(0.7 - 4.303 * 0.1 / 3 ** 0.5, abs=1e-3)
+    cfg = robustness.get_config("tiny")
+    path = tmp_path / "seed_2" / "results.json"
+    assert robustness.finished_run(path, cfg, seed=2) is None  # nothing there
+    path.parent.mkdir()
+    from cgen_jax.io import write_json
+    write_json(path, {"seed": 2, "space": "scene", "device": "cpu",
+                      "config": dataclasses.asdict(cfg)})
+    assert robustness.finished_run(path, cfg, seed=2)["device"] == "cpu"
+    assert robustness.finished_run(path, cfg, seed=3) is None
+    assert robustness.finished_run(path, cfg, seed=2, augment="b") is None
+    assert robustness.finished_run(path, robustness.get_config("quick"), seed=2) is None
+    path.write_text("{not json")
+    assert robustness.finished_run(path, cfg, seed=2) is None
+    write_json(path, {"seed": 2, "space": "scene", "device": "gpu",
+                      "config": dataclasses.asdict(cfg)})
+    for s_ in (1, 2):  # seed 2 is read back, seed 1 would run: stop it at run()
+        (tmp_path / f"seed_{s_}").mkdir(exist_ok=True)
+    calls = []
+
+    def fake_run(cfg_, out, *, seed, **kw):
+        calls.append(seed)
+        r = json.loads(path.read_text()) | {"seed": seed}
+        return r
+    import unittest.mock
+    with unittest.mock.patch.object(robustness, "run", fake_run), \
+            unittest.mock.patch.object(robustness, "summarise_seeds",
+                                       lambda rs: {"seeds": [r["seed"] for r in rs]}), \
+            unittest.mock.patch.object(robustness.plots, "seed_summary", lambda *a, **k: 0):
+        got = robustness.run_seeds(cfg, tmp_path, [1, 2], log=lambda m: 0)
+    assert calls == [1] and got["seeds"] == [1, 2]
+
+
 def test_paired_difference():
     from cgen_jax.pipelines import robustness
     a = np.array([1.0, 2.0, 3.0, np.inf])

@@ -17,6 +17,7 @@ and ``counterfactuals.npz``.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import resource
 import shutil
@@ -34,7 +35,7 @@ from cgen_jax import verify_husky as vh
 from cgen_jax.control import goals as gl
 from cgen_jax.control import mpc
 from cgen_jax.data.common import as_float
-from cgen_jax.io import write_json, write_npz
+from cgen_jax.io import to_jsonable, write_json, write_npz
 from cgen_jax.pipelines import husky, husky_failure, husky_scene
 from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance
 from cgen_jax.sim import datasets as ds
@@ -1142,6 +1143,23 @@ def paired_difference(a, b, *, n_boot: int = 2000, seed: int = 0) -> dict:
     return {"mean": m, "ci": [lo, hi], "n": n}
 
 
+SCENE_KEYS = {"verified_rate": lambda r: r["verified_rate"],
+              "pooled_verified_rate": lambda r: r.get("pooled", r)["verified_rate"]}
+
+
+def over_seeds(vals) -> dict:
+    """Mean, std (ddof 1), per-seed values and the 95 % Student-t interval of the mean of one
+    number over seeds (None where fewer than two seeds have it)."""
+    ok = np.asarray([v for v in vals if v is not None], np.float64)
+    out = {"mean": float(ok.mean()) if len(ok) else None, "per_seed": list(vals)}
+    if len(ok) < 2:
+        return out | {"std": None, "ci": None}
+    import scipy.stats
+    sd = float(ok.std(ddof=1))
+    h = float(scipy.stats.t.ppf(0.975, len(ok) - 1)) * sd / np.sqrt(len(ok))
+    return out | {"std": sd, "ci": [out["mean"] - h, out["mean"] + h]}
+
+
 SEED_KEYS = ("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p", "cf_loss_c",
              "modifications_mean", "verified_improvement_rate", "unrealisable_rate")
 
@@ -1160,6 +1178,13 @@ def summarise_seeds(runs: list[dict]) -> dict:
             out["controllers"][n][k] = {"mean": float(np.mean(ok)) if ok else None,
                                         "std": float(np.std(ok)) if ok else None,
                                         "per_seed": vals}
+    modes = [m for m in runs[0]["controllers"]["a"].get("scene", {})
+             if all(m in r["controllers"][n].get("scene", {}) for r in runs
+                    for n in husky.CONTROLLERS)]
+    if modes:  # the verified rates, the gradient search's and pooled, per mode
+        out["scene"] = {m: {n: {k: over_seeds([f(r["controllers"][n]["scene"][m])
+                                               for r in runs]) for k, f in SCENE_KEYS.items()}
+                            for n in husky.CONTROLLERS} for m in modes}
     tested = [findings(r) for r in runs]
     numbers = [claims(r) for r in runs]
     for f in tested[0]:
@@ -1171,12 +1196,39 @@ def summarise_seeds(runs: list[dict]) -> dict:
     return out
 
 
+def finished_run(path, cfg: Config, *, seed: int, space: str = "scene",
+                 augment: str | None = None) -> dict | None:
+    """The ``results.json`` at ``path`` when a finished run of these settings wrote it (the same
+    config, seed, space and augmentation; any machine), else None."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        r = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    same = (r.get("seed") == seed and r.get("space") == space
+            and r.get("config") == to_jsonable(dataclasses.asdict(cfg))
+            and (r.get("augment") or {}).get("controller") == augment)
+    return r if same else None
+
+
 def run_seeds(cfg: Config, out_dir, seeds, *, log=print, **kw) -> dict:
     """``run`` once per seed into ``out_dir/seed_<s>``, then ``out_dir/seeds.json`` (the
-    ``summarise_seeds`` of them) and ``seeds.png``."""
+    ``summarise_seeds`` of them) and ``seeds.png``. A seed whose folder already holds a
+    finished run of the same settings (``finished_run``: e.g. an interrupted sweep, or seeds
+    run one a machine and gathered here) is read back, not run again, unless ``fresh``."""
     out = Path(out_dir)
     runs = []
     for s_ in seeds:
+        done = None if kw.get("fresh") else finished_run(
+            out / f"seed_{s_}" / "results.json", cfg, seed=s_, space=kw.get("space", "scene"),
+            augment=kw.get("augment"))
+        if done is not None:
+            log(f"[robustness] seed {s_} ({len(runs) + 1} of {len(seeds)}): finished earlier "
+                f"({done['device']}), read back")
+            runs.append(done)
+            continue
         log(f"[robustness] seed {s_} ({len(runs) + 1} of {len(seeds)})")
         runs.append(run(cfg, out / f"seed_{s_}", seed=s_, log=log, **kw))
     summary = summarise_seeds(runs)
