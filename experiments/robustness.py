@@ -1,8 +1,8 @@
 """The paper's robustness analysis end to end: python experiments/robustness.py.
 
 Generates the demonstrations of the three regimes in MJX, trains the controllers a / b / c,
-the shared VAE and the critic (or reuses them from an earlier run into the same folder, unless
---fresh), then compares the controllers by the noise baseline (the critical gain η*) and by
+the shared VAE and the critic (or reuses them, and each scene sweep whose inputs and code are
+unchanged, from an earlier run into the same folder, unless --fresh), then compares the controllers by the noise baseline (the critical gain η*) and by
 the counterfactuals they need to reach goals: per scenario × goal, a search over the deck
 itself (--space scene, the default; the paper's VAE latent with --space latent or both), each
 counterfactual deck driven in MJX with the controller in the loop. Writes DIR/results.json,
@@ -31,6 +31,12 @@ def main(argv=None) -> int:
                    help="also run the counterfactual data augmentation of controller b (or "
                         "the one named): retrain it on demos of its counterfactual decks and "
                         "compare tours on held-out cones+barriers layouts")
+    p.add_argument("--augment-tours", type=int, default=None, metavar="N",
+                   help="with --augment: held-out cones+barriers layouts every model tours "
+                        "(the preset's tour_layouts: 64 quick, 128 gpu)")
+    p.add_argument("--augment-frames", type=int, default=None, metavar="N",
+                   help="with --augment: training frames the augmentation's counterfactuals "
+                        "are searched on (the preset's pool_frames: 24 quick, 96 gpu)")
     p.add_argument("--seeds", type=int, nargs="+", default=None,
                    help="run once per seed into DIR/seed_<s> and summarise them in "
                         "DIR/seeds.json and seeds.png (overrides --seed)")
@@ -70,10 +76,16 @@ def main(argv=None) -> int:
             args.preset, second_draw=args.second_draw, truth_layouts=args.truth_layouts,
             n_goals=args.goals, failure_decks=args.failure_decks,
             variants=None if args.variants is None else tuple(args.variants or husky.VARIANTS))
+        import dataclasses
         scene_kw = {k: tuple(v) for k, v in (("modes", args.modes),
                                              ("screened_budgets", args.screened)) if v}
+        aug_kw = {k: v for k, v in (("tour_layouts", args.augment_tours),
+                                    ("pool_frames", args.augment_frames)) if v is not None}
+        if aug_kw:
+            if args.augment is None:
+                p.error("--augment-tours and --augment-frames need --augment")
+            cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, **aug_kw))
         if scene_kw:
-            import dataclasses
             h = cfg.husky
             cfg = dataclasses.replace(cfg, husky=dataclasses.replace(
                 h, scene_search=dataclasses.replace(h.scene_search, **scene_kw)))

@@ -408,6 +408,38 @@ def test_pool_keeps_each_pairs_best_verified_deck():
     assert p["verified_first"].tolist() == [1, 1, 0, 0]  # the first set's
 
 
+def test_by_mode_keeps_each_sweep_and_reads_it_back_for_the_same_inputs(scene, tmp_path,
+                                                                       monkeypatch):
+    from cgen_jax.pipelines import husky_scene
+    from cgen_jax.pipelines.common import Stages
+    calls = []
+
+    def decks(cfg, scene_, predict, critic, params, layouts, poses, goals, key, *, mode,
+              verify, thetas):
+        calls.append(mode)
+        return {"verified": np.ones(len(poses), bool), "mode": mode}
+    monkeypatch.setattr(husky_scene, "counterfactual_decks", decks)
+    layout = scene.sample_layout(jax.random.key(0), "cones")
+    layouts = jax.tree.map(lambda a: np.stack([np.asarray(a)] * 2), layout)
+    poses, goals = np.zeros((2, 3), np.float32), np.zeros((2, 5, 2), np.float32)
+    cfg = husky_scene.SceneSearchConfig()
+    params = search.SearchParams(None, {"w": np.ones(2)}, {"w": np.zeros(3)})
+
+    def sweep(key, params=params):
+        return husky_scene.by_mode(cfg, scene, None, None, params, layouts, poses, goals, key,
+                                   verify=husky_scene.vh.HuskyVerifyConfig(), thetas=np.zeros(2),
+                                   stages=Stages("t", lambda m: 0), name="a",
+                                   cache_dir=tmp_path)
+    first = sweep(jax.random.key(1))
+    assert calls == ["pose", "environment"] and not first["pose"]["reused"]
+    again = sweep(jax.random.key(1))
+    assert calls == ["pose", "environment"] and again["environment"]["reused"]
+    assert again["environment"]["mode"] == "environment"
+    sweep(jax.random.key(2))  # another key: searched again
+    sweep(jax.random.key(2), search.SearchParams(None, {"w": np.ones(2)}, {"w": np.ones(3)}))
+    assert len(calls) == 6  # and another controller
+
+
 # ----------------------------------------------------------------------------- bad input
 @pytest.mark.parametrize("kw, match", [
     ({"barrier_lateral_m": (0.9, 0.5)}, "barrier_lateral_m"),

@@ -86,3 +86,20 @@ def test_a_crashed_worker_reruns_its_test_once(tmp_path):
     run = _pytest_in(tmp_path / "no_restart", "--max-worker-restart", "0")
     assert run.returncode == 1 and "CRASHED test_it.py::test_crashes" in run.stdout, \
         run.stdout[-3000:]
+
+
+def test_the_readmes_headline_table_is_what_its_json_gives(tmp_path):
+    import importlib.util
+    import json
+    spec = importlib.util.spec_from_file_location("headline", REPO / "experiments" / "headline.py")
+    headline = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(headline)
+    assert headline.main(["--check"]) == 0, "run `python experiments/headline.py`"
+    # a number moved in the JSON moves the table: the check would fail
+    readme = (REPO / "README.md").read_text()
+    for folder in headline.SOURCES.values():
+        (tmp_path / folder).mkdir(parents=True)
+        s = json.loads((REPO / folder / "seeds.json").read_text())
+        s["controllers"]["a"]["cf_loss"]["mean"] += 1.0
+        (tmp_path / folder / "seeds.json").write_text(json.dumps(s))
+    assert headline.render(readme, tmp_path) != readme

@@ -249,3 +249,30 @@ def test_the_test_run_has_no_persistent_compilation_cache():
     worker segfaults in full runs on jaxlib 0.10.2 (three while compiling an entry to write, one
     while deserialising one)."""
     assert not jax.config.jax_compilation_cache_dir
+
+
+def test_cached_result_is_read_back_for_the_same_spec_only(tmp_path):
+    import jax.numpy as jnp
+
+    from cgen_jax.pipelines import common
+    a = {"w": jnp.arange(3.0), "k": jax.random.key(0)}
+    d = common.digest(a)
+    assert d == common.digest({"w": np.arange(3.0, dtype=np.float32), "k": jax.random.key(0)})
+    assert d != common.digest({"w": jnp.arange(3.0), "k": jax.random.key(1)})
+    assert d != common.digest({"w": jnp.arange(3.0).astype(jnp.float16), "k": jax.random.key(0)})
+    assert len(common.source_digest()) == 64
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return {"x": np.arange(len(calls))}
+    path = tmp_path / "sweeps" / "r.pkl"
+    v, reused = common.cached_result(path, {"inputs": d}, compute)
+    assert not reused and calls == [1]
+    v2, reused = common.cached_result(path, {"inputs": d}, compute)
+    assert reused and calls == [1] and np.array_equal(v2["x"], v["x"])
+    _, reused = common.cached_result(path, {"inputs": d + "0"}, compute)  # another spec
+    assert not reused and calls == [1, 1]
+    path.write_bytes(b"truncated")
+    _, reused = common.cached_result(path, {"inputs": d}, compute)
+    assert not reused and len(calls) == 3

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import hashlib
 import json
+import pickle
 import shutil
 import sys
 import time
@@ -13,9 +15,10 @@ from pathlib import Path
 from typing import Callable, Mapping, Sequence, TypeVar
 
 import jax
+import numpy as np
 
 from cgen_jax import checkpoint, train
-from cgen_jax.io import DataError, to_jsonable, write_json
+from cgen_jax.io import DataError, atomic_write, to_jsonable, write_json
 
 C = TypeVar("C")
 
@@ -114,6 +117,50 @@ def cached(path: Path, spec: dict, train_fn: Callable[[], tuple[object, dict]]):
         checkpoint.save(path, params)
         write_json(meta, {"spec": spec, "report": report})
     return params, report
+
+
+def digest(*trees) -> str:
+    """SHA-256 of the arrays (their dtypes, shapes and bytes) and other leaves of ``trees``:
+    what a cached result was computed from."""
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(trees):
+        if jax.dtypes.issubdtype(getattr(leaf, "dtype", None), jax.dtypes.prng_key):
+            leaf = jax.random.key_data(leaf)
+        a = np.asarray(leaf)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def source_digest() -> str:
+    """SHA-256 of the package's Python sources: a cached result is stale once the code moves."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parents[1]
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def cached_result(path: Path, spec: dict, compute: Callable[[], object]):
+    """``compute()``, or what an earlier call with the same ``spec`` (JSON-able; include the
+    inputs' ``digest`` and the ``source_digest``) pickled at ``path``. Returns (value, reused).
+    The file is written atomically, after ``compute`` returns."""
+    path = Path(path)
+    spec = to_jsonable(spec)
+    if path.is_file():
+        try:
+            with open(path, "rb") as f:
+                saved_spec, value = pickle.load(f)
+            if saved_spec == spec:
+                return value, True
+        except Exception:  # noqa: BLE001  (a truncated or foreign file: compute again)
+            pass
+    value = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path) as f:
+        pickle.dump((spec, value), f, protocol=pickle.HIGHEST_PROTOCOL)
+    return value, False
 
 
 @contextlib.contextmanager

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +28,7 @@ import numpy as np
 
 from cgen_jax import plots, search
 from cgen_jax import verify_husky as vh
+from cgen_jax.pipelines import common
 from cgen_jax.sim import husky as hk
 from cgen_jax.sim import husky_space as hs
 
@@ -313,19 +315,35 @@ def pool(results: list[dict]) -> dict:
 
 def by_mode(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, critic,
             params: search.SearchParams, layouts: hk.Layout, poses, goals, key, *,
-            verify: vh.HuskyVerifyConfig, thetas, stages, name: str) -> dict:
+            verify: vh.HuskyVerifyConfig, thetas, stages, name: str,
+            cache_dir=None) -> dict:
     """``counterfactual_decks`` for every mode of ``cfg`` (one key each, split from ``key``),
-    each a timed stage ``scene_<mode>_<name>``: mode -> result."""
+    each a timed stage ``scene_<mode>_<name>``: mode -> result. With ``cache_dir``, each
+    mode's result is kept there (``scene_<mode>_<name>.pkl``) and read back by a later call of
+    the same config, inputs, key and package sources instead of searched and driven again
+    (its ``reused`` is then True)."""
     out = {}
+    source = common.source_digest() if cache_dir is not None else None
     for mode, k in zip(cfg.modes, jax.random.split(key, len(cfg.modes))):
         with stages(f"scene_{mode}_{name}", f"controller {name}: {len(poses)} scene searches "
                     f"({mode}, {cfg.restarts} restarts, {cfg.search.steps} steps), random "
                     f"baseline x {list(cfg.random_budgets)}"
                     + (f", screened x {list(cfg.screened_budgets)}" if cfg.screened_budgets
                        else "") + ", every deck driven in MJX"):
-            out[mode] = counterfactual_decks(cfg, scene, predict, critic, params, layouts,
-                                             poses, goals, k, mode=mode, verify=verify,
-                                             thetas=thetas)
+            def compute(k=k, mode=mode):
+                return counterfactual_decks(cfg, scene, predict, critic, params, layouts,
+                                            poses, goals, k, mode=mode, verify=verify,
+                                            thetas=thetas)
+            if cache_dir is None:
+                out[mode] = compute()
+                continue
+            spec = {"mode": mode, "name": name, "config": dataclasses.asdict(cfg),
+                    "verify": dataclasses.asdict(verify), "scene": dataclasses.asdict(
+                        scene.cfg), "source": source,
+                    "inputs": common.digest(params, layouts, poses, goals, k, thetas)}
+            res, reused = common.cached_result(Path(cache_dir) / f"scene_{mode}_{name}.pkl",
+                                               spec, compute)
+            out[mode] = {**res, "reused": reused}
     return out
 
 

@@ -233,10 +233,11 @@ SPACES = ("scene", "latent", "both")
 
 
 def scene_sweep(cfg: Config, prep: husky.Prepared, params, sc: dict, goals, thetas, key,
-                stages: Stages, name: str) -> dict:
+                stages: Stages, name: str, cache_dir=None) -> dict:
     """The scene-space counterfactuals of one controller over the scenarios ``sc`` ×
     ``goals`` [G, 5, 2] (scenario-major pairs), every mode of ``cfg.husky.scene_search``:
-    mode -> ``husky_scene.counterfactual_decks`` result."""
+    mode -> ``husky_scene.counterfactual_decks`` result (kept in and read back from
+    ``cache_dir``: ``husky_scene.by_mode``)."""
     n_s, n_g = len(sc["images"]), len(goals)
     return husky_scene.by_mode(
         cfg.husky.scene_search, prep.scene, prep.predict, prep.critic,
@@ -244,7 +245,7 @@ def scene_sweep(cfg: Config, prep: husky.Prepared, params, sc: dict, goals, thet
         jax.tree.map(lambda a: np.repeat(a, n_g, 0), sc["layout"]),
         np.repeat(sc["pose"], n_g, 0), np.tile(goals, (n_s, 1, 1)), key,
         verify=cfg.husky.verify, thetas=np.tile(np.asarray(thetas), n_s), stages=stages,
-        name=name)
+        name=name, cache_dir=cache_dir)
 
 
 def _scene_row(res: dict, n_s: int, n_g: int, sc: dict) -> dict:
@@ -279,8 +280,10 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     """The whole analysis; writes ``out_dir/results.json`` (last) and returns it.
 
     Args:
-      fresh: retrain everything (the checkpoints and demonstrations under ``out_dir`` are
-        removed first); otherwise what a run of the same settings left there is reused.
+      fresh: retrain everything (the checkpoints, demonstrations and scene sweeps under
+        ``out_dir`` are removed first); otherwise what a run of the same settings left there
+        is reused: the trained networks (``checkpoints/``) and each scene sweep
+        (``sweeps/``, while its inputs and the package's sources are unchanged).
       augment: "b" or "c": also run the counterfactual data augmentation of that controller
         (``augment``; results under ``"augment"``, figure ``augment.png``).
       space: where the counterfactuals are searched: "scene" (the deck itself, every one
@@ -295,7 +298,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         raise ValueError(f"space must be one of {', '.join(SPACES)}, got {space!r}")
     out = Path(out_dir)
     if fresh:
-        for sub in ("checkpoints", "data"):
+        for sub in ("checkpoints", "data", "sweeps"):
             shutil.rmtree(out / sub, ignore_errors=True)
     t_start = time.perf_counter()
     stages = Stages("robustness", log)
@@ -342,9 +345,11 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                "noise_never_exceeded": float(np.mean(~finite))}
         noise_rows[name] = (eta, np.asarray(noise.delta))
         if space != "latent":
-            decks = scene_sweep(cfg, prep, params, sc, goals, thetas, k_sc, stages, name)
+            decks = scene_sweep(cfg, prep, params, sc, goals, thetas, k_sc, stages, name,
+                                cache_dir=out / "sweeps")
             th = np.tile(np.asarray(thetas), n_s)
-            row["scene"] = {m: husky_scene.summarise(r, th) for m, r in decks.items()}
+            row["scene"] = {m: husky_scene.summarise(r, th) | {"reused": bool(r.get("reused"))}
+                            for m, r in decks.items()}
             first = decks[cfg.husky.scene_search.modes[0]]
             row.update(_scene_row(first, n_s, n_g, sc))
             heat.append([r["cf_loss"] for r in row["per_scenario"]])
@@ -357,7 +362,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
                                f"{name}_{m}_pose": r["pose"],
                                **{f"{name}_{m}_layout_{k}": np.asarray(v) for k, v in
                                   dataclasses.asdict(r["layout"]).items()}})
-                log(f"[robustness] {name} scene/{m}: verified "
+                log(f"[robustness] {name} scene/{m}"
+                    + (" (read back from sweeps/)" if r.get("reused") else "") + ": verified "
                     f"{row['scene'][m]['verified_rate']:.2f}, unrealisable "
                     f"{row['scene'][m]['unrealisable_rate']:.3f}, random at 1x "
                     + str({b: round(x['verified_rate'], 2) for b, x in
@@ -409,7 +415,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         for name in husky.CONTROLLERS:
             k2, k_n = jax.random.split(k2)
             decks = scene_sweep(cfg, prep, prep.controllers[name], sc2, goals, thetas, k_n,
-                                stages, f"{name}_draw2")
+                                stages, f"{name}_draw2", cache_dir=out / "sweeps")
             th2 = np.tile(np.asarray(thetas), n2)
             row2 = results["second_draw"]["controllers"][name] = {
                 m: husky_scene.summarise(r, th2) for m, r in decks.items()}
@@ -1147,9 +1153,10 @@ SCENE_KEYS = {"verified_rate": lambda r: r["verified_rate"],
               "pooled_verified_rate": lambda r: r.get("pooled", r)["verified_rate"]}
 
 
-def over_seeds(vals) -> dict:
+def over_seeds(vals, bounds=(-np.inf, np.inf)) -> dict:
     """Mean, std (ddof 1), per-seed values and the 95 % Student-t interval of the mean of one
-    number over seeds (None where fewer than two seeds have it)."""
+    number over seeds (None where fewer than two seeds have it), clipped to ``bounds`` (a
+    rate's [0, 1])."""
     ok = np.asarray([v for v in vals if v is not None], np.float64)
     out = {"mean": float(ok.mean()) if len(ok) else None, "per_seed": list(vals)}
     if len(ok) < 2:
@@ -1157,7 +1164,8 @@ def over_seeds(vals) -> dict:
     import scipy.stats
     sd = float(ok.std(ddof=1))
     h = float(scipy.stats.t.ppf(0.975, len(ok) - 1)) * sd / np.sqrt(len(ok))
-    return out | {"std": sd, "ci": [out["mean"] - h, out["mean"] + h]}
+    return out | {"std": sd, "ci": [max(out["mean"] - h, bounds[0]),
+                                    min(out["mean"] + h, bounds[1])]}
 
 
 SEED_KEYS = ("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p", "cf_loss_c",
@@ -1183,8 +1191,17 @@ def summarise_seeds(runs: list[dict]) -> dict:
                     for n in husky.CONTROLLERS)]
     if modes:  # the verified rates, the gradient search's and pooled, per mode
         out["scene"] = {m: {n: {k: over_seeds([f(r["controllers"][n]["scene"][m])
-                                               for r in runs]) for k, f in SCENE_KEYS.items()}
+                                               for r in runs], (0.0, 1.0))
+                                for k, f in SCENE_KEYS.items()}
                             for n in husky.CONTROLLERS} for m in modes}
+        for m in modes:
+            for n in husky.CONTROLLERS:
+                out["controllers"][n][f"pooled_verified_{m}"] = out["scene"][m][n][
+                    "pooled_verified_rate"]
+    out["runs"] = [{"seed": r["seed"], "device": r.get("device"),
+                    **{k: (r.get("provenance") or {}).get(k) for k in ("commit", "clean",
+                                                                       "versions")},
+                    "total_s": (r.get("timings_s") or {}).get("total_s")} for r in runs]
     tested = [findings(r) for r in runs]
     numbers = [claims(r) for r in runs]
     for f in tested[0]:
@@ -1233,7 +1250,75 @@ def run_seeds(cfg: Config, out_dir, seeds, *, log=print, **kw) -> dict:
         runs.append(run(cfg, out / f"seed_{s_}", seed=s_, log=log, **kw))
     summary = summarise_seeds(runs)
     summary["preset"] = kw.get("preset")
-    plots.seed_summary(summary, out / "seeds.png",
+    keys = ("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p",
+            *(f"pooled_verified_{m}" for m in summary.get("scene", {})))
+    plots.seed_summary(summary, out / "seeds.png", keys=keys,
                        title=f"over seeds {', '.join(map(str, summary['seeds']))} (mean ± std)")
     write_json(out / "seeds.json", summary)
     return summary
+
+
+# ----------------------------------------------------------------------------- the headline
+FINDING_WORDS = {
+    "noise_similar": "noise sensitivity similar (η* within 25 %)",
+    "cf_loss_a_lt_b_lt_c": "counterfactual loss a < b < c",
+    "l_g_a_lt_b_lt_c": "L_g a < b < c",
+    "b_worse_l_g_than_a": "b's L_g worse than a's",
+    "b_similar_l_p_to_a": "b's L_p within 20 % of a's",
+    "b_worse_on_barriers": "b worse than a on the barrier scenarios",
+    "c_removes_obstacles": "c's counterfactuals remove obstacles (more than add, more than a)",
+}
+
+
+def _interval(d: dict, fmt: str = ".2f") -> str:
+    if d.get("mean") is None:
+        return "–"
+    ci = d.get("ci")
+    return (f"{d['mean']:{fmt}} [{ci[0]:{fmt}}, {ci[1]:{fmt}}]" if ci else f"{d['mean']:{fmt}}")
+
+
+def _spread(d: dict, fmt: str) -> str:
+    return "–" if d.get("mean") is None else (
+        f"{d['mean']:{fmt}} ± {d['std']:{fmt}}" if d.get("std") is not None else
+        f"{d['mean']:{fmt}}")
+
+
+def _runs_line(summary: dict) -> str:
+    runs = summary.get("runs", [])
+    devices = sorted({str(r.get("device")) for r in runs})
+    commits = sorted({(r.get("commit") or "?")[:7] + ("" if r.get("clean") else "+dirty")
+                      for r in runs})
+    jax_v = sorted({str((r.get("versions") or {}).get("jax")) for r in runs})
+    return (f"seeds {', '.join(map(str, summary['seeds']))}; {' / '.join(devices)}; "
+            f"jax {' / '.join(jax_v)}; commit {' / '.join(commits)}")
+
+
+def headline_table(summaries: dict[str, tuple[str, dict]]) -> str:
+    """The README's headline, Markdown, from ``summarise_seeds`` summaries: ``summaries``
+    maps a label (e.g. "CPU default") to (the seeds.json path it was read from, the summary).
+    Per label and controller: the pooled verified rate of each scene mode (mean and its 95 %
+    t-interval over the seeds), the counterfactual loss and η* (mean ± std over the seeds);
+    then each of the paper's findings with its verdict over the seeds per label."""
+    modes = {"pose": "verified, pose on", "environment": "verified, obstacle edits only"}
+    lines = ["| preset | controller (trained on) | " + " | ".join(modes.values())
+             + " | cf loss L_cgen | noise η* |", "|---|---|---|---|---|---|"]
+    notes = []
+    for label, (path, s) in summaries.items():
+        notes.append(f"- {label}: `{path}` ({_runs_line(s)})")
+        for n, trained in husky.CONTROLLERS.items():
+            c = s["controllers"][n]
+            rates = [_interval(s.get("scene", {}).get(m, {}).get(n, {}).get(
+                "pooled_verified_rate", {})) for m in modes]
+            lines.append(f"| {label} | {n} ({trained}) | " + " | ".join(rates)
+                         + f" | {_spread(c['cf_loss'], '.4f')} | "
+                           f"{_spread(c['noise_eta_star_mean'], '.3f')} |")
+    lines += ["", "| the paper's finding | " + " | ".join(summaries) + " |",
+              "|---|" + "---|" * len(summaries)]
+    for f, words in FINDING_WORDS.items():
+        cells = []
+        for _, s in summaries.values():
+            r = s["findings"].get(f)
+            cells.append("–" if r is None else
+                         f"{r['verdict']} (holds in {r['holds_in']} of {r['of']})")
+        lines.append(f"| {words} | " + " | ".join(cells) + " |")
+    return "\n".join(lines + [""] + notes) + "\n"
