@@ -341,30 +341,33 @@ def augmentation(models: dict, path, *, title: str = "") -> Path:
     loss per model: ``models`` name -> {"completion_rate", "completion_ci", "mean_progress",
     "cf_loss" (or None)}."""
     names = list(models)
-    fig, axes = _figure(1, 3, (4.0 + 1.6 * len(names), 3.2))
+    with_cf = [n for n in names if models[n].get("cf_loss") is not None]
+    panels = 3 if with_cf else 2  # the scene-space augmentation has no loss to show
+    fig, axes = _figure(1, panels, (1.0 + panels * (0.35 + 0.55 * len(names)), 3.2))
     ax = axes[0, 0]
     rate = np.array([models[n]["completion_rate"] for n in names])
     ci = np.array([models[n]["completion_ci"] for n in names])
     ax.bar(range(len(names)), rate, color="tab:blue", alpha=0.8)
     ax.errorbar(range(len(names)), rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], fmt="none",
                 ecolor="k", capsize=3)
-    ax.set_xticks(range(len(names)), names, fontsize=8)
+    ax.set_xticks(range(len(names)), names, fontsize=8, rotation=25)
     ax.set_ylim(0, 1)
     ax.set_ylabel("tours completed", fontsize=8)
     ax = axes[0, 1]
     ax.bar(range(len(names)), [models[n]["mean_progress"] for n in names], color="tab:green",
            alpha=0.8)
-    ax.set_xticks(range(len(names)), names, fontsize=8)
+    ax.set_xticks(range(len(names)), names, fontsize=8, rotation=25)
     ax.set_ylim(0, 1)
     ax.set_ylabel("mean tour progress", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    if not with_cf:
+        return write_figure(fig, path)
     ax = axes[0, 2]
-    with_cf = [n for n in names if models[n].get("cf_loss") is not None]
     ax.bar(range(len(with_cf)), [models[n]["cf_loss"] for n in with_cf], color="tab:red",
            alpha=0.8)
     ax.set_xticks(range(len(with_cf)), with_cf, fontsize=8)
     ax.set_ylabel("mean counterfactual loss L_cgen", fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=9)
     return write_figure(fig, path)
 
 
