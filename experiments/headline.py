@@ -16,7 +16,8 @@ from cgen_jax.pipelines import robustness
 
 ROOT = Path(__file__).resolve().parents[1]
 # label -> the folder of a `robustness.py --seeds ...` run (its seeds.json)
-SOURCES = {"GPU preset": "docs/results/robustness_gpu_seeds"}
+SOURCES = {"CPU default": "docs/results/robustness_cpu_seeds",
+           "GPU preset": "docs/results/robustness_gpu_seeds"}
 START, END = "<!-- headline: experiments/headline.py writes this table; do not edit -->", \
     "<!-- /headline -->"
 

@@ -420,7 +420,8 @@ def test_findings_and_their_summary_over_seeds():
     f = robustness.findings(paper)
     assert f == {"noise_similar": True, "cf_loss_a_lt_b_lt_c": True, "l_g_a_lt_b_lt_c": True,
                  "b_worse_l_g_than_a": True, "b_similar_l_p_to_a": True,
-                 "b_worse_on_barriers": True, "c_removes_obstacles": True}
+                 "b_worse_on_barriers": True, "c_removes_obstacles": True,
+                 "obstacle_rate_a_gt_b_gt_c": None}  # no scene rows in these runs
     other = _fake_run(1, (0.10, 0.20, None), (0.3, 0.2, 0.1), (3.0, 2.0, 1.0), removed=(2, 1, 0))
     g = robustness.findings(other)
     assert g["noise_similar"] is None and not g["cf_loss_a_lt_b_lt_c"]
@@ -462,8 +463,14 @@ def test_seed_summary_of_scene_rates_and_finished_runs_are_read_back(tmp_path):
             c["scene"] = {m: {"verified_rate": 0.5 + 0.1 * i,
                               "pooled": {"verified_rate": 0.6 + 0.1 * i}}
                           for m in ("pose", "environment")}
+    assert robustness.findings(runs[0])["obstacle_rate_a_gt_b_gt_c"] is False  # a = b = c
+    runs[1]["controllers"]["a"]["scene"]["environment"]["pooled"]["verified_rate"] = 0.9
+    assert robustness.findings(runs[1])["obstacle_rate_a_gt_b_gt_c"] is False  # b = c
+    runs[1]["controllers"]["c"]["scene"]["environment"]["pooled"]["verified_rate"] = 0.1
+    assert robustness.findings(runs[1])["obstacle_rate_a_gt_b_gt_c"] is True
     s = robustness.summarise_seeds(runs)["scene"]
     assert set(s) == {"pose", "environment"}
+    assert s["environment"]["a"]["pooled_verified_rate"]["per_seed"][1] == 0.9
     v = s["pose"]["b"]["pooled_verified_rate"]
     assert v["mean"] == pytest.approx(0.7) and v["std"] == pytest.approx(0.1)
     assert v["per_seed"] == pytest.approx([0.6, 0.7, 0.8])

@@ -1094,7 +1094,10 @@ def claims(results: dict) -> dict:
       ``b_worse_l_g_than_a``; ``b_similar_l_p_to_a`` ((b - a) / a of L_p within ± 0.2);
       ``b_worse_on_barriers`` (b's mean loss on the barrier scenarios minus a's);
     - ``c_removes_obstacles``: c's counterfactuals remove more obstacles than they add, and
-      more than a's remove.
+      more than a's remove;
+    - ours, not the paper's: ``obstacle_rate_a_gt_b_gt_c``, the pooled verified rate of the
+      scene search with obstacle edits only (the "environment" mode) orders a > b > c, the
+      simulator's order of the three (NaN without that mode).
     """
     c = results["controllers"]
     num = lambda v: np.nan if v is None else float(v)  # noqa: E731
@@ -1105,6 +1108,8 @@ def claims(results: dict) -> dict:
                for n in "ab"}
     diff = lambda k, u, v: c[v][k] - c[u][k]  # noqa: E731
     mods = {n: c[n]["modifications"] for n in "ac"}
+    env = {n: num((c[n].get("scene", {}).get("environment", {}).get("pooled") or c[n].get(
+        "scene", {}).get("environment") or {}).get("verified_rate")) for n in "abc"}
     return {
         "noise_similar": ([log_eta[u] - log_eta[v] for u, v in ("ab", "ac", "bc")],
                           float(np.log(1.25))),
@@ -1117,6 +1122,7 @@ def claims(results: dict) -> dict:
                                  if barrier["a"] else np.nan], None),
         "c_removes_obstacles": ([mods["c"]["removed"] - mods["c"]["added"],
                                  mods["c"]["removed"] - mods["a"]["removed"]], None),
+        "obstacle_rate_a_gt_b_gt_c": ([env["a"] - env["b"], env["b"] - env["c"]], None),
     }
 
 
@@ -1267,6 +1273,8 @@ FINDING_WORDS = {
     "b_similar_l_p_to_a": "b's L_p within 20 % of a's",
     "b_worse_on_barriers": "b worse than a on the barrier scenarios",
     "c_removes_obstacles": "c's counterfactuals remove obstacles (more than add, more than a)",
+    "obstacle_rate_a_gt_b_gt_c": "ours: verified with obstacle edits only a > b > c (the "
+                                 "simulator's order)",
 }
 
 
