@@ -267,6 +267,20 @@ def bootstrap_mean_ci(d, *, n_boot: int = 2000, seed: int = 0, level: float = 0.
     return float(d.mean()), float(np.quantile(boot, q)), float(np.quantile(boot, 1 - q))
 
 
+def t_mean_ci(d, level: float = 0.95) -> tuple[float, float, float]:
+    """Mean of the finite values of ``d`` and its Student-t interval (ddof 1); NaN where fewer
+    than two values are finite."""
+    import scipy.stats
+    d = np.asarray(d, np.float64).ravel()
+    d = d[np.isfinite(d)]
+    if len(d) < 2:
+        m = float(d.mean()) if len(d) else float("nan")
+        return m, float("nan"), float("nan")
+    m, sd = float(d.mean()), float(d.std(ddof=1))
+    h = float(scipy.stats.t.ppf(0.5 + level / 2, len(d) - 1)) * sd / np.sqrt(len(d))
+    return m, m - h, m + h
+
+
 def verdict(diffs, *, tol: float | None = None, n_boot: int = 2000, seed: int = 0,
             min_n: int = 3) -> dict:
     """A claim tested over paired samples (seeds): ``diffs`` [S, K], one column per
@@ -274,14 +288,15 @@ def verdict(diffs, *, tol: float | None = None, n_boot: int = 2000, seed: int = 
     "a < b < c" the columns b - a and c - b), or, with ``tol``, a similarity claim whose
     columns must lie within ± ``tol``.
 
-    Each column's mean gets a bootstrap interval (``bootstrap_mean_ci``). The verdict is
-    "holds" when every interval lies on the claim's side (above 0; inside ± tol), "reversed"
-    when some interval lies wholly on the other side (below 0; beyond ± tol), else "not
-    resolved" (also with fewer than ``min_n`` finite samples in a column: two seeds' bootstrap
-    interval is only the span between them)."""
+    Each column's mean gets a 95 % Student-t interval over its finite samples (a bootstrap of
+    a few seeds is only their span: with three, its percentile interval is [min, max]). The
+    verdict is "holds" when every interval lies on the claim's side (above 0; inside ± tol),
+    "reversed" when some interval lies wholly on the other side (below 0; beyond ± tol), else
+    "not resolved" (also with fewer than ``min_n`` finite samples in a column). ``n_boot`` and
+    ``seed`` are unused (kept for callers)."""
     d = np.asarray(diffs, np.float64)
     d = d.reshape(len(d), -1)
-    cols = [bootstrap_mean_ci(d[:, k], n_boot=n_boot, seed=seed) for k in range(d.shape[1])]
+    cols = [t_mean_ci(d[:, k]) for k in range(d.shape[1])]
     enough = all(np.sum(np.isfinite(d[:, k])) >= min_n for k in range(d.shape[1]))
     if tol is None:
         ok = [lo > 0 for _, lo, _ in cols]
@@ -292,5 +307,6 @@ def verdict(diffs, *, tol: float | None = None, n_boot: int = 2000, seed: int = 
     v = ("not resolved" if not enough else "holds" if all(ok) else
          "reversed" if any(bad) else "not resolved")
     return {"verdict": v, "n": int(np.min(np.sum(np.isfinite(d), 0))),
+            "interval": "95 % Student-t over the samples",
             "differences": [{"mean": m, "ci": [lo, hi]} for m, lo, hi in cols],
             **({"tol": tol} if tol is not None else {})}

@@ -23,6 +23,10 @@ from cgen_jax.pipelines import husky, robustness
 from cgen_jax.pipelines.common import base_parser, main_guard
 
 
+def _num(v) -> float:
+    return float("nan") if v is None else v
+
+
 def main(argv=None) -> int:
     p = base_parser(__doc__.splitlines()[0], robustness.PRESETS, data_dir=False)
     p.add_argument("--fresh", action="store_true",
@@ -96,7 +100,7 @@ def main(argv=None) -> int:
             summary = robustness.run_seeds(cfg, out, args.seeds, **kw)
             for m, rows in summary.get("scene", {}).items():
                 print(f"pooled verified, {m}: " + ", ".join(
-                    f"{n} {r['pooled_verified_rate']['mean']:.3f}" + (
+                    f"{n} {_num(r['pooled_verified_rate']['mean']):.3f}" + (
                         " [{:.3f}, {:.3f}]".format(*r["pooled_verified_rate"]["ci"])
                         if r["pooled_verified_rate"]["ci"] else "") for n, r in rows.items()))
             for f, r in summary["findings"].items():

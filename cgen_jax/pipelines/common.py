@@ -212,13 +212,13 @@ def main_guard(fn: Callable[[], object]) -> int:
     return 0
 
 
-TIMING_WORDS = ("time", "timing", "_s", "ms_per", "memory", "rss", "reused_checkpoint")
+TIMING_WORDS = ("time", "timing", "_s", "ms_per", "memory", "rss", "reused")
 
 
 def without_timings(obj):
     """``obj`` (a results dict) without the fields that are measurements of the machine rather
     than results: names containing "time" / "timing" / "memory" / "rss" / "ms_per",
-    ending in "_s", and "reused_checkpoint". Two runs with the same seed must agree on the
+    ending in "_s", and "reused" / "reused_checkpoint". Two runs with the same seed must agree on the
     rest exactly."""
     if isinstance(obj, dict):
         return {k: without_timings(v) for k, v in obj.items()

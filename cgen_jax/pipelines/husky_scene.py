@@ -320,10 +320,13 @@ def by_mode(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, critic,
     """``counterfactual_decks`` for every mode of ``cfg`` (one key each, split from ``key``),
     each a timed stage ``scene_<mode>_<name>``: mode -> result. With ``cache_dir``, each
     mode's result is kept there (``scene_<mode>_<name>.pkl``) and read back by a later call of
-    the same config, inputs, key and package sources instead of searched and driven again
-    (its ``reused`` is then True)."""
+    the same config, inputs, key, package sources, device and package versions instead of
+    searched and driven again (its ``reused`` is then True)."""
     out = {}
-    source = common.source_digest() if cache_dir is not None else None
+    source = None if cache_dir is None else {  # what computed it: the code and the machine
+        "sources": common.source_digest(), "device": common.device_kind(),
+        "backend": jax.default_backend(), "versions": common.provenance()["versions"],
+        "x64": bool(jax.config.jax_enable_x64)}
     for mode, k in zip(cfg.modes, jax.random.split(key, len(cfg.modes))):
         with stages(f"scene_{mode}_{name}", f"controller {name}: {len(poses)} scene searches "
                     f"({mode}, {cfg.restarts} restarts, {cfg.search.steps} steps), random "

@@ -1190,8 +1190,8 @@ def summarise_seeds(runs: list[dict]) -> dict:
             vals = [r["controllers"][n][k] for r in runs]
             ok = [v for v in vals if v is not None]
             out["controllers"][n][k] = {"mean": float(np.mean(ok)) if ok else None,
-                                        "std": float(np.std(ok)) if ok else None,
-                                        "per_seed": vals}
+                                        "std": float(np.std(ok, ddof=1)) if len(ok) > 1
+                                        else None, "per_seed": vals}
     modes = [m for m in runs[0]["controllers"]["a"].get("scene", {})
              if all(m in r["controllers"][n].get("scene", {}) for r in runs
                     for n in husky.CONTROLLERS)]
@@ -1248,8 +1248,10 @@ def run_seeds(cfg: Config, out_dir, seeds, *, log=print, **kw) -> dict:
             out / f"seed_{s_}" / "results.json", cfg, seed=s_, space=kw.get("space", "scene"),
             augment=kw.get("augment"))
         if done is not None:
+            prov = done.get("provenance") or {}
             log(f"[robustness] seed {s_} ({len(runs) + 1} of {len(seeds)}): finished earlier "
-                f"({done['device']}), read back")
+                f"({done['device']}, commit {str(prov.get('commit'))[:7]}"
+                f"{'' if prov.get('clean') else ', not clean'}), read back")
             runs.append(done)
             continue
         log(f"[robustness] seed {s_} ({len(runs) + 1} of {len(seeds)})")
@@ -1294,8 +1296,8 @@ def _spread(d: dict, fmt: str) -> str:
 def _runs_line(summary: dict) -> str:
     runs = summary.get("runs", [])
     devices = sorted({str(r.get("device")) for r in runs})
-    commits = sorted({(r.get("commit") or "?")[:7] + ("" if r.get("clean") else "+dirty")
-                      for r in runs})
+    commits = sorted({(r.get("commit") or "?")[:7] + {True: "", False: "+dirty"}.get(
+        r.get("clean"), "?") for r in runs})
     jax_v = sorted({str((r.get("versions") or {}).get("jax")) for r in runs})
     return (f"seeds {', '.join(map(str, summary['seeds']))}; {' / '.join(devices)}; "
             f"jax {' / '.join(jax_v)}; commit {' / '.join(commits)}")
