@@ -416,7 +416,7 @@ def seed_summary(summary: dict, path, *, title: str = "",
         ax.set_xticks(range(len(names)), names)
         ax.set_title(k, fontsize=8)
     if title:
-        fig.suptitle(title, fontsize=9)
+        fig.suptitle(title, fontsize=9, y=1.04)  # above the panels' own titles
     return write_figure(fig, path)
 
 
