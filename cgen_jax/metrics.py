@@ -281,8 +281,7 @@ def t_mean_ci(d, level: float = 0.95) -> tuple[float, float, float]:
     return m, m - h, m + h
 
 
-def verdict(diffs, *, tol: float | None = None, n_boot: int = 2000, seed: int = 0,
-            min_n: int = 3) -> dict:
+def verdict(diffs, *, tol: float | None = None, min_n: int = 3) -> dict:
     """A claim tested over paired samples (seeds): ``diffs`` [S, K], one column per
     inequality of the claim, each oriented so that the claim says it is positive (e.g. for
     "a < b < c" the columns b - a and c - b), or, with ``tol``, a similarity claim whose
@@ -292,8 +291,7 @@ def verdict(diffs, *, tol: float | None = None, n_boot: int = 2000, seed: int = 
     a few seeds is only their span: with three, its percentile interval is [min, max]). The
     verdict is "holds" when every interval lies on the claim's side (above 0; inside ± tol),
     "reversed" when some interval lies wholly on the other side (below 0; beyond ± tol), else
-    "not resolved" (also with fewer than ``min_n`` finite samples in a column). ``n_boot`` and
-    ``seed`` are unused (kept for callers)."""
+    "not resolved" (also with fewer than ``min_n`` finite samples in a column)."""
     d = np.asarray(diffs, np.float64)
     d = d.reshape(len(d), -1)
     cols = [t_mean_ci(d[:, k]) for k in range(d.shape[1])]

@@ -1108,8 +1108,8 @@ def claims(results: dict) -> dict:
                for n in "ab"}
     diff = lambda k, u, v: c[v][k] - c[u][k]  # noqa: E731
     mods = {n: c[n]["modifications"] for n in "ac"}
-    env = {n: num((c[n].get("scene", {}).get("environment", {}).get("pooled") or c[n].get(
-        "scene", {}).get("environment") or {}).get("verified_rate")) for n in "abc"}
+    env = {n: num(SCENE_KEYS["pooled_verified_rate"](c[n]["scene"]["environment"]))
+           if "environment" in c[n].get("scene", {}) else np.nan for n in "abc"}
     return {
         "noise_similar": ([log_eta[u] - log_eta[v] for u, v in ("ab", "ac", "bc")],
                           float(np.log(1.25))),
@@ -1167,11 +1167,8 @@ def over_seeds(vals, bounds=(-np.inf, np.inf)) -> dict:
     out = {"mean": float(ok.mean()) if len(ok) else None, "per_seed": list(vals)}
     if len(ok) < 2:
         return out | {"std": None, "ci": None}
-    import scipy.stats
-    sd = float(ok.std(ddof=1))
-    h = float(scipy.stats.t.ppf(0.975, len(ok) - 1)) * sd / np.sqrt(len(ok))
-    return out | {"std": sd, "ci": [max(out["mean"] - h, bounds[0]),
-                                    min(out["mean"] + h, bounds[1])]}
+    _, lo, hi = metrics.t_mean_ci(ok)
+    return out | {"std": float(ok.std(ddof=1)), "ci": [max(lo, bounds[0]), min(hi, bounds[1])]}
 
 
 SEED_KEYS = ("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p", "cf_loss_c",
