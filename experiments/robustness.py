@@ -103,6 +103,9 @@ def main(argv=None) -> int:
                     f"{n} {_num(r['pooled_verified_rate']['mean']):.3f}" + (
                         " [{:.3f}, {:.3f}]".format(*r["pooled_verified_rate"]["ci"])
                         if r["pooled_verified_rate"]["ci"] else "") for n, r in rows.items()))
+            for k, r in summary.get("augment", {}).get("paired_progress", {}).items():
+                print(f"augment progress {k}: {r['mean']:+.3f} [{r['ci'][0]:+.3f}, "
+                      f"{r['ci'][1]:+.3f}] over seeds, {r['verdict']}")
             for f, r in summary["findings"].items():
                 ci = ", ".join(f"{d['mean']:+.3g} [{d['ci'][0]:+.3g}, {d['ci'][1]:+.3g}]"
                                for d in r["differences"])

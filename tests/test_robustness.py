@@ -203,14 +203,20 @@ def test_scene_augmentation_compares_counterfactual_random_and_source_decks(tiny
     block = robustness.augment_scene(cfg, prep, out / "aug_scene", seed=0, name="b",
                                      stages=Stages("t", lambda m: 0), log=lambda m: 0,
                                      progress=False)
-    assert block["selected"] == 4 and block["selected_edits"]["cones_removed"] == 1.0
-    assert block["demos"]["cf"]["decks"] == block["demos"]["random"]["decks"] == 4
+    # Four qualified (2 frames x 2 goals), one kept per source deck: every set holds distinct
+    # decks, as many in each.
+    n = block["selected"]
+    assert block["qualified"] == 4 and n == block["source_decks"] >= 1
+    assert block["not_selected"]["same_source_deck"] == 4 - n
+    assert block["selected_edits"]["cones_removed"] == 1.0
+    assert block["demos"]["cf"]["decks"] == block["demos"]["random"]["decks"] == n
+    assert block["demos"]["source"]["decks"] == n
     assert set(block["models"]) <= {"b", "b+cf", "b+random", "b+source", "a"}
     assert {"b", "a"} <= set(block["models"])
     tours = {m: r["tours"] for m, r in block["models"].items()}
     assert all(t["n_layouts"] == 2 for t in tours.values())
-    if {"b+cf", "b+random"} <= set(tours):
-        assert "b+cf - b+random" in block["paired_progress"]
+    if {"b+cf", "b+random", "b+source"} <= set(tours):
+        assert {"b+cf - b+random", "b+cf - b+source"} <= set(block["paired_progress"])
     assert (out / "aug_scene" / "augment.png").is_file()
 
 
@@ -513,3 +519,43 @@ def test_paired_difference():
     d = robustness.paired_difference(a, np.array([0.5, 1.5, 2.5, 1.0]))
     assert d["n"] == 3 and d["mean"] == pytest.approx(0.5) and d["ci"] == pytest.approx([0.5, 0.5])
     assert robustness.paired_difference([np.inf], [1.0])["mean"] is None
+
+
+def test_one_per_group_keeps_the_cheapest_row_of_each_group():
+    from cgen_jax.pipelines import robustness
+
+    mask = np.array([1, 1, 0, 1, 1, 0, 1], bool)
+    group = np.array([0, 0, 0, 1, 1, 2, 3])
+    cost = np.array([3, 1, 0, 2, 2, 0, 5])
+    keep = robustness.one_per_group(mask, group, cost)
+    # group 0: row 1 (cost 1; row 2 is cheaper but masked); group 1: the first of two equals;
+    # group 2: none qualified; group 3: its only row.
+    assert keep.tolist() == [False, True, False, True, False, False, True]
+    assert not robustness.one_per_group(np.zeros(3, bool), np.arange(3), np.zeros(3)).any()
+
+
+def test_augmentation_over_seeds_gives_a_verdict_from_the_per_seed_differences():
+    from cgen_jax.pipelines import robustness
+
+    rng = np.random.default_rng(0)
+
+    def block(shift):
+        prog = {m: rng.uniform(0, 0.9, 16) for m in ("b", "b+cf", "b+random")}
+        prog["b+cf"] = np.minimum(prog["b+random"] + shift, 1.0)
+        models = {m: {"tours": {"completion_rate": float(np.mean(p > 0.8)),
+                                "mean_progress": float(np.mean(p)), "progress": p.tolist()}}
+                  for m, p in prog.items()}
+        pairs = {k: robustness.paired_difference(prog[k.split(" - ")[0]],
+                                                 prog[k.split(" - ")[1]])
+                 for k in ("b+cf - b", "b+cf - b+random")}
+        return {"controller": "b", "selected": 30, "held_out_layouts": 16, "models": models,
+                "paired_progress": pairs}
+
+    s = robustness.augment_over_seeds([block(0.05), block(0.04), block(0.06)])
+    d = s["paired_progress"]["b+cf - b+random"]
+    assert d["verdict"] == "holds" and d["n"] == 3 and d["ci"][0] > 0
+    assert d["per_seed"] == pytest.approx([0.05, 0.04, 0.06], abs=1e-3)
+    assert d["pooled_over_layouts"]["n"] == 48
+    assert set(s["models"]) == {"b", "b+cf", "b+random"}
+    flat = robustness.augment_over_seeds([block(0.05), block(-0.05), block(0.0)])
+    assert flat["paired_progress"]["b+cf - b+random"]["verdict"] == "not resolved"

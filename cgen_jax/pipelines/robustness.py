@@ -983,18 +983,30 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
     return block
 
 
+def one_per_group(mask, group, cost) -> np.ndarray:
+    """Boolean [N]: of the rows where ``mask`` holds, one per value of ``group``, the one of
+    lowest ``cost`` (the first among equals)."""
+    mask, group, cost = np.asarray(mask, bool), np.asarray(group), np.asarray(cost)
+    out = np.zeros(len(mask), bool)
+    for g in np.unique(group[mask]):
+        rows = np.nonzero(mask & (group == g))[0]
+        out[rows[np.argmin(cost[rows])]] = True
+    return out
+
+
 def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, name: str,
                   stages: Stages, log=print, progress: bool = True) -> dict:
     """Counterfactual data augmentation as KING did it, in scene space: controller ``name``'s
     goal-reaching counterfactual decks (obstacle edits only: a deck the demonstrator can tour;
     ``SceneSearchConfig``'s search pooled with its screened baseline, every deck verified in
     MJX) on training-side cones + barriers frames with a barrier in view (``AugmentConfig``:
-    ``pool_frames`` × ``pool_goals``), kept when verified, edited by at least
+    ``pool_frames`` × ``pool_goals``), qualified when verified, edited by at least
     ``min_modifications`` obstacles and failed by the controller on the original (driven error
-    above ``fail_m``). The demonstrator tours each kept deck; ``name`` is retrained (its key,
-    its demos plus those) three ways: + the counterfactual decks' demos, + as many random
-    cones + barriers decks' (the same planning key), + the source decks'. Every model tours
-    the same ``tour_layouts`` fresh cones + barriers layouts.
+    above ``fail_m``), and kept one per source deck (the smallest edit among its goals), so
+    every set below holds distinct decks. The demonstrator tours each kept deck; ``name`` is
+    retrained (its key, its demos plus those) three ways: + the counterfactual decks' demos, +
+    as many random cones + barriers decks' (the same planning key), + their source decks'.
+    Every model tours the same ``tour_layouts`` fresh cones + barriers layouts.
 
     Returns the ``"augment"`` block of ``results.json`` (pool, selection, demos, per model the
     tours, paired progress differences against ``name`` and between the augmentations);
@@ -1022,18 +1034,24 @@ def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, na
                                               "barriers_removed", "moved"))
     fails = np.asarray(best["error_before"]) > acfg.fail_m
     ok = np.asarray(best["verified"], bool)
-    pick_ = ok & (mods >= acfg.min_modifications) & fails
+    qualified = ok & (mods >= acfg.min_modifications) & fails
+    # One counterfactual per source deck (its smallest edit over the goals that qualified), so
+    # that the counterfactual, random and source sets each hold n_pick distinct decks.
+    source_of = np.repeat(np.asarray(prep.data[regime]["demo"])[pool["index"]], n_g)
+    pick_ = one_per_group(qualified, source_of, mods)
     n_pick = int(pick_.sum())
     block = {"controller": name, "space": "scene (environment edits)",
              "config": dataclasses.asdict(acfg),
              "pool": {"frames": n_f, "goals": n_g, "searches": int(len(mods)),
                       "verified_rate": float(ok.mean()),
                       "from": f"training demos of {regime}, a barrier in view"},
-             "selected": n_pick,
+             "selected": n_pick, "qualified": int(qualified.sum()),
+             "source_decks": int(len(np.unique(source_of))),
              "not_selected": {"not_verified": int((~ok).sum()),
                               "unmodified": int((ok & (mods < acfg.min_modifications)).sum()),
                               "goal_already_met": int((ok & (mods >= acfg.min_modifications)
-                                                       & ~fails).sum())},
+                                                       & ~fails).sum()),
+                              "same_source_deck": int((qualified & ~pick_).sum())},
              "selected_edits": husky_scene.verified_edits(
                  {**best, "verified": pick_})}
     log(f"[robustness] augment {name}: {n_pick} of {len(mods)} counterfactual decks selected "
@@ -1053,7 +1071,8 @@ def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, na
                  for k, d in decks.items()}
     block["demos"] = _demo_counts(extra)
     models = {name: prep.controllers[name],
-              **_retrain_on(cfg, prep, out, seed, name, extra, {"space": "scene"}, "scene_",
+              **_retrain_on(cfg, prep, out, seed, name, extra,
+                            {"space": "scene", "selection": "one per source deck"}, "scene_",
                             stages, log, progress)}
     with stages(f"tours_{name}", f"{len(models) + 1} models x {acfg.tour_layouts} held-out "
                 f"cones+barriers tours"):
@@ -1061,9 +1080,10 @@ def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, na
     block["models"] = {m: {"tours": t} for m, t in tours.items()}
     block["paired_progress"] = {f"{m} - {name}": paired_difference(
         tours[m]["progress"], tours[name]["progress"]) for m in tours if m != name}
-    if f"{name}+cf" in tours and f"{name}+random" in tours:
-        block["paired_progress"][f"{name}+cf - {name}+random"] = paired_difference(
-            tours[f"{name}+cf"]["progress"], tours[f"{name}+random"]["progress"])
+    for control in ("random", "source"):
+        if f"{name}+cf" in tours and f"{name}+{control}" in tours:
+            block["paired_progress"][f"{name}+cf - {name}+{control}"] = paired_difference(
+                tours[f"{name}+cf"]["progress"], tours[f"{name}+{control}"]["progress"])
     block["held_out_layouts"] = acfg.tour_layouts
     plots.augmentation({m: {"completion_rate": t["completion_rate"],
                             "completion_ci": t["completion_ci"],
@@ -1205,6 +1225,8 @@ def summarise_seeds(runs: list[dict]) -> dict:
                     **{k: (r.get("provenance") or {}).get(k) for k in ("commit", "clean",
                                                                        "versions")},
                     "total_s": (r.get("timings_s") or {}).get("total_s")} for r in runs]
+    if all((r.get("augment") or {}).get("paired_progress") for r in runs):
+        out["augment"] = augment_over_seeds([r["augment"] for r in runs])
     tested = [findings(r) for r in runs]
     numbers = [claims(r) for r in runs]
     for f in tested[0]:
@@ -1213,6 +1235,33 @@ def summarise_seeds(runs: list[dict]) -> dict:
         out["findings"][f] = {"holds_in": int(sum(h is True for h in held)),
                               "fails_in": int(sum(h is False for h in held)),
                               "of": len(held), "per_seed": held, **v}
+    return out
+
+
+def augment_over_seeds(blocks: list[dict]) -> dict:
+    """The augmentation's ``"augment"`` blocks of several seeds: decks selected, each model's
+    tour completion and mean progress (``over_seeds``), and each paired progress difference
+    as a verdict over the seeds (``metrics.verdict`` of the per-seed means: "holds" when its
+    t-interval lies above 0) beside the difference pooled over every seed's held-out layouts
+    (a bootstrap over layouts: conditional on the models trained, narrower)."""
+    models = [m for m in blocks[0]["models"] if all(m in b["models"] for b in blocks)]
+    tours = lambda m, k: [b["models"][m]["tours"][k] for b in blocks]  # noqa: E731
+    pairs = [k for k in blocks[0]["paired_progress"]
+             if all(k in b["paired_progress"] for b in blocks)]
+    out = {"controller": blocks[0]["controller"],
+           "selected": over_seeds([b["selected"] for b in blocks]),
+           "held_out_layouts": [b["held_out_layouts"] for b in blocks],
+           "models": {m: {"completion_rate": over_seeds(tours(m, "completion_rate"), (0, 1)),
+                          "mean_progress": over_seeds(tours(m, "mean_progress"), (0, 1))}
+                      for m in models},
+           "paired_progress": {}}
+    for k in pairs:
+        a, b = k.split(" - ")
+        means = [blk["paired_progress"][k]["mean"] for blk in blocks]
+        pooled = paired_difference(np.concatenate(tours(a, "progress")),
+                                   np.concatenate(tours(b, "progress")))
+        out["paired_progress"][k] = {**over_seeds(means), **metrics.verdict(
+            [[np.nan if m is None else m] for m in means]), "pooled_over_layouts": pooled}
     return out
 
 
