@@ -18,6 +18,7 @@ from cgen_jax.pipelines import controllers
 from cgen_jax.sim import demos as dm
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import husky as hk
+from tests.test_experiments import _check_provenance
 
 
 @pytest.fixture(scope="module")
@@ -238,6 +239,7 @@ def test_controllers_experiment_tiny(tiny_data, tmp_path):
                           progress=False)
     on_disk = json.loads((tmp_path / "results.json").read_text())
     assert on_disk["arm"]["n_scenes"] == 16
+    _check_provenance(on_disk)
     assert on_disk == json.loads(json.dumps(res))  # what is returned is what is written
     assert res["arm"]["n_train"] + res["arm"]["n_val"] <= 16
     bins = res["arm"]["accuracy_by_margin"]

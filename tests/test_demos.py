@@ -13,6 +13,7 @@ from cgen_jax.data.common import DataError
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import demos as dm
 from cgen_jax.sim import husky as hk
+from tests.test_experiments import _check_provenance
 
 
 def test_future_positions_on_a_straight_drive():
@@ -120,6 +121,7 @@ def test_make_data_tiny(tiny_data, tmp_path_factory):
     tmp_path, summary = tiny_data
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert on_disk["husky"].keys() == set(hk.REGIMES)
+    _check_provenance(on_disk)
     for regime in hk.REGIMES:
         s = summary["husky"][regime]
         assert s["demo_completion_rate"] == 1.0 and s["demo_collisions"] == 0

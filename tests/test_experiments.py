@@ -20,8 +20,17 @@ def _load_script(name):
     return mod
 
 
+def _check_provenance(res):
+    """Every results.json says what made it: versions, device, commit and a clean flag."""
+    prov = res["provenance"]
+    assert {"jax", "jaxlib", "flax", "optax", "mujoco", "mujoco-mjx"} <= set(prov["versions"])
+    assert prov["versions"]["jax"] and prov["device"] == res["device"]
+    assert {"commit", "clean", "backend"} <= set(prov)
+
+
 def _check_outputs(out, h, w, c):
     res = json.loads((out / "results.json").read_text())
+    _check_provenance(res)
     for k in ("validity", "proximity_l1", "proximity_l2", "sparsity", "im1", "im2",
               "ms_per_counterfactual", "n", "alpha"):
         assert k in res and np.isfinite(res[k]), k

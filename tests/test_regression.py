@@ -13,7 +13,7 @@ from cgen_jax.control import predictors as pr
 from cgen_jax.pipelines import regression
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
-from tests.test_experiments import _load_script
+from tests.test_experiments import _check_provenance, _load_script
 
 SCENE = am.ArmScene()
 
@@ -222,6 +222,7 @@ def test_arm_tiny_end_to_end_and_reuse(tmp_path):
     script = _load_script("arm")
     assert script.main(["--preset", "tiny", "--out", str(out), "--no-progress"]) == 0
     res = json.loads((out / "results.json").read_text())
+    _check_provenance(res)
     for k in ("n_failing", "classical_success_rate", "mjx_success_rate", "surrogate_success_rate",
               "realisable_rate", "proximity_l1", "ms_per_counterfactual"):
         assert np.isfinite(res[k]), k

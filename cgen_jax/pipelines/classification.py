@@ -24,7 +24,7 @@ from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train
 from cgen_jax.data.common import as_float
 from cgen_jax.io import OMIT_DEFAULT, write_json, write_npz
 from cgen_jax.losses import check_weight
-from cgen_jax.pipelines.common import Stages, device_kind, pick, resumable
+from cgen_jax.pipelines.common import Stages, device_kind, pick, provenance, resumable
 
 
 class ClassTask(NamedTuple):
@@ -879,7 +879,7 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         "config": dataclasses.asdict(cfg), "seed": seed,
         "collapse_thresholds": metrics.COLLAPSE_THRESHOLDS,
         "n_train_original": int(len(x_orig)), "n_train_target": int(len(x_tgt)),
-        "timings_s": stages.timings_s, "device": device_kind(),
+        "timings_s": stages.timings_s, "device": device_kind(), "provenance": provenance(),
     }
     _write_outputs(Path(out_dir), cfg, task, results, x_eval, x_cf, judges,
                    {"generator": g_final.params, "adversary": c_final.params})

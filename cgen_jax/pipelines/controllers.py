@@ -20,7 +20,7 @@ from cgen_jax.control import classical, goals, mpc
 from cgen_jax.control import predictors as pr
 from cgen_jax.io import write_json
 from cgen_jax.pipelines import make_data
-from cgen_jax.pipelines.common import Stages, device_kind, pick, resumable
+from cgen_jax.pipelines.common import Stages, device_kind, pick, provenance, resumable
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
@@ -307,7 +307,8 @@ def _run(cfg: Config, out_dir, *, seed: int = 0, data_dir=None, progress: bool =
     ensure_data(cfg, data_dir, seed, progress)
     k_arm, k_husky = jax.random.split(jax.random.key(seed))
     stages = Stages("controllers", log)
-    results = {"seed": seed, "data_dir": str(data_dir), "device": device_kind()}
+    results = {"seed": seed, "data_dir": str(data_dir), "device": device_kind(),
+               "provenance": provenance()}
     with stages("arm", "arm: classical controller and CNN surrogate"):
         results["arm"] = arm_part(cfg, k_arm, data_dir, out, progress)
     with stages("husky", "Husky: MPC predictors a / b / c and their closed loop"):

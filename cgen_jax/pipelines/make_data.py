@@ -16,7 +16,7 @@ import numpy as np
 
 from cgen_jax import plots
 from cgen_jax.io import write_json
-from cgen_jax.pipelines.common import Stages, device_kind, pick
+from cgen_jax.pipelines.common import Stages, device_kind, pick, provenance
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import demos as dm
@@ -68,7 +68,8 @@ def run(cfg: Config, out_dir, *, seed: int = 0, preset: str | None = None,
     husky_scene, arm_scene = hk.HuskyScene(), am.ArmScene()
     k_husky, k_arm = jax.random.split(jax.random.key(seed))
     stages = Stages("make_data", log)
-    summary = {"preset": preset, "seed": seed, "device": device_kind(), "husky": {},
+    summary = {"preset": preset, "seed": seed, "device": device_kind(),
+               "provenance": provenance(), "husky": {},
                "config": dataclasses.asdict(cfg)}
     rows = []
     for regime, k in zip(hk.REGIMES, jax.random.split(k_husky, len(hk.REGIMES))):

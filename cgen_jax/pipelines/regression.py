@@ -33,7 +33,7 @@ from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.losses import check_weight
-from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, resumable
+from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance, resumable
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 
@@ -360,7 +360,7 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bo
         "weights": {"alpha": cfg.alpha, "beta": cfg.beta, "gamma": cfg.gamma, "t_r": 0.0},
         "config": dataclasses.asdict(cfg), "seed": seed,
         "timings_s": {**stages.timings_s, "total_s": round(time.perf_counter() - t_start, 3)},
-        "device": device_kind()}
+        "device": device_kind(), "provenance": provenance()}
     _write_outputs(out, cfg, results, x_eval, x_raw, x_cf, v,
                    {"generator": g_state.params, "critic": c_state.params})
     log(f"[arm] {len(x_eval)} failing scenes: MJX-verified success {result['mjx_success_rate']:.3f}"
