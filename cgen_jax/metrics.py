@@ -281,6 +281,18 @@ def t_mean_ci(d, level: float = 0.95) -> tuple[float, float, float]:
     return m, m - h, m + h
 
 
+def over_seeds(vals, bounds=(-np.inf, np.inf)) -> dict:
+    """Mean, std (ddof 1), per-seed values and the 95 % Student-t interval of the mean of one
+    number over seeds (None where fewer than two seeds have it), clipped to ``bounds`` (a
+    rate's [0, 1])."""
+    ok = np.asarray([v for v in vals if v is not None], np.float64)
+    out = {"mean": float(ok.mean()) if len(ok) else None, "per_seed": list(vals)}
+    if len(ok) < 2:
+        return out | {"std": None, "ci": None}
+    _, lo, hi = t_mean_ci(ok)
+    return out | {"std": float(ok.std(ddof=1)), "ci": [max(lo, bounds[0]), min(hi, bounds[1])]}
+
+
 def verdict(diffs, *, tol: float | None = None, min_n: int = 3) -> dict:
     """A claim tested over paired samples (seeds): ``diffs`` [S, K], one column per
     inequality of the claim, each oriented so that the claim says it is positive (e.g. for

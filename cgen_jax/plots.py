@@ -420,6 +420,27 @@ def seed_summary(summary: dict, path, *, title: str = "",
     return write_figure(fig, path)
 
 
+def over_seeds(summary: dict, keys, path, *, title: str = "") -> Path:
+    """One panel per number in ``keys`` of a summary over seeds (``metrics.over_seeds``
+    entries): each seed's value as a dot, the mean as a bar and its 95 % interval."""
+    fig, axes = _figure(1, len(keys), (2.4 * len(keys), 2.6))
+    for ax, k in zip(axes[0], keys):
+        d = summary[k]
+        vals = [v for v in d["per_seed"] if v is not None]
+        ax.bar([0], [d["mean"] or 0.0], color="tab:blue", alpha=0.5, width=0.6)
+        if d["ci"] is not None:
+            ax.errorbar([0], [d["mean"]], yerr=[[d["mean"] - d["ci"][0]], [d["ci"][1] - d["mean"]]],
+                        color="k", capsize=4)
+        ax.plot(np.linspace(-0.15, 0.15, len(vals)) if len(vals) > 1 else [0], vals, "o",
+                color="tab:red", ms=4)
+        ax.set_xticks([])
+        ax.set_xlim(-0.8, 0.8)
+        ax.set_title(k, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9, y=1.04)
+    return write_figure(fig, path)
+
+
 _EDIT_MARKS = {"added": ("+", "lime"), "removed": ("x", "red"), "moved": ("o", "orange")}
 
 

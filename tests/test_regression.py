@@ -255,3 +255,24 @@ def test_arm_tiny_end_to_end_and_reuse(tmp_path):
                         "--no-progress"]) == 0
     assert without_timings(res) == without_timings(
         json.loads((tmp_path / "again" / "results.json").read_text()))
+    # --seeds reads finished seeds back (no training: no checkpoints appear) and summarises them.
+    seeds = tmp_path / "seeds"
+    for s_, mjx in ((3, 0.25), (4, 0.75)):
+        (seeds / f"seed_{s_}").mkdir(parents=True)
+        (seeds / f"seed_{s_}" / "results.json").write_text(
+            json.dumps({**res, "seed": s_, "mjx_success_rate": mjx}))
+    assert script.main(["--preset", "tiny", "--seeds", "3", "4", "--out", str(seeds),
+                        "--no-progress"]) == 0
+    assert not list(seeds.rglob("checkpoints"))
+    summ = json.loads((seeds / "seeds.json").read_text())
+    assert summ["seeds"] == [3, 4] and summ["mjx_success_rate"]["per_seed"] == [0.25, 0.75]
+    assert summ["mjx_success_rate"]["mean"] == 0.5
+    lo, hi = summ["mjx_success_rate"]["ci"]
+    assert lo == 0.0 and hi == 1.0  # the t-interval of two seeds, clipped to a rate's [0, 1]
+    assert summ["identity_mjx_success_rate"]["mean"] == 0.0
+    assert (seeds / "seeds.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_arm_seeds_must_be_distinct(tmp_path):
+    with pytest.raises(ValueError, match="distinct"):
+        regression.run_seeds(regression.PRESETS["tiny"], tmp_path, [0, 0], progress=False)

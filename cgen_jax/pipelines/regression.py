@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
+import json
 import os
 import time
 from pathlib import Path
@@ -31,7 +32,7 @@ from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train, veri
 from cgen_jax.control import classical
 from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
-from cgen_jax.io import write_json, write_npz
+from cgen_jax.io import to_jsonable, write_json, write_npz
 from cgen_jax.losses import check_weight
 from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance, resumable
 from cgen_jax.sim import arm as am
@@ -369,6 +370,69 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bo
         f", moved {result['objects_moved']['mean']:.2f}, removed "
         f"{result['objects_removed']['mean']:.2f}; wrote {out}")
     return results
+
+
+# The numbers a run over seeds summarises: name -> (how to read it from a results.json, bounds).
+SEED_KEYS = {
+    "mjx_success_rate": (lambda r: r["mjx_success_rate"], (0, 1)),
+    "classical_success_rate": (lambda r: r["classical_success_rate"], (0, 1)),
+    "surrogate_success_rate": (lambda r: r["surrogate_success_rate"], (0, 1)),
+    "realisable_rate": (lambda r: r["realisable_rate"], (0, 1)),
+    "identity_mjx_success_rate": (lambda r: r["identity_baseline"]["mjx_success_rate"], (0, 1)),
+    "objects_added": (lambda r: r["objects_added"]["mean"], (0, np.inf)),
+    "objects_moved": (lambda r: r["objects_moved"]["mean"], (0, np.inf)),
+    "objects_removed": (lambda r: r["objects_removed"]["mean"], (0, np.inf)),
+    "proximity_l1": (lambda r: r["proximity_l1"], (0, np.inf)),
+    "total_s": (lambda r: r["timings_s"]["total_s"], (0, np.inf)),
+}
+
+
+def finished_run(path, cfg: Config, *, seed: int) -> dict | None:
+    """The ``results.json`` at ``path`` when a finished run of this config and seed wrote it
+    (any machine), else None."""
+    try:
+        r = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    same = r.get("seed") == seed and r.get("config") == to_jsonable(dataclasses.asdict(cfg))
+    return r if same else None
+
+
+def summarise_seeds(runs: list[dict]) -> dict:
+    """Each of ``SEED_KEYS`` over runs of several seeds: mean, std, per-seed values and the
+    95 % Student-t interval of the mean (``metrics.over_seeds``), with what made each run."""
+    return {"seeds": [r["seed"] for r in runs], "n_failing": [r["n_failing"] for r in runs],
+            **{k: metrics.over_seeds([f(r) for r in runs], b) for k, (f, b) in SEED_KEYS.items()},
+            "runs": [{"seed": r["seed"], "device": r["device"],
+                      "provenance": r.get("provenance")} for r in runs]}
+
+
+def run_seeds(cfg: Config, out_dir, seeds, *, progress: bool = True, log=print) -> dict:
+    """``run`` once per seed into ``out_dir/seed_<s>``, then ``out_dir/seeds.json`` (the
+    ``summarise_seeds`` of them) and ``seeds.png``. A seed whose folder holds a finished run of
+    this config (``finished_run``) is read back, not run again."""
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct and at least one, got {list(seeds)}")
+    out = Path(out_dir)
+    runs = []
+    for i, s_ in enumerate(seeds):
+        done = finished_run(out / f"seed_{s_}" / "results.json", cfg, seed=s_)
+        if done is not None:
+            log(f"[arm] seed {s_} ({i + 1} of {len(seeds)}): finished earlier "
+                f"({done['device']}), read back")
+        else:
+            log(f"[arm] seed {s_} ({i + 1} of {len(seeds)})")
+        runs.append(done or run(cfg, out / f"seed_{s_}", seed=s_, progress=progress, log=log))
+    summary = summarise_seeds(runs)
+    plots.over_seeds(summary, ("mjx_success_rate", "classical_success_rate",
+                               "identity_mjx_success_rate", "objects_added"),
+                     out / "seeds.png", title=f"arm, seeds {', '.join(map(str, seeds))}")
+    write_json(out / "seeds.json", summary)
+    m = summary["mjx_success_rate"]
+    ci = "" if m["ci"] is None else f" [{m['ci'][0]:.3f}, {m['ci'][1]:.3f}]"
+    log(f"[arm] MJX-verified success over {len(seeds)} seeds: {m['mean']:.3f}{ci} (95 % t); "
+        f"wrote {out / 'seeds.json'}")
+    return summary
 
 
 def _write_outputs(out: Path, cfg: Config, results: dict, x_eval, x_raw, x_cf, v: dict,

@@ -36,6 +36,7 @@ from cgen_jax.control import goals as gl
 from cgen_jax.control import mpc
 from cgen_jax.data.common import as_float
 from cgen_jax.io import to_jsonable, write_json, write_npz
+from cgen_jax.metrics import over_seeds
 from cgen_jax.pipelines import husky, husky_failure, husky_scene
 from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance
 from cgen_jax.sim import datasets as ds
@@ -1177,18 +1178,6 @@ def paired_difference(a, b, *, n_boot: int = 2000, seed: int = 0) -> dict:
 
 SCENE_KEYS = {"verified_rate": lambda r: r["verified_rate"],
               "pooled_verified_rate": lambda r: r.get("pooled", r)["verified_rate"]}
-
-
-def over_seeds(vals, bounds=(-np.inf, np.inf)) -> dict:
-    """Mean, std (ddof 1), per-seed values and the 95 % Student-t interval of the mean of one
-    number over seeds (None where fewer than two seeds have it), clipped to ``bounds`` (a
-    rate's [0, 1])."""
-    ok = np.asarray([v for v in vals if v is not None], np.float64)
-    out = {"mean": float(ok.mean()) if len(ok) else None, "per_seed": list(vals)}
-    if len(ok) < 2:
-        return out | {"std": None, "ci": None}
-    _, lo, hi = metrics.t_mean_ci(ok)
-    return out | {"std": float(ok.std(ddof=1)), "ci": [max(lo, bounds[0]), min(hi, bounds[1])]}
 
 
 SEED_KEYS = ("noise_eta_star_mean", "cf_loss", "cf_loss_g", "cf_loss_p", "cf_loss_c",
