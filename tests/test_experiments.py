@@ -220,3 +220,51 @@ def test_library_modules_import_no_pipeline_and_draw_nothing():
             for n in names:
                 assert not n.startswith(("cgen_jax.pipelines", "cgen_jax.plots", "matplotlib")), (
                     f"{path.relative_to(REPO)} imports {n}")
+
+
+def test_reproduce_plans_every_seed_and_rejects_unknown_names(capsys):
+    from cgen_jax.pipelines import reproduce as rp
+    steps = rp.plan("quick")
+    mnist = [argv for e, argv in steps if e.name == "mnist"]
+    assert [a[a.index("--seed") + 1] for a in mnist] == ["0", "1", "2", "3", "4"]
+    arm = [argv for e, argv in steps if e.name == "arm"]
+    assert len(arm) == 1 and arm[0][arm[0].index("--seeds") + 1:][:3] == ["0", "1", "2"]
+    script = _load_script("reproduce")
+    assert script.main(["--only", "cartpole", "--dry-run"]) == 2
+    assert "unknown experiment(s) cartpole" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="unknown preset"):
+        rp.plan("tpu")
+
+
+def test_reproduce_reads_finished_seeds_back_and_writes_their_summary_and_table(tmp_path):
+    """A seed whose folder holds a finished run of the preset is not run again; the summary
+    is over those runs and the README's table is rewritten from it."""
+    import dataclasses
+
+    from cgen_jax.io import to_jsonable
+    from cgen_jax.pipelines import classification, reproduce as rp
+    e = rp.EXPERIMENTS["mnist"]
+    cfg = to_jsonable(dataclasses.asdict(classification.get_config("mnist", "improved")))
+    for s, v in zip(e.seeds["quick"], (0.9, 0.8, 1.0, 0.9, 0.9)):
+        d = tmp_path / e.folder("quick") / f"seed_{s}"
+        d.mkdir(parents=True)
+        (d / "results.json").write_text(json.dumps({
+            "seed": s, "config": {**cfg, "alpha": 0.6}, "n": 100, "device": "cpu",
+            "validity_both": v, "validity": v, "validity_oracle2": v,
+            "identity_retrieval_pixel": 0.95, "residual_universality": 0.5,
+            "collapsed": s == 4, "proximity_l2": 5.0, "timings_s": {"a_s": 1.0}}))
+    (tmp_path / "docs").mkdir(exist_ok=True)
+    start, end = rp.BLOCKS["results"]
+    for f in ("README.md", "docs/RESULTS.md"):
+        (tmp_path / f).write_text(f"# x\n{start}\n{end}\n")
+    out = rp.run("quick", only=["mnist"], root=tmp_path, log=lambda *_: None)
+    assert out["mnist"]["validity_both"]["mean"] == pytest.approx(0.9)
+    assert out["mnist"]["collapsed"]["per_seed"] == [0, 0, 0, 0, 1]
+    table = (tmp_path / "README.md").read_text()
+    assert "| mnist | CPU default | 0, 1, 2, 3, 4 | valid by both oracles 0.900 [" in table
+    assert "flagged collapsed on 1 of 5" in table and "owed" in table  # the arm's row
+    # a run of another preset's config is not a finished run of this one
+    bad = tmp_path / e.folder("quick") / "seed_0" / "results.json"
+    r = json.loads(bad.read_text())
+    bad.write_text(json.dumps({**r, "config": {**r["config"], "gen_epochs": -1}}))
+    assert rp.class_finished(bad, e, "quick", 0) is None

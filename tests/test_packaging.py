@@ -88,18 +88,26 @@ def test_a_crashed_worker_reruns_its_test_once(tmp_path):
         run.stdout[-3000:]
 
 
-def test_the_readmes_headline_table_is_what_its_json_gives(tmp_path):
-    import importlib.util
+def test_the_readmes_tables_are_what_their_json_gives(tmp_path):
     import json
-    spec = importlib.util.spec_from_file_location("headline", REPO / "experiments" / "headline.py")
-    headline = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(headline)
-    assert headline.main(["--check"]) == 0, "run `python experiments/headline.py`"
-    # a number moved in the JSON moves the table: the check would fail
+
+    from cgen_jax.pipelines import reproduce as rp
+    script = rp.load_script("reproduce")
+    assert script.main(["--check"]) == 0, "run `python experiments/reproduce.py --tables`"
+    # the tables come from the JSON alone: copied elsewhere it gives the same README, and a
+    # number moved in it moves the table
     readme = (REPO / "README.md").read_text()
-    for folder in headline.SOURCES.values():
-        (tmp_path / folder).mkdir(parents=True)
-        s = json.loads((REPO / folder / "seeds.json").read_text())
-        s["controllers"]["a"]["cf_loss"]["mean"] += 1.0
-        (tmp_path / folder / "seeds.json").write_text(json.dumps(s))
-    assert headline.render(readme, tmp_path) != readme
+    for path in REPO.glob("docs/results/*_seeds/seeds.json"):
+        (tmp_path / path.parent.relative_to(REPO)).mkdir(parents=True)
+        (tmp_path / path.relative_to(REPO)).write_text(path.read_text())
+    assert rp.render(readme, tmp_path) == readme
+    for name, key in (("robustness", None), ("mnist", "validity_both")):
+        path = tmp_path / rp.EXPERIMENTS[name].folder("quick") / "seeds.json"
+        s = json.loads(path.read_text())
+        if key is None:
+            s["controllers"]["a"]["cf_loss"]["mean"] += 1.0
+        else:
+            s[key]["mean"] -= 0.1
+        path.write_text(json.dumps(s))
+        assert rp.render(readme, tmp_path) != readme
+        path.write_text(json.dumps(json.loads((REPO / path.relative_to(tmp_path)).read_text())))

@@ -1,0 +1,245 @@
+"""Every published number from one command: each experiment over its seeds, summaries, tables.
+
+``EXPERIMENTS`` names, per experiment and per machine preset (``quick``: each experiment's CPU
+default; ``gpu``: its GPU preset), the script, its arguments and its seeds. ``run`` runs them
+into ``docs/results/<folder>/seed_<s>/`` (a seed already finished there with the same settings
+is read back, not run again), writes ``<folder>/seeds.json`` (mean, std and the 95 % Student-t
+interval over the seeds of each headline number, with the provenance of every run) and
+rewrites the headline tables of the README and ``docs/RESULTS.md`` from those JSON files
+(``render``): no number inside the tables' markers is typed by hand.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from cgen_jax import metrics
+from cgen_jax.io import to_jsonable, write_json
+from cgen_jax.pipelines import classification, robustness
+
+ROOT = Path(__file__).resolve().parents[2]
+PRESETS = {"quick": "CPU default", "gpu": "GPU preset"}
+
+
+class Experiment(NamedTuple):
+    """One experiment of the reproduction: ``script`` in ``experiments/``, its arguments per
+    machine preset (an experiment preset among them), the seeds per machine preset, and
+    whether the script takes ``--seeds`` itself (else it runs once a seed here)."""
+    name: str
+    script: str
+    args: dict[str, tuple[str, ...]]
+    seeds: dict[str, tuple[int, ...]]
+    own_seeds: bool = False
+
+    def folder(self, preset: str) -> str:
+        return f"docs/results/{self.name}_{'cpu' if preset == 'quick' else 'gpu'}_seeds"
+
+
+def _celeba(attr: str) -> Experiment:
+    return Experiment(f"celeba_{attr.lower()}", "celeba",
+                      {"quick": ("--preset", "improved", "--attribute", attr),
+                       "gpu": ("--preset", "improved_gpu", "--attribute", attr)},
+                      {"quick": (0, 1, 2), "gpu": (0, 1, 2)})
+
+
+EXPERIMENTS = {e.name: e for e in (
+    Experiment("robustness", "robustness", {"quick": ("--preset", "quick"),
+                                            "gpu": ("--preset", "gpu")},
+               {"quick": (0, 1, 2, 3, 4), "gpu": (0, 1, 2)}, own_seeds=True),
+    Experiment("arm", "arm", {"quick": ("--preset", "quick"), "gpu": ("--preset", "gpu")},
+               {"quick": (0, 1, 2), "gpu": (0, 1, 2)}, own_seeds=True),
+    Experiment("mnist", "mnist", {"quick": ("--preset", "improved"),
+                                  "gpu": ("--preset", "improved_gpu")},
+               {"quick": (0, 1, 2, 3, 4), "gpu": (0, 1, 2)}),
+    _celeba("Eyeglasses"),
+    _celeba("Smiling"),
+)}
+
+# The classification numbers a summary over seeds keeps: name -> (reader, bounds).
+CLASS_KEYS: dict[str, tuple[Callable[[dict], float], tuple[float, float]]] = {
+    "validity_both": (lambda r: r["validity_both"], (0, 1)),
+    "validity": (lambda r: r["validity"], (0, 1)),
+    "validity_oracle2": (lambda r: r["validity_oracle2"], (0, 1)),
+    "identity_retrieval": (lambda r: r["identity_retrieval_pixel"], (0, 1)),
+    "residual_universality": (lambda r: r["residual_universality"], (0, 1)),
+    "collapsed": (lambda r: float(r["collapsed"]), (0, 1)),
+    "proximity_l2": (lambda r: r["proximity_l2"], (0, np.inf)),
+    "total_s": (lambda r: float(sum(r["timings_s"].values())), (0, np.inf)),
+}
+
+
+def load_script(name: str):
+    """``experiments/<name>.py`` as a module (its ``main(argv)``)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def class_finished(path, exp: Experiment, preset: str, seed: int) -> dict | None:
+    """The classification ``results.json`` at ``path`` when a finished run of this
+    experiment's preset and seed wrote it (its config equal but for α, which a run chooses),
+    else None."""
+    try:
+        r = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    a = dict(zip(exp.args[preset][::2], exp.args[preset][1::2]))
+    dataset = "mnist" if exp.script == "mnist" else "celeba"
+    over = {"attribute": a["--attribute"]} if "--attribute" in a else {}
+    want = to_jsonable(dataclasses.asdict(classification.get_config(dataset, a["--preset"],
+                                                                    **over)))
+    got = dict(r.get("config") or {})
+    same = r.get("seed") == seed and {**got, "alpha": None} == {**want, "alpha": None}
+    return r if same else None
+
+
+def summarise_classification(runs: list[dict]) -> dict:
+    """Each of ``CLASS_KEYS`` over seeds (``metrics.over_seeds``) and the provenance of each
+    run, in the layout of the arm's ``seeds.json``."""
+    return {"seeds": [r["seed"] for r in runs], "n": [r["n"] for r in runs],
+            **{k: metrics.over_seeds([f(r) for r in runs], b) for k, (f, b) in CLASS_KEYS.items()},
+            "runs": [{"seed": r["seed"], "device": r["device"],
+                      "provenance": r.get("provenance")} for r in runs]}
+
+
+def plan(preset: str, only=None) -> list[tuple[Experiment, list[str]]]:
+    """The commands ``run`` would give, in order: (experiment, argv of its script)."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    names = list(EXPERIMENTS) if not only else list(only)
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if unknown:
+        raise ValueError(f"unknown experiment(s) {', '.join(unknown)}; choose among "
+                         f"{', '.join(EXPERIMENTS)}")
+    out = []
+    for n in names:
+        e = EXPERIMENTS[n]
+        argv = [*e.args[preset], "--no-progress"]
+        if e.own_seeds:
+            out.append((e, [*argv, "--seeds", *map(str, e.seeds[preset]),
+                            "--out", e.folder(preset)]))
+        else:
+            out += [(e, [*argv, "--seed", str(s), "--out", f"{e.folder(preset)}/seed_{s}"])
+                    for s in e.seeds[preset]]
+    return out
+
+
+def run(preset: str, *, only=None, root: Path = ROOT, log=print) -> dict:
+    """Run ``plan(preset, only)`` from ``root`` (finished seeds are read back), write each
+    classification experiment's ``seeds.json`` and rewrite the tables. Returns
+    {experiment: its seeds.json}."""
+    steps = plan(preset, only)
+    for i, (e, argv) in enumerate(steps):
+        out = root / argv[argv.index("--out") + 1]
+        if not e.own_seeds:
+            seed = int(argv[argv.index("--seed") + 1])
+            if class_finished(out / "results.json", e, preset, seed) is not None:
+                log(f"[reproduce] {i + 1}/{len(steps)} {e.name} seed {seed}: finished, read back")
+                continue
+        log(f"[reproduce] {i + 1}/{len(steps)} python experiments/{e.script}.py {' '.join(argv)}")
+        argv = [*argv[:argv.index("--out") + 1], str(out), *argv[argv.index("--out") + 2:]]
+        if load_script(e.script).main(argv) != 0:
+            raise RuntimeError(f"experiments/{e.script}.py {' '.join(argv)} failed")
+    summaries = {}
+    for e in map(EXPERIMENTS.get, dict.fromkeys(e.name for e, _ in steps)):
+        folder = root / e.folder(preset)
+        if not e.own_seeds:
+            runs = [class_finished(folder / f"seed_{s}" / "results.json", e, preset, s)
+                    for s in e.seeds[preset]]
+            write_json(folder / "seeds.json", summarise_classification(runs))
+        summaries[e.name] = json.loads((folder / "seeds.json").read_text())
+    for path in (root / "README.md", root / "docs" / "RESULTS.md"):
+        path.write_text(render(path.read_text(), root))
+        log(f"[reproduce] rewrote the tables of {path}")
+    return summaries
+
+
+# ----------------------------------------------------------------------------- the tables
+BLOCKS = {
+    "headline": ("<!-- headline: experiments/reproduce.py writes this table; do not edit -->",
+                 "<!-- /headline -->"),
+    "results": ("<!-- results: experiments/reproduce.py writes this table; do not edit -->",
+                "<!-- /results -->"),
+}
+
+
+def _ci(d: dict, fmt: str = ".3f") -> str:
+    if d.get("mean") is None:
+        return "–"
+    ci = "" if d.get("ci") is None else f" [{d['ci'][0]:{fmt}}, {d['ci'][1]:{fmt}}]"
+    return f"{d['mean']:{fmt}}{ci}"
+
+
+def _machines(s: dict) -> str:
+    devices = sorted({r["device"] for r in s["runs"]})
+    jax_v = sorted({str(((r.get("provenance") or {}).get("versions") or {}).get("jax"))
+                    for r in s["runs"]})
+    commits = sorted({str((r.get("provenance") or {}).get("commit"))[:7] for r in s["runs"]})
+    return (f"{' / '.join(devices)}; jax {' / '.join(jax_v)}; commit {' / '.join(commits)}"
+            .replace("jax None", "jax unrecorded").replace("commit None", "commit unrecorded"))
+
+
+def headline_table(root: Path = ROOT) -> str:
+    """The robustness headline (``robustness.headline_table``) from its two seeds.json."""
+    e = EXPERIMENTS["robustness"]
+    summaries = {}
+    for preset, label in PRESETS.items():
+        path = root / e.folder(preset) / "seeds.json"
+        if not path.is_file():
+            raise SystemExit(f"{path} is missing: run `python experiments/reproduce.py "
+                             f"--preset {preset} --only robustness` first")
+        summaries[label] = (f"{e.folder(preset)}/seeds.json", json.loads(path.read_text()))
+    return robustness.headline_table(summaries)
+
+
+def results_table(root: Path = ROOT) -> str:
+    """Every other experiment over its seeds, one row a preset, from its seeds.json (a row
+    says "owed" with the command where that file is absent)."""
+    lines = ["| experiment | preset | seeds | result (mean [95 % t-interval] over seeds) "
+             "| machine, versions, commit |", "|---|---|---|---|---|"]
+    for name, e in EXPERIMENTS.items():
+        if name == "robustness":
+            continue
+        for preset, label in PRESETS.items():
+            path = root / e.folder(preset) / "seeds.json"
+            if not path.is_file():
+                lines.append(f"| {name} | {label} | – | owed: `python experiments/reproduce.py "
+                             f"--preset {preset} --only {name}` | – |")
+                continue
+            s = json.loads(path.read_text())
+            if name == "arm":
+                res = (f"MJX-verified success {_ci(s['mjx_success_rate'])}; classical on the "
+                       f"image {_ci(s['classical_success_rate'])}; unmodified "
+                       f"{_ci(s['identity_mjx_success_rate'])}; cubes added "
+                       f"{_ci(s['objects_added'], '.2f')}")
+            else:
+                n_coll = sum(bool(v) for v in s["collapsed"]["per_seed"])
+                res = (f"valid by both oracles {_ci(s['validity_both'])}; identity retrieval "
+                       f"{_ci(s['identity_retrieval'])}; universality "
+                       f"{_ci(s['residual_universality'])}; flagged collapsed on {n_coll} of "
+                       f"{len(s['seeds'])}")
+            lines.append(f"| {name} | {label} | {', '.join(map(str, s['seeds']))} | {res} | "
+                         f"{_machines(s)} (`{e.folder(preset)}/seeds.json`) |")
+    return "\n".join(lines) + "\n"
+
+
+def render(text: str, root: Path = ROOT) -> str:
+    """``text`` with the body of each marker pair of ``BLOCKS`` it holds rewritten from the
+    JSON under ``root`` (a text without a block's markers keeps that block out)."""
+    makers = {"headline": headline_table, "results": results_table}
+    for name, (start, end) in BLOCKS.items():
+        if text.count(start) + text.count(end) == 0:
+            continue
+        if text.count(start) != 1 or text.count(end) != 1:
+            raise SystemExit(f"the {name} table needs one {start!r} and one {end!r} line")
+        head, rest = text.split(start)
+        _, tail = rest.split(end)
+        text = f"{head}{start}\n{makers[name](root)}{end}{tail}"
+    return text
