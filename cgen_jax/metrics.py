@@ -283,9 +283,10 @@ def t_mean_ci(d, level: float = 0.95) -> tuple[float, float, float]:
 
 def over_seeds(vals, bounds=(-np.inf, np.inf)) -> dict:
     """Mean, std (ddof 1), per-seed values and the 95 % Student-t interval of the mean of one
-    number over seeds (None where fewer than two seeds have it), clipped to ``bounds`` (a
-    rate's [0, 1])."""
+    number over seeds (None where fewer than two seeds have a finite value), clipped to
+    ``bounds`` (a rate's [0, 1])."""
     ok = np.asarray([v for v in vals if v is not None], np.float64)
+    ok = ok[np.isfinite(ok)]
     out = {"mean": float(ok.mean()) if len(ok) else None, "per_seed": list(vals)}
     if len(ok) < 2:
         return out | {"std": None, "ci": None}

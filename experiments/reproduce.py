@@ -32,6 +32,8 @@ def main(argv=None) -> int:
         if args.dry_run:
             for e, cmd in rp.plan(args.preset, args.only):
                 print(f"python experiments/{e.script}.py {' '.join(cmd)}")
+        elif args.only and (args.tables or args.check):
+            p.error("--tables and --check rewrite or check every table; drop --only")
         elif args.tables or args.check:
             for path in (rp.ROOT / "README.md", rp.ROOT / "docs" / "RESULTS.md"):
                 old = path.read_text()
@@ -47,6 +49,9 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except RuntimeError as e:  # a command failed: the others ran, the tables are rewritten
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -249,7 +249,7 @@ def test_reproduce_reads_finished_seeds_back_and_writes_their_summary_and_table(
         d = tmp_path / e.folder("quick") / f"seed_{s}"
         d.mkdir(parents=True)
         (d / "results.json").write_text(json.dumps({
-            "seed": s, "config": {**cfg, "alpha": 0.6}, "n": 100, "device": "cpu",
+            "seed": s, "config": {**cfg, "alpha": 0.75}, "n": 100, "device": "cpu",
             "validity_both": v, "validity": v, "validity_oracle2": v,
             "identity_retrieval_pixel": 0.95, "residual_universality": 0.5,
             "collapsed": s == 4, "proximity_l2": 5.0, "timings_s": {"a_s": 1.0}}))
@@ -257,7 +257,10 @@ def test_reproduce_reads_finished_seeds_back_and_writes_their_summary_and_table(
     start, end = rp.BLOCKS["results"]
     for f in ("README.md", "docs/RESULTS.md"):
         (tmp_path / f).write_text(f"# x\n{start}\n{end}\n")
-    out = rp.run("quick", only=["mnist"], root=tmp_path, log=lambda *_: None)
+    def no_training(*_):
+        raise AssertionError("a finished seed was run again")
+    out = rp.run("quick", only=["mnist"], root=tmp_path, log=lambda *_: None,
+                 runner=no_training)
     assert out["mnist"]["validity_both"]["mean"] == pytest.approx(0.9)
     assert out["mnist"]["collapsed"]["per_seed"] == [0, 0, 0, 0, 1]
     table = (tmp_path / "README.md").read_text()
@@ -266,5 +269,19 @@ def test_reproduce_reads_finished_seeds_back_and_writes_their_summary_and_table(
     # a run of another preset's config is not a finished run of this one
     bad = tmp_path / e.folder("quick") / "seed_0" / "results.json"
     r = json.loads(bad.read_text())
-    bad.write_text(json.dumps({**r, "config": {**r["config"], "gen_epochs": -1}}))
-    assert rp.class_finished(bad, e, "quick", 0) is None
+    for config in ({**r["config"], "rounds": r["config"]["rounds"] + 1},
+                   {**r["config"], "alpha": 0.95}):  # an α the preset does not choose among
+        bad.write_text(json.dumps({**r, "config": config}))
+        assert rp.class_finished(bad, e, "quick", 0) is None
+    assert rp.class_finished(bad.parents[1] / "seed_1" / "results.json", e, "quick", 0) is None
+    # a command that fails leaves the others running and says which failed, in one line
+    bad.unlink()
+    calls = []
+    def fails(script, argv, root):
+        calls.append(argv)
+        return 2
+    with pytest.raises(RuntimeError, match="1 command.s. failed: python experiments/mnist.py"):
+        rp.run("quick", only=["mnist"], root=tmp_path, log=lambda *_: None, runner=fails)
+    assert len(calls) == 1 and calls[0][-1].endswith("seed_0")
+    with pytest.raises(ValueError, match="seed_0/results.json is no finished run"):
+        rp._summary(e, "quick", tmp_path)

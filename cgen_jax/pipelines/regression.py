@@ -34,7 +34,8 @@ from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
 from cgen_jax.io import to_jsonable, write_json, write_npz
 from cgen_jax.losses import check_weight
-from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance, resumable
+from cgen_jax.pipelines.common import (Stages, cached, device_kind, pick, provenance, resumable,
+                                       run_record)
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 
@@ -403,8 +404,7 @@ def summarise_seeds(runs: list[dict]) -> dict:
     95 % Student-t interval of the mean (``metrics.over_seeds``), with what made each run."""
     return {"seeds": [r["seed"] for r in runs], "n_failing": [r["n_failing"] for r in runs],
             **{k: metrics.over_seeds([f(r) for r in runs], b) for k, (f, b) in SEED_KEYS.items()},
-            "runs": [{"seed": r["seed"], "device": r["device"],
-                      "provenance": r.get("provenance")} for r in runs]}
+            "config": runs[0]["config"], "runs": [run_record(r) for r in runs]}
 
 
 def run_seeds(cfg: Config, out_dir, seeds, *, progress: bool = True, log=print) -> dict:

@@ -14,14 +14,17 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Callable, NamedTuple
 
 import numpy as np
 
-from cgen_jax import metrics
+from cgen_jax import metrics, plots
 from cgen_jax.io import to_jsonable, write_json
-from cgen_jax.pipelines import classification, robustness
+from cgen_jax.pipelines import classification, regression, robustness
+from cgen_jax.pipelines.common import run_record, runs_line
 
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"quick": "CPU default", "gpu": "GPU preset"}
@@ -84,8 +87,8 @@ def load_script(name: str):
 
 def class_finished(path, exp: Experiment, preset: str, seed: int) -> dict | None:
     """The classification ``results.json`` at ``path`` when a finished run of this
-    experiment's preset and seed wrote it (its config equal but for α, which a run chooses),
-    else None."""
+    experiment's preset and seed wrote it (its config equal but for α, which a run chooses
+    among the preset's ``alpha_select``), else None."""
     try:
         r = json.loads(Path(path).read_text())
     except (OSError, ValueError):
@@ -96,24 +99,27 @@ def class_finished(path, exp: Experiment, preset: str, seed: int) -> dict | None
     want = to_jsonable(dataclasses.asdict(classification.get_config(dataset, a["--preset"],
                                                                     **over)))
     got = dict(r.get("config") or {})
-    same = r.get("seed") == seed and {**got, "alpha": None} == {**want, "alpha": None}
+    alphas = want["alpha_select"] or (want["alpha"],)  # the α a run of the preset may use
+    same = (r.get("seed") == seed and got.get("alpha") in alphas
+            and {**got, "alpha": None} == {**want, "alpha": None})
     return r if same else None
 
 
-def summarise_classification(runs: list[dict]) -> dict:
-    """Each of ``CLASS_KEYS`` over seeds (``metrics.over_seeds``) and the provenance of each
-    run, in the layout of the arm's ``seeds.json``."""
+def summarise_classification(runs: list[dict], command: list[str]) -> dict:
+    """Each of ``CLASS_KEYS`` over seeds (``metrics.over_seeds``), the command of one seed
+    and each run's provenance (``run_record``), in the layout of the arm's ``seeds.json``."""
     return {"seeds": [r["seed"] for r in runs], "n": [r["n"] for r in runs],
+            "command": command,
             **{k: metrics.over_seeds([f(r) for r in runs], b) for k, (f, b) in CLASS_KEYS.items()},
-            "runs": [{"seed": r["seed"], "device": r["device"],
-                      "provenance": r.get("provenance")} for r in runs]}
+            "runs": [run_record(r) for r in runs]}
 
 
 def plan(preset: str, only=None) -> list[tuple[Experiment, list[str]]]:
-    """The commands ``run`` would give, in order: (experiment, argv of its script)."""
+    """The commands ``run`` gives, in order: (experiment, the argv of its script), each
+    ``--out`` relative to the repository's root."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    names = list(EXPERIMENTS) if not only else list(only)
+    names = list(EXPERIMENTS) if not only else list(dict.fromkeys(only))
     unknown = [n for n in names if n not in EXPERIMENTS]
     if unknown:
         raise ValueError(f"unknown experiment(s) {', '.join(unknown)}; choose among "
@@ -131,33 +137,60 @@ def plan(preset: str, only=None) -> list[tuple[Experiment, list[str]]]:
     return out
 
 
-def run(preset: str, *, only=None, root: Path = ROOT, log=print) -> dict:
-    """Run ``plan(preset, only)`` from ``root`` (finished seeds are read back), write each
-    classification experiment's ``seeds.json`` and rewrite the tables. Returns
+def run_script(script: str, argv: list[str], root: Path) -> int:
+    """``python experiments/<script>.py *argv`` in its own process from ``root``: its exit
+    status."""
+    return subprocess.run([sys.executable, str(root / "experiments" / f"{script}.py"), *argv],
+                          cwd=root).returncode
+
+
+def _summary(e: Experiment, preset: str, root: Path) -> dict:
+    """Write and return a classification experiment's ``seeds.json`` from its finished
+    seeds; one line naming the first seed that is not finished."""
+    folder = root / e.folder(preset)
+    runs = []
+    for s in e.seeds[preset]:
+        r = class_finished(folder / f"seed_{s}" / "results.json", e, preset, s)
+        if r is None:
+            raise ValueError(f"{folder / f'seed_{s}' / 'results.json'} is no finished run of "
+                             f"{e.name}'s {preset} preset: run `python experiments/reproduce.py "
+                             f"--preset {preset} --only {e.name}`")
+        runs.append(r)
+    summary = summarise_classification(runs, [*e.args[preset], "--seed", "<s>"])
+    plots.over_seeds(summary, ("validity_both", "identity_retrieval", "residual_universality"),
+                     folder / "seeds.png", title=f"{e.name} ({preset}), seeds "
+                     f"{', '.join(map(str, summary['seeds']))}")
+    write_json(folder / "seeds.json", summary)
+    return summary
+
+
+def run(preset: str, *, only=None, root: Path = ROOT, log=print, runner=run_script) -> dict:
+    """Run ``plan(preset, only)`` from ``root`` (finished seeds are read back), each
+    experiment's ``seeds.json`` as soon as its seeds are done, then rewrite the tables. A
+    failed command does not stop the others; the failures are raised together at the end
+    (RuntimeError), after the tables are rewritten from what finished. Returns
     {experiment: its seeds.json}."""
     steps = plan(preset, only)
+    summaries, failed = {}, {}
     for i, (e, argv) in enumerate(steps):
-        out = root / argv[argv.index("--out") + 1]
-        if not e.own_seeds:
-            seed = int(argv[argv.index("--seed") + 1])
-            if class_finished(out / "results.json", e, preset, seed) is not None:
-                log(f"[reproduce] {i + 1}/{len(steps)} {e.name} seed {seed}: finished, read back")
-                continue
-        log(f"[reproduce] {i + 1}/{len(steps)} python experiments/{e.script}.py {' '.join(argv)}")
-        argv = [*argv[:argv.index("--out") + 1], str(out), *argv[argv.index("--out") + 2:]]
-        if load_script(e.script).main(argv) != 0:
-            raise RuntimeError(f"experiments/{e.script}.py {' '.join(argv)} failed")
-    summaries = {}
-    for e in map(EXPERIMENTS.get, dict.fromkeys(e.name for e, _ in steps)):
-        folder = root / e.folder(preset)
-        if not e.own_seeds:
-            runs = [class_finished(folder / f"seed_{s}" / "results.json", e, preset, s)
-                    for s in e.seeds[preset]]
-            write_json(folder / "seeds.json", summarise_classification(runs))
-        summaries[e.name] = json.loads((folder / "seeds.json").read_text())
+        cmd = f"python experiments/{e.script}.py {' '.join(argv)}"
+        seed = None if e.own_seeds else int(argv[argv.index("--seed") + 1])
+        if seed is not None and class_finished(root / argv[-1] / "results.json", e, preset,
+                                               seed) is not None:
+            log(f"[reproduce] {i + 1}/{len(steps)} {e.name} seed {seed}: finished, read back")
+        else:
+            log(f"[reproduce] {i + 1}/{len(steps)} {cmd}")
+            if runner(e.script, argv, root) != 0:
+                failed.setdefault(e.name, []).append(cmd)
+        if (i + 1 == len(steps) or steps[i + 1][0].name != e.name) and e.name not in failed:
+            summaries[e.name] = (json.loads((root / e.folder(preset) / "seeds.json").read_text())
+                                 if e.own_seeds else _summary(e, preset, root))
     for path in (root / "README.md", root / "docs" / "RESULTS.md"):
         path.write_text(render(path.read_text(), root))
         log(f"[reproduce] rewrote the tables of {path}")
+    if failed:
+        cmds = [c for cs in failed.values() for c in cs]
+        raise RuntimeError(f"{len(cmds)} command(s) failed: " + "; ".join(cmds))
     return summaries
 
 
@@ -177,13 +210,19 @@ def _ci(d: dict, fmt: str = ".3f") -> str:
     return f"{d['mean']:{fmt}}{ci}"
 
 
-def _machines(s: dict) -> str:
-    devices = sorted({r["device"] for r in s["runs"]})
-    jax_v = sorted({str(((r.get("provenance") or {}).get("versions") or {}).get("jax"))
-                    for r in s["runs"]})
-    commits = sorted({str((r.get("provenance") or {}).get("commit"))[:7] for r in s["runs"]})
-    return (f"{' / '.join(devices)}; jax {' / '.join(jax_v)}; commit {' / '.join(commits)}"
-            .replace("jax None", "jax unrecorded").replace("commit None", "commit unrecorded"))
+def _stale(e: Experiment, preset: str, s: dict) -> str | None:
+    """Why the summary ``s`` is not this experiment's current result at ``preset`` (other
+    seeds, another config or command), else None."""
+    if list(s.get("seeds", [])) != list(e.seeds[preset]):
+        return f"its seeds are {s.get('seeds')}, the reproduction's {list(e.seeds[preset])}"
+    if e.name == "arm":
+        a = dict(zip(e.args[preset][::2], e.args[preset][1::2]))
+        want = to_jsonable(dataclasses.asdict(regression.get_config(a["--preset"])))
+        if s.get("config") != want:
+            return "its runs' config is not the preset's"
+    elif not e.own_seeds and s.get("command") != [*e.args[preset], "--seed", "<s>"]:
+        return "its command is not the reproduction's"
+    return None
 
 
 def headline_table(root: Path = ROOT) -> str:
@@ -193,7 +232,7 @@ def headline_table(root: Path = ROOT) -> str:
     for preset, label in PRESETS.items():
         path = root / e.folder(preset) / "seeds.json"
         if not path.is_file():
-            raise SystemExit(f"{path} is missing: run `python experiments/reproduce.py "
+            raise ValueError(f"{path} is missing: run `python experiments/reproduce.py "
                              f"--preset {preset} --only robustness` first")
         summaries[label] = (f"{e.folder(preset)}/seeds.json", json.loads(path.read_text()))
     return robustness.headline_table(summaries)
@@ -214,6 +253,12 @@ def results_table(root: Path = ROOT) -> str:
                              f"--preset {preset} --only {name}` | – |")
                 continue
             s = json.loads(path.read_text())
+            stale = _stale(e, preset, s)
+            if stale:
+                lines.append(f"| {name} | {label} | {', '.join(map(str, s['seeds']))} | owed: "
+                             f"{stale}; `python experiments/reproduce.py --preset {preset} "
+                             f"--only {name}` | – |")
+                continue
             if name == "arm":
                 res = (f"MJX-verified success {_ci(s['mjx_success_rate'])}; classical on the "
                        f"image {_ci(s['classical_success_rate'])}; unmodified "
@@ -225,8 +270,9 @@ def results_table(root: Path = ROOT) -> str:
                        f"{_ci(s['identity_retrieval'])}; universality "
                        f"{_ci(s['residual_universality'])}; flagged collapsed on {n_coll} of "
                        f"{len(s['seeds'])}")
+            line = runs_line(s).split("; ", 1)[1]
             lines.append(f"| {name} | {label} | {', '.join(map(str, s['seeds']))} | {res} | "
-                         f"{_machines(s)} (`{e.folder(preset)}/seeds.json`) |")
+                         f"{line} (`{e.folder(preset)}/seeds.json`) |")
     return "\n".join(lines) + "\n"
 
 
@@ -238,7 +284,7 @@ def render(text: str, root: Path = ROOT) -> str:
         if text.count(start) + text.count(end) == 0:
             continue
         if text.count(start) != 1 or text.count(end) != 1:
-            raise SystemExit(f"the {name} table needs one {start!r} and one {end!r} line")
+            raise ValueError(f"the {name} table needs one {start!r} and one {end!r} line")
         head, rest = text.split(start)
         _, tail = rest.split(end)
         text = f"{head}{start}\n{makers[name](root)}{end}{tail}"

@@ -38,7 +38,8 @@ from cgen_jax.data.common import as_float
 from cgen_jax.io import to_jsonable, write_json, write_npz
 from cgen_jax.metrics import over_seeds
 from cgen_jax.pipelines import husky, husky_failure, husky_scene
-from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance
+from cgen_jax.pipelines.common import (Stages, cached, device_kind, pick, provenance,
+                                       run_record, runs_line)
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
 
@@ -1210,10 +1211,8 @@ def summarise_seeds(runs: list[dict]) -> dict:
             for n in husky.CONTROLLERS:
                 out["controllers"][n][f"pooled_verified_{m}"] = out["scene"][m][n][
                     "pooled_verified_rate"]
-    out["runs"] = [{"seed": r["seed"], "device": r.get("device"),
-                    **{k: (r.get("provenance") or {}).get(k) for k in ("commit", "clean",
-                                                                       "versions")},
-                    "total_s": (r.get("timings_s") or {}).get("total_s")} for r in runs]
+    out["runs"] = [{**run_record(r), "total_s": (r.get("timings_s") or {}).get("total_s")}
+                   for r in runs]
     if all((r.get("augment") or {}).get("paired_progress") for r in runs):
         out["augment"] = augment_over_seeds([r["augment"] for r in runs])
     tested = [findings(r) for r in runs]
@@ -1328,16 +1327,6 @@ def _spread(d: dict, fmt: str) -> str:
         f"{d['mean']:{fmt}}")
 
 
-def _runs_line(summary: dict) -> str:
-    runs = summary.get("runs", [])
-    devices = sorted({str(r.get("device")) for r in runs})
-    commits = sorted({(r.get("commit") or "?")[:7] + {True: "", False: "+dirty"}.get(
-        r.get("clean"), "?") for r in runs})
-    jax_v = sorted({str((r.get("versions") or {}).get("jax")) for r in runs})
-    return (f"seeds {', '.join(map(str, summary['seeds']))}; {' / '.join(devices)}; "
-            f"jax {' / '.join(jax_v)}; commit {' / '.join(commits)}")
-
-
 def headline_table(summaries: dict[str, tuple[str, dict]]) -> str:
     """The README's headline, Markdown, from ``summarise_seeds`` summaries: ``summaries``
     maps a label (e.g. "CPU default") to (the seeds.json path it was read from, the summary).
@@ -1349,7 +1338,7 @@ def headline_table(summaries: dict[str, tuple[str, dict]]) -> str:
              + " | cf loss L_cgen | noise η* |", "|---|---|---|---|---|---|"]
     notes = []
     for label, (path, s) in summaries.items():
-        notes.append(f"- {label}: `{path}` ({_runs_line(s)})")
+        notes.append(f"- {label}: `{path}` ({runs_line(s)})")
         for n, trained in husky.CONTROLLERS.items():
             c = s["controllers"][n]
             rates = [_interval(s.get("scene", {}).get(m, {}).get(n, {}).get(
