@@ -25,7 +25,7 @@ def _check_provenance(res):
     prov = res["provenance"]
     assert {"jax", "jaxlib", "flax", "optax", "mujoco", "mujoco-mjx"} <= set(prov["versions"])
     assert prov["versions"]["jax"] and prov["device"] == res["device"]
-    assert {"commit", "clean", "backend"} <= set(prov)
+    assert {"commit", "clean", "backend", "host_cpu"} <= set(prov)
 
 
 def _check_outputs(out, h, w, c):

@@ -50,8 +50,8 @@ PACKAGES = ("jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "chex", "mujoc
 
 
 def provenance() -> dict:
-    """What made a result: the package versions, the device and its count, and the git
-    commit of this checkout with whether its tree was clean (None where it is no repository,
+    """What made a result: the package versions, the device and its count, the host's CPU,
+    and the git commit of this checkout with whether its tree was clean (None where it is no repository,
     e.g. a copy without .git)."""
     import importlib.metadata as md
     import subprocess
@@ -74,7 +74,25 @@ def provenance() -> dict:
     except (OSError, subprocess.SubprocessError):
         pass
     return {"versions": versions, "device": device_kind(), "backend": jax.default_backend(),
-            "device_count": jax.device_count(), "commit": commit, "clean": clean}
+            "device_count": jax.device_count(), "host_cpu": host_cpu(),
+            "commit": commit, "clean": clean}
+
+
+def host_cpu() -> str:
+    """The host's CPU model and core count (XLA:CPU's code, so its float rounding, follows the
+    CPU: a CPU result names the machine it came from)."""
+    import os
+    import platform
+
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores"
 
 
 def run_record(r: dict) -> dict:
