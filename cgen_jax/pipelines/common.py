@@ -97,10 +97,10 @@ def host_cpu() -> str:
 
 def run_record(r: dict) -> dict:
     """What a summary over seeds keeps of each run's ``results.json``: its seed, device,
-    commit, clean flag and versions (``provenance``; None where the run predates it)."""
+    commit, clean flag, versions and host CPU (``provenance``; None where the run predates it)."""
     prov = r.get("provenance") or {}
     return {"seed": r.get("seed"), "device": r.get("device"),
-            **{k: prov.get(k) for k in ("commit", "clean", "versions")}}
+            **{k: prov.get(k) for k in ("commit", "clean", "versions", "host_cpu")}}
 
 
 def runs_line(summary: dict) -> str:
@@ -108,9 +108,9 @@ def runs_line(summary: dict) -> str:
     (``run_record``s), "+dirty" after a commit whose tree was not clean."""
     runs = summary.get("runs", [])
     devices = sorted({str(r.get("device")) for r in runs})
-    commits = sorted({(r.get("commit") or "?")[:7] + {True: "", False: "+dirty"}.get(
-        r.get("clean"), "?") for r in runs})
-    jax_v = sorted({str((r.get("versions") or {}).get("jax")) for r in runs})
+    commits = sorted({"unrecorded" if not r.get("commit") else r["commit"][:7] + {
+        True: "", False: "+dirty"}.get(r.get("clean"), "?") for r in runs})
+    jax_v = sorted({str((r.get("versions") or {}).get("jax") or "unrecorded") for r in runs})
     return (f"seeds {', '.join(map(str, summary['seeds']))}; {' / '.join(devices)}; "
             f"jax {' / '.join(jax_v)}; commit {' / '.join(commits)}")
 
