@@ -420,9 +420,10 @@ def seed_summary(summary: dict, path, *, title: str = "",
     return write_figure(fig, path)
 
 
-def over_seeds(summary: dict, keys, path, *, title: str = "") -> Path:
+def over_seeds(summary: dict, keys, path, *, title: str = "", ylim=None) -> Path:
     """One panel per number in ``keys`` of a summary over seeds (``metrics.over_seeds``
-    entries): each seed's value as a dot, the mean as a bar and its 95 % interval."""
+    entries): each seed's value as a dot, the mean as a bar and its 95 % interval; ``ylim``
+    (lo, hi) puts every panel on one scale."""
     fig, axes = _figure(1, len(keys), (2.4 * len(keys), 2.6))
     for ax, k in zip(axes[0], keys):
         d = summary[k]
@@ -435,6 +436,8 @@ def over_seeds(summary: dict, keys, path, *, title: str = "") -> Path:
                 color="tab:red", ms=4)
         ax.set_xticks([])
         ax.set_xlim(-0.8, 0.8)
+        if ylim is not None:
+            ax.set_ylim(*ylim)
         ax.set_title(k, fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9, y=1.04)

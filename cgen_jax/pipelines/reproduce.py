@@ -55,6 +55,12 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("robustness", "robustness", {"quick": ("--preset", "quick"),
                                             "gpu": ("--preset", "gpu")},
                {"quick": (0, 1, 2, 3, 4), "gpu": (0, 1, 2)}, own_seeds=True),
+    # Counterfactual data augmentation of b (KING's scheme, in scene space): its own run, since
+    # it retrains b three ways and tours every model on 256 held-out layouts a seed.
+    Experiment("robustness_augment", "robustness",
+               {p: ("--preset", p, "--augment", "b", "--augment-tours", "256",
+                    "--augment-frames", "48") for p in ("quick", "gpu")},
+               {"quick": (0, 1, 2), "gpu": (0, 1, 2)}, own_seeds=True),
     Experiment("arm", "arm", {"quick": ("--preset", "quick"), "gpu": ("--preset", "gpu")},
                {"quick": (0, 1, 2), "gpu": (0, 1, 2)}, own_seeds=True),
     Experiment("mnist", "mnist", {"quick": ("--preset", "improved"),
@@ -259,7 +265,18 @@ def results_table(root: Path = ROOT) -> str:
                              f"{stale}; `python experiments/reproduce.py --preset {preset} "
                              f"--only {name}` | – |")
                 continue
-            if name == "arm":
+            if name == "robustness_augment":
+                aug, tours = s["augment"], s["augment"]["models"]
+                pp = aug["paired_progress"]
+                res = ("tours completed, b + counterfactual / random / source decks: "
+                       + " / ".join(_ci(tours[f"b+{k}"]["completion_rate"], ".2f")
+                                    for k in ("cf", "random", "source"))
+                       + f" (b alone {_ci(tours['b']['completion_rate'], '.2f')}); progress "
+                       f"cf − random {_ci(pp['b+cf - b+random'], '+.3f')}: "
+                       f"{pp['b+cf - b+random']['verdict']}; cf − source "
+                       f"{_ci(pp['b+cf - b+source'], '+.3f')}: "
+                       f"{pp['b+cf - b+source']['verdict']}")
+            elif name == "arm":
                 res = (f"MJX-verified success {_ci(s['mjx_success_rate'])}; classical on the "
                        f"image {_ci(s['classical_success_rate'])}; unmodified "
                        f"{_ci(s['identity_mjx_success_rate'])}; cubes added "
