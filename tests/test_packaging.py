@@ -92,7 +92,8 @@ def test_the_readmes_tables_are_what_their_json_gives(tmp_path):
     import json
 
     from cgen_jax.pipelines import reproduce as rp
-    script = rp.load_script("reproduce")
+    from tests.test_experiments import _load_script
+    script = _load_script("reproduce")
     assert script.main(["--check"]) == 0, "run `python experiments/reproduce.py --tables`"
     # the tables come from the JSON alone: copied elsewhere it gives the same README, and a
     # number moved in it moves the table

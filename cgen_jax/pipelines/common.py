@@ -95,6 +95,20 @@ def host_cpu() -> str:
     return f"{model}, {os.cpu_count()} cores"
 
 
+def finished_results(path, *, seed: int, config=None) -> dict | None:
+    """The ``results.json`` at ``path`` when it is readable, of ``seed`` and, with ``config``
+    (a config dataclass), of that config; else None. The check every ``--seeds`` read-back
+    starts from."""
+    try:
+        r = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    if r.get("seed") != seed or (config is not None and r.get("config") != to_jsonable(
+            dataclasses.asdict(config))):
+        return None
+    return r
+
+
 def run_record(r: dict) -> dict:
     """What a summary over seeds keeps of each run's ``results.json``: its seed, device,
     commit, clean flag, versions and host CPU (``provenance``; None where the run predates it)."""

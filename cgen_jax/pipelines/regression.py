@@ -19,7 +19,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
-import json
 import os
 import time
 from pathlib import Path
@@ -32,10 +31,10 @@ from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train, veri
 from cgen_jax.control import classical
 from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
-from cgen_jax.io import to_jsonable, write_json, write_npz
+from cgen_jax.io import write_json, write_npz
 from cgen_jax.losses import check_weight
-from cgen_jax.pipelines.common import (Stages, cached, device_kind, pick, provenance, resumable,
-                                       run_record)
+from cgen_jax.pipelines.common import (Stages, cached, device_kind, finished_results, pick,
+                                       provenance, resumable, run_record)
 from cgen_jax.sim import arm as am
 from cgen_jax.sim import datasets as ds
 
@@ -391,12 +390,7 @@ SEED_KEYS = {
 def finished_run(path, cfg: Config, *, seed: int) -> dict | None:
     """The ``results.json`` at ``path`` when a finished run of this config and seed wrote it
     (any machine), else None."""
-    try:
-        r = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return None
-    same = r.get("seed") == seed and r.get("config") == to_jsonable(dataclasses.asdict(cfg))
-    return r if same else None
+    return finished_results(path, seed=seed, config=cfg)
 
 
 def summarise_seeds(runs: list[dict]) -> dict:

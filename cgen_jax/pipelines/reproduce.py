@@ -12,7 +12,6 @@ rewrites the headline tables of the README and ``docs/RESULTS.md`` from those JS
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import subprocess
 import sys
@@ -24,7 +23,7 @@ import numpy as np
 from cgen_jax import metrics, plots
 from cgen_jax.io import to_jsonable, write_json
 from cgen_jax.pipelines import classification, regression, robustness
-from cgen_jax.pipelines.common import run_record, runs_line
+from cgen_jax.pipelines.common import finished_results, run_record, runs_line
 
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"quick": "CPU default", "gpu": "GPU preset"}
@@ -39,6 +38,10 @@ class Experiment(NamedTuple):
     args: dict[str, tuple[str, ...]]
     seeds: dict[str, tuple[int, ...]]
     own_seeds: bool = False
+
+    def flags(self, preset: str) -> dict[str, str]:
+        """The script's ``--flag value`` arguments at ``preset``, as a dict."""
+        return dict(zip(self.args[preset][::2], self.args[preset][1::2]))
 
     def folder(self, preset: str) -> str:
         return f"docs/results/{self.name}_{'cpu' if preset == 'quick' else 'gpu'}_seeds"
@@ -83,31 +86,21 @@ CLASS_KEYS: dict[str, tuple[Callable[[dict], float], tuple[float, float]]] = {
 }
 
 
-def load_script(name: str):
-    """``experiments/<name>.py`` as a module (its ``main(argv)``)."""
-    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def class_finished(path, exp: Experiment, preset: str, seed: int) -> dict | None:
     """The classification ``results.json`` at ``path`` when a finished run of this
     experiment's preset and seed wrote it (its config equal but for α, which a run chooses
     among the preset's ``alpha_select``), else None."""
-    try:
-        r = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
+    r = finished_results(path, seed=seed)
+    if r is None:
         return None
-    a = dict(zip(exp.args[preset][::2], exp.args[preset][1::2]))
+    a = exp.flags(preset)
     dataset = "mnist" if exp.script == "mnist" else "celeba"
     over = {"attribute": a["--attribute"]} if "--attribute" in a else {}
     want = to_jsonable(dataclasses.asdict(classification.get_config(dataset, a["--preset"],
                                                                     **over)))
     got = dict(r.get("config") or {})
     alphas = want["alpha_select"] or (want["alpha"],)  # the α a run of the preset may use
-    same = (r.get("seed") == seed and got.get("alpha") in alphas
-            and {**got, "alpha": None} == {**want, "alpha": None})
+    same = got.get("alpha") in alphas and {**got, "alpha": None} == {**want, "alpha": None}
     return r if same else None
 
 
@@ -222,8 +215,7 @@ def _stale(e: Experiment, preset: str, s: dict) -> str | None:
     if list(s.get("seeds", [])) != list(e.seeds[preset]):
         return f"its seeds are {s.get('seeds')}, the reproduction's {list(e.seeds[preset])}"
     if e.name == "arm":
-        a = dict(zip(e.args[preset][::2], e.args[preset][1::2]))
-        want = to_jsonable(dataclasses.asdict(regression.get_config(a["--preset"])))
+        want = to_jsonable(dataclasses.asdict(regression.get_config(e.flags(preset)["--preset"])))
         if s.get("config") != want:
             return "its runs' config is not the preset's"
     elif not e.own_seeds and s.get("command") != [*e.args[preset], "--seed", "<s>"]:

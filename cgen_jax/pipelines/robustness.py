@@ -17,7 +17,6 @@ and ``counterfactuals.npz``.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import resource
 import shutil
@@ -35,11 +34,11 @@ from cgen_jax import verify_husky as vh
 from cgen_jax.control import goals as gl
 from cgen_jax.control import mpc
 from cgen_jax.data.common import as_float
-from cgen_jax.io import to_jsonable, write_json, write_npz
+from cgen_jax.io import write_json, write_npz
 from cgen_jax.metrics import over_seeds
 from cgen_jax.pipelines import husky, husky_failure, husky_scene
-from cgen_jax.pipelines.common import (Stages, cached, device_kind, pick, provenance,
-                                       run_record, runs_line)
+from cgen_jax.pipelines.common import (Stages, cached, device_kind, finished_results, pick,
+                                       provenance, run_record, runs_line)
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
 
@@ -1257,15 +1256,8 @@ def finished_run(path, cfg: Config, *, seed: int, space: str = "scene",
                  augment: str | None = None) -> dict | None:
     """The ``results.json`` at ``path`` when a finished run of these settings wrote it (the same
     config, seed, space and augmentation; any machine), else None."""
-    path = Path(path)
-    if not path.is_file():
-        return None
-    try:
-        r = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    same = (r.get("seed") == seed and r.get("space") == space
-            and r.get("config") == to_jsonable(dataclasses.asdict(cfg))
+    r = finished_results(path, seed=seed, config=cfg)
+    same = (r is not None and r.get("space") == space
             and (r.get("augment") or {}).get("controller") == augment)
     return r if same else None
 
