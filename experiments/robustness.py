@@ -11,8 +11,9 @@ checkpoints/ (DIR: --out, default runs/robustness_<preset>). --truth-layouts N t
 controller on N fresh layouts per regime (the ground truth); --failure-decks N finds each
 controller's smallest failure-inducing deck edit on N fresh decks per regime; --variants adds controllers made
 to differ on purpose, and with the ground truth each measure's rank agreement with it.
---augment adds the counterfactual data augmentation of controller b (or c): augment.png,
-augment_decks.png and results.json's "augment" block.
+--augment adds the counterfactual data augmentation of controller b (or c), as KING did it
+(its failure-inducing decks, toured by the demonstrator; --augment-decks goal: its
+goal-reaching ones): augment.png, augment_decks.png and results.json's "augment" block.
 """
 
 from __future__ import annotations
@@ -35,6 +36,13 @@ def main(argv=None) -> int:
                    help="also run the counterfactual data augmentation of controller b (or "
                         "the one named): retrain it on demos of its counterfactual decks and "
                         "compare tours on held-out cones+barriers layouts")
+    p.add_argument("--augment-decks", choices=["failure", "goal"], default=None,
+                   help="with --augment: its failure-inducing deck edits on fresh layouts "
+                        "(failure, the default) or its goal-reaching counterfactual decks on "
+                        "training frames (goal)")
+    p.add_argument("--augment-layouts", type=int, default=None, metavar="N",
+                   help="with --augment (failure decks): fresh cones+barriers layouts the "
+                        "failure edits are searched on (the preset's failure_layouts: 96)")
     p.add_argument("--augment-tours", type=int, default=None, metavar="N",
                    help="with --augment: held-out cones+barriers layouts every model tours "
                         "(the preset's tour_layouts: 64 quick, 128 gpu)")
@@ -84,10 +92,13 @@ def main(argv=None) -> int:
         scene_kw = {k: tuple(v) for k, v in (("modes", args.modes),
                                              ("screened_budgets", args.screened)) if v}
         aug_kw = {k: v for k, v in (("tour_layouts", args.augment_tours),
-                                    ("pool_frames", args.augment_frames)) if v is not None}
+                                    ("pool_frames", args.augment_frames),
+                                    ("decks", args.augment_decks),
+                                    ("failure_layouts", args.augment_layouts)) if v is not None}
         if aug_kw:
             if args.augment is None:
-                p.error("--augment-tours and --augment-frames need --augment")
+                p.error("--augment-tours, --augment-frames, --augment-decks and "
+                        "--augment-layouts need --augment")
             cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, **aug_kw))
         if scene_kw:
             h = cfg.husky
@@ -103,9 +114,11 @@ def main(argv=None) -> int:
                     f"{n} {_num(r['pooled_verified_rate']['mean']):.3f}" + (
                         " [{:.3f}, {:.3f}]".format(*r["pooled_verified_rate"]["ci"])
                         if r["pooled_verified_rate"]["ci"] else "") for n, r in rows.items()))
-            for k, r in summary.get("augment", {}).get("paired_progress", {}).items():
-                print(f"augment progress {k}: {r['mean']:+.3f} [{r['ci'][0]:+.3f}, "
-                      f"{r['ci'][1]:+.3f}] over seeds, {r['verdict']}")
+            for where, what in (("paired_progress", "held-out layouts"),
+                                ("paired_progress_failure_decks", "fresh failure decks")):
+                for k, r in summary.get("augment", {}).get(where, {}).items():
+                    print(f"augment progress on {what}, {k}: {r['mean']:+.3f} "
+                          f"[{r['ci'][0]:+.3f}, {r['ci'][1]:+.3f}] over seeds, {r['verdict']}")
             for f, r in summary["findings"].items():
                 ci = ", ".join(f"{d['mean']:+.3g} [{d['ci'][0]:+.3g}, {d['ci'][1]:+.3g}]"
                                for d in r["differences"])

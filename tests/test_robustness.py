@@ -55,6 +55,11 @@ def test_bad_inputs_and_configs_are_refused():
                           jax.random.key(0))
     with pytest.raises(ValueError, match="reduce"):
         rb.NoiseConfig(reduce="max")
+    from cgen_jax.pipelines import robustness
+    with pytest.raises(ValueError, match="decks must be 'failure' or 'goal'"):
+        robustness.AugmentConfig(decks="random")
+    with pytest.raises(ValueError, match="eval_layouts must be positive"):
+        robustness.AugmentConfig(eval_layouts=0)
 
 
 def test_cf_sweep_is_the_batched_search_on_the_scenario_goal_grid():
@@ -120,12 +125,14 @@ def test_robustness_tiny_end_to_end(tiny_run):
     gt = saved["ground_truth"]  # every controller toured on fresh layouts of every regime
     assert gt["n_layouts"] == 2 and set(gt["regimes"]) == {"none", "cones", "cones+barriers"}
     assert sorted(gt["rank"]) == ["a", "b", "c"] and gt["overall"]["a"]["tours"] == 6
-    # The tiny VAE draws no realisable deck: the augmentation says so and retrains nothing.
+    # KING's scheme by default: b's failure-inducing edits of four fresh layouts
     aug = saved["augment"]
-    assert aug["controller"] == "b" and aug["pool"]["searches"] == 4
+    assert aug["controller"] == "b" and aug["decks"] == "failure" and aug["pool"]["decks"] == 4
     assert aug["selected"] + sum(aug["not_selected"].values()) == 4
     if aug["selected"] == 0:
         assert "nothing retrained" in aug["result"]
+    else:
+        assert {"b+cf", "b+random", "b+source"} <= set(aug["models"])
     # (reuse of the checkpoints by a rerun: tests/test_husky.py, the same `husky.prepare`)
 
 
@@ -218,6 +225,72 @@ def test_scene_augmentation_compares_counterfactual_random_and_source_decks(tiny
     if {"b+cf", "b+random", "b+source"} <= set(tours):
         assert {"b+cf - b+random", "b+cf - b+source"} <= set(block["paired_progress"])
     assert (out / "aug_scene" / "augment.png").is_file()
+
+
+@pytest.mark.slow
+def test_failure_augmentation_adds_the_failure_decks_against_random_and_source_decks(
+        tiny_run, monkeypatch):
+    """KING's scheme's plumbing with every deck made a verified failure (one cone taken
+    away; retraining stubbed, ``_retrain_on`` has its own test above): the demonstrator tours
+    the failure decks, as many random decks and the decks before the edit; every model tours
+    the held-out layouts and the failure decks of a fresh draw from the pose it failed at."""
+    from cgen_jax.pipelines import husky, husky_failure, robustness
+    from cgen_jax.pipelines.common import Stages
+
+    cfg, out, _ = tiny_run
+    real, toured = husky_failure.failure_edits, {}
+
+    def broken(*args, **kw):
+        r = real(*args, **kw)
+        lay = r["layout_before"]
+        r["layout_chosen"] = dataclasses.replace(lay, cone_mask=np.asarray(lay.cone_mask) & (
+            np.arange(lay.cone_mask.shape[1]) > 0))
+        n = len(r["found"])
+        r["found"], r["failed_before"] = np.ones(n, bool), np.arange(n) == 0
+        r["min_edits"] = np.where(r["failed_before"], 0.0, 1.0)
+        return r
+
+    def demos_on(scene, key, layouts, *, regime, **kw):
+        toured[regime] = layouts
+        return real_demos(scene, key, layouts, regime=regime, **kw)
+
+    real_demos = robustness.ds.husky_demos_on
+    monkeypatch.setattr(husky_failure, "failure_edits", broken)
+    monkeypatch.setattr(robustness.ds, "husky_demos_on", demos_on)
+    monkeypatch.setattr(robustness, "_retrain_on", lambda cfg, prep, out, seed, name, extra,
+                        *a: {f"{name}+{k}": prep.controllers[name] for k in extra})
+    prep = husky.prepare(cfg.husky, out, seed=0, progress=False, log=lambda m: 0)
+    block = robustness.augment_failure(cfg, prep, out / "aug_fail", seed=0, name="b",
+                                       stages=Stages("t", lambda m: 0), log=lambda m: 0,
+                                       progress=False)
+    n = cfg.augment.failure_layouts - 1  # the deck failed unedited is not added
+    assert block["decks"] == "failure" and block["selected"] == n
+    assert block["not_selected"] == {"failed_unedited": 1, "no_failure_found": 0}
+    assert block["selected_edits"]["counts"] == {1: n}
+    # the counterfactual decks are the source decks less their first cone; random ones as many
+    cf, src = toured["cf"], toured["source"]
+    np.testing.assert_array_equal(np.asarray(cf.cone_xy), np.asarray(src.cone_xy))
+    assert np.asarray(src.cone_mask)[:, 0].any() and not np.asarray(cf.cone_mask)[:, 0].any()
+    assert len(np.asarray(toured["random"].cone_mask)) == n
+    assert set(block["models"]) == {"b", "b+cf", "b+random", "b+source", "a"}
+    ev = block["eval_decks"]["broken"]
+    assert ev == cfg.augment.eval_layouts - 1
+    for m, row in block["models"].items():
+        assert row["tours"]["n_layouts"] == cfg.augment.tour_layouts
+        assert row["failure_decks"]["n_layouts"] == ev
+        assert len(row["failure_decks"]["progress"]) == ev
+    # the stub retrains nothing: every b+ model drives exactly as b on the same layouts
+    for where, pairs in (("tours", "paired_progress"),
+                         ("failure_decks", "paired_progress_failure_decks")):
+        assert block[pairs]["b+cf - b+random"]["mean"] == 0.0
+        assert block["models"]["b+cf"][where]["progress"] == block["models"]["b"][where][
+            "progress"]
+    s = robustness.augment_over_seeds([block, block])
+    assert s["decks"] == "failure" and s["eval_decks"]["mean"] == ev
+    assert "b+cf - b+source" in s["paired_progress_failure_decks"]
+    assert "failure_decks" in s["models"]["a"]
+    for f in ("augment.png", "augment_decks.png"):
+        assert (out / "aug_fail" / f).is_file(), f
 
 
 def test_ground_truth_tours_every_controller_on_the_same_fresh_layouts(tiny_run):

@@ -579,7 +579,7 @@ def key_of(seed: int, stage: str) -> jax.Array:
     """The root key of one part of a run: ``prepare``, ``search`` and ``augment`` draw from
     separate streams of the seed (``jax.random.fold_in`` with a fixed number per part)."""
     parts = {"prepare": 0, "search": 1, "augment": 2, "scene": 3, "draw2": 4, "scene2": 5,
-             "truth": 6, "latent2": 7, "failure": 8}
+             "truth": 6, "latent2": 7, "failure": 8, "augment_failure": 9}
     return jax.random.fold_in(jax.random.key(seed), parts[stage])
 
 

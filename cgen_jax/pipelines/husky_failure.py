@@ -163,7 +163,7 @@ def failure_edits(cfg: FailureConfig, scene: hk.HuskyScene, predict, params, lay
 
     Returns NumPy arrays per deck: ``min_edits`` (the measure: 0 already failing, the number
     of obstacle edits of the smallest verified failure, ``start_edits + 1`` none found),
-    ``failed_before``, ``found``, the original decks (``layout_before``, ``pose_before``)
+    ``failed_before``, ``found``, the world keys of the drives (``keys``), the original decks (``layout_before``, ``pose_before``)
     and the controller's MJX path on them (``path_before`` [N, T + 1, 3]), per deck the
     smallest verified failure's candidate (``chosen``; the first kept one where none is
     verified), its deck, path and edit count (``layout_chosen``, ``path_chosen``,
@@ -221,7 +221,7 @@ def failure_edits(cfg: FailureConfig, scene: hk.HuskyScene, predict, params, lay
     chosen = np.argmin(np.where(verified, count, np.inf), 1)
     rows = np.arange(n) * k + chosen
     return {"min_edits": min_edits, "failed_before": before, "found": verified.any(1),
-            "layout_before": layouts, "pose_before": poses, "path_before": paths[:n],
+            "keys": keys, "layout_before": layouts, "pose_before": poses, "path_before": paths[:n],
             "chosen": chosen, "layout_chosen": jax.tree.map(lambda a: np.asarray(a)[rows],
                                                            pj["layout"]),
             "path_chosen": paths[n:][rows], "edits_chosen": count[np.arange(n), chosen],

@@ -58,11 +58,11 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("robustness", "robustness", {"quick": ("--preset", "quick"),
                                             "gpu": ("--preset", "gpu")},
                {"quick": (0, 1, 2, 3, 4), "gpu": (0, 1, 2)}, own_seeds=True),
-    # Counterfactual data augmentation of b (KING's scheme, in scene space): its own run, since
-    # it retrains b three ways and tours every model on 256 held-out layouts a seed.
+    # Counterfactual data augmentation of b (KING's scheme: its failure-inducing decks): its own
+    # run, since it retrains b three ways and tours every model on 256 held-out layouts a seed.
     Experiment("robustness_augment", "robustness",
-               {p: ("--preset", p, "--augment", "b", "--augment-tours", "256",
-                    "--augment-frames", "48") for p in ("quick", "gpu")},
+               {p: ("--preset", p, "--augment", "b", "--augment-tours", "256")
+                for p in ("quick", "gpu")},
                {"quick": (0, 1, 2), "gpu": (0, 1, 2)}, own_seeds=True),
     Experiment("arm", "arm", {"quick": ("--preset", "quick"), "gpu": ("--preset", "gpu")},
                {"quick": (0, 1, 2), "gpu": (0, 1, 2)}, own_seeds=True),
@@ -268,6 +268,10 @@ def results_table(root: Path = ROOT) -> str:
                        f"{pp['b+cf - b+random']['verdict']}; cf − source "
                        f"{_ci(pp['b+cf - b+source'], '+.3f')}: "
                        f"{pp['b+cf - b+source']['verdict']}")
+                if pf := aug.get("paired_progress_failure_decks"):
+                    res += (f"; on b's failure decks of a fresh draw, progress cf − random "
+                            f"{_ci(pf['b+cf - b+random'], '+.3f')}: "
+                            f"{pf['b+cf - b+random']['verdict']}")
             elif name == "arm":
                 res = (f"MJX-verified success {_ci(s['mjx_success_rate'])}; classical on the "
                        f"image {_ci(s['classical_success_rate'])}; unmodified "

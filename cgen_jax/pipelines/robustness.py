@@ -46,18 +46,26 @@ from cgen_jax.sim import husky as hk
 @dataclasses.dataclass(frozen=True)
 class AugmentConfig:
     """Counterfactual data augmentation (``run(augment=...)``; the paper proposes it, never
-    shows it; every choice here is ours).
+    shows it; every choice here is ours). Which counterfactual decks are added (``decks``):
 
-    The counterfactuals are searched on training-side cones + barriers frames with a barrier
-    in view (``pool_frames`` of them × ``pool_goals`` goal rays), never on the scenarios or
-    tour layouts that measure the result. A counterfactual deck enters the training set when
-    it is realisable, differs from the original by at least ``min_modifications`` obstacles,
-    and the controller fails the goal on the original deck (closed-loop waypoint error above
-    ``fail_m``). The demonstrator drives a tour on each such deck; the controller is retrained
-    with the same key on its demos plus those. The control retrains it on as many demos on the
-    unmodified source decks. All three are measured on ``tour_layouts`` fresh cones + barriers
-    layouts and on the analysis's scenarios."""
+    - "failure" (``augment_failure``, KING's scheme): the controller's smallest verified
+      failure-inducing edits (``husky_failure``, the run's ``failure`` settings) of
+      ``failure_layouts`` fresh cones + barriers layouts, drawn for this and never used to
+      measure it. The controls are as many fresh random layouts and the source decks the
+      edits were made on. Beside the held-out tours, every model tours the controller's
+      failure decks of a second fresh draw of ``eval_layouts`` layouts.
+    - "goal" (``augment_scene``): goal-reaching counterfactual decks searched on training-side
+      cones + barriers frames with a barrier in view (``pool_frames`` × ``pool_goals`` goal
+      rays), kept when verified, edited by at least ``min_modifications`` obstacles, failed by
+      the controller on the original (driven error above ``fail_m``), one per source deck.
 
+    The demonstrator drives a tour on each deck; the controller is retrained with the same
+    key on its demos plus those. Every model tours the same ``tour_layouts`` fresh
+    cones + barriers layouts."""
+
+    decks: str = "failure"
+    failure_layouts: int = 96
+    eval_layouts: int = 64
     pool_frames: int = 24
     pool_goals: int = 5
     fail_m: float = 0.5
@@ -65,8 +73,12 @@ class AugmentConfig:
     tour_layouts: int = 64
 
     def __post_init__(self):
-        if min(self.pool_frames, self.pool_goals, self.tour_layouts) < 1:
-            raise ValueError("pool_frames, pool_goals and tour_layouts must be positive")
+        if self.decks not in ("failure", "goal"):
+            raise ValueError(f"decks must be 'failure' or 'goal', got {self.decks!r}")
+        if min(self.pool_frames, self.pool_goals, self.tour_layouts, self.failure_layouts,
+               self.eval_layouts) < 1:
+            raise ValueError("pool_frames, pool_goals, tour_layouts, failure_layouts and "
+                             "eval_layouts must be positive")
         if self.fail_m < 0 or self.min_modifications < 0:
             raise ValueError("fail_m and min_modifications must be >= 0")
 
@@ -119,8 +131,10 @@ PRESETS = {
     "gpu": Config(husky.PRESETS["gpu"], rb.NoiseConfig(draws=32),
                   AugmentConfig(pool_frames=96, pool_goals=9, tour_layouts=128)),
     "tiny": Config(husky.PRESETS["tiny"], rb.NoiseConfig(draws=2, n_etas=11),
-                   AugmentConfig(pool_frames=2, pool_goals=2, fail_m=0.0, min_modifications=0,
-                                 tour_layouts=2), 1, 1, 2, 3, truth_layouts=2),
+                   AugmentConfig(failure_layouts=4, eval_layouts=4, pool_frames=2, pool_goals=2,
+                                 fail_m=0.0, min_modifications=0, tour_layouts=2),
+                   1, 1, 2, 3, truth_layouts=2,
+                   failure=husky_failure.FailureConfig(draws=4, keep=2, horizon_s=4.0)),
 }
 
 
@@ -453,7 +467,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         for u, v in (("a", "b"), ("a", "c"), ("b", "c"))}
     results["findings"] = findings(results)
     if augment is not None and space != "latent":
-        results["augment"] = augment_scene(cfg, prep, out, seed=seed, name=augment,
+        results["augment"] = (augment_failure if cfg.augment.decks == "failure" else
+                              augment_scene)(cfg, prep, out, seed=seed, name=augment,
                                            stages=stages, log=log, progress=progress)
     elif augment is not None:
         results["augment"] = augment_controller(
@@ -821,13 +836,19 @@ def controller_report(predict, params: dict, out_dir=None, *, scene: hk.HuskySce
 
 
 # ----------------------------------------------------------------------------- augmentation
-def _tours(cfg: Config, prep: husky.Prepared, params: dict, key) -> dict:
-    """Every model in ``params`` (name -> predictor params) on the same ``tour_layouts`` fresh
-    cones + barriers layouts (never used for training): completion with its 95 % interval."""
-    n = cfg.augment.tour_layouts
-    k_lay, k_run = jax.random.split(key)
-    layouts = hk.sample_layouts(prep.scene, jax.random.split(k_lay, n), "cones+barriers")
-    keys = jax.random.split(k_run, n)
+def _tours(cfg: Config, prep: husky.Prepared, params: dict, key=None, layouts=None,
+           keys=None) -> dict:
+    """Every model in ``params`` (name -> predictor params) on the same layouts and world
+    keys: ``tour_layouts`` fresh cones + barriers ones drawn with ``key`` (never used for
+    training), or the given ``layouts`` and ``keys``; completion with its 95 % interval and
+    each tour's progress."""
+    if layouts is None:
+        k_lay, k_run = jax.random.split(key)
+        n = cfg.augment.tour_layouts
+        layouts = hk.sample_layouts(prep.scene, jax.random.split(k_lay, n), "cones+barriers")
+        keys = jax.random.split(k_run, n)
+    layouts = jax.tree.map(jnp.asarray, layouts)
+    n = len(layouts.cone_mask)
     out = {}
     for name, p in params.items():
         row, tours = _tour(prep.scene, prep.predict, mpc.MPCConfig(), p, keys, layouts)
@@ -1101,6 +1122,126 @@ def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, na
     return block
 
 
+def _failure_decks(cfg: Config, prep: husky.Prepared, name: str, key, n: int) -> dict:
+    """Controller ``name``'s smallest verified failure-inducing edits
+    (``husky_failure.failure_edits``, ``cfg.failure``) of ``n`` fresh cones + barriers layouts
+    drawn with ``key``; ``broken``: the decks a verified edit broke (not failed unedited)."""
+    k_lay, k_run = jax.random.split(key)
+    layouts = hk.sample_layouts(prep.scene, jax.random.split(k_lay, n), "cones+barriers")
+    res = husky_failure.failure_edits(cfg.failure, prep.scene, prep.predict,
+                                      prep.controllers[name], layouts, k_run)
+    res["broken"] = np.asarray(res["found"]) & ~np.asarray(res["failed_before"])
+    return res
+
+
+def _take(tree, mask):
+    return jax.tree.map(lambda a: np.asarray(a)[mask], tree)
+
+
+def augment_failure(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, name: str,
+                    stages: Stages, log=print, progress: bool = True) -> dict:
+    """Counterfactual data augmentation as KING did it: controller ``name``'s smallest
+    verified failure-inducing edits (``husky_failure``: obstacles added, removed or moved
+    near the start; realisable, driven in MJX into a collision the original deck did not
+    have, and driven without one by the demonstrator) of ``failure_layouts`` fresh
+    cones + barriers layouts. The decks it already failed unedited, or that no edit broke,
+    are not used. The demonstrator tours each failure deck; ``name`` is retrained (its key,
+    its demos plus those) three ways: + the failure decks' demos, + as many fresh random
+    cones + barriers decks' (the same planning key), + their source decks' (the layouts
+    before the edit, so that this control isolates the edit).
+
+    Every model tours ``tour_layouts`` held-out cones + barriers layouts, and ``name``'s
+    failure decks of a second fresh draw of ``eval_layouts`` layouts (from the start pose
+    where it failed). Returns the ``"augment"`` block of ``results.json``: selection, demos,
+    per model both tours, paired progress differences on each; writes ``augment.png`` and
+    ``augment_decks.png``."""
+    acfg, hcfg = cfg.augment, cfg.husky
+    regime = "cones+barriers"
+    k_pool, k_demo, k_rand, k_tours, k_eval = jax.random.split(
+        husky.key_of(seed, "augment_failure"), 5)
+    fc = cfg.failure
+    with stages(f"augment_pool_{name}", f"controller {name}: the smallest failure-inducing "
+                f"edit of {acfg.failure_layouts} fresh {regime} decks ({fc.draws} random "
+                f"edits each, the best {fc.keep} driven in MJX)"):
+        pool = _failure_decks(cfg, prep, name, k_pool, acfg.failure_layouts)
+    pick_ = pool["broken"]
+    n_pick = int(pick_.sum())
+    before = np.asarray(pool["failed_before"])
+    block = {"controller": name, "space": "scene (failure-inducing environment edits)",
+             "decks": "failure", "config": dataclasses.asdict(acfg),
+             "failure_config": dataclasses.asdict(fc),
+             "pool": {"layouts": acfg.failure_layouts, "from": f"fresh {regime} layouts",
+                      **husky_failure.summarise(pool)},
+             "selected": n_pick,
+             "not_selected": {"failed_unedited": int(before.sum()),
+                              "no_failure_found": int((~before & ~pick_).sum())}}
+    if n_pick:
+        block["selected_edits"] = {"mean": float(np.mean(pool["min_edits"][pick_])),
+                                   "counts": {int(k): int(v) for k, v in zip(*np.unique(
+                                       pool["min_edits"][pick_], return_counts=True))}}
+    log(f"[robustness] augment {name}: {n_pick} of {acfg.failure_layouts} fresh decks broken "
+        f"by a verified edit ({block['not_selected']})")
+    if not n_pick:
+        block["result"] = "no failure-inducing deck verified: nothing to add, nothing retrained"
+        return block
+    decks = {"cf": _take(pool["layout_chosen"], pick_),
+             "random": jax.tree.map(np.asarray, hk.sample_layouts(
+                 prep.scene, jax.random.split(k_rand, n_pick), regime)),
+             "source": _take(pool["layout_before"], pick_)}
+    demo_kw = dict(batch_size=hcfg.demo_batch, record_every=hcfg.record_every,
+                   progress=progress)
+    with stages(f"augment_demos_{name}", f"the demonstrator on {n_pick} failure, random "
+                f"and source decks each"):  # one planning key: only the decks differ
+        extra = {k: ds.husky_demos_on(prep.scene, k_demo, d, regime=k, **demo_kw)[0]
+                 for k, d in decks.items()}
+    block["demos"] = _demo_counts(extra)
+    models = {name: prep.controllers[name],
+              **_retrain_on(cfg, prep, out, seed, name, extra,
+                            {"space": "scene", "decks": "failure",
+                             "failure": dataclasses.asdict(fc)}, "failure_",
+                            stages, log, progress)}
+    models["a"] = prep.controllers["a"]
+    with stages(f"tours_{name}", f"{len(models)} models x {acfg.tour_layouts} held-out "
+                f"{regime} tours"):
+        tours = _tours(cfg, prep, models, k_tours)
+    with stages(f"augment_eval_{name}", f"controller {name}'s failure decks of a fresh "
+                f"draw of {acfg.eval_layouts}, toured by {len(models)} models"):
+        ev = _failure_decks(cfg, prep, name, k_eval, acfg.eval_layouts)
+        n_ev = int(ev["broken"].sum())
+        block["eval_decks"] = {"layouts": acfg.eval_layouts, "broken": n_ev,
+                               **husky_failure.summarise(ev)}
+        on_fail = (_tours(cfg, prep, models, layouts=_take(ev["layout_chosen"], ev["broken"]),
+                          keys=jnp.asarray(ev["keys"])[ev["broken"]]) if n_ev else {})
+    block["models"] = {m: {"tours": t, **({"failure_decks": on_fail[m]} if on_fail else {})}
+                       for m, t in tours.items()}
+    block["held_out_layouts"] = acfg.tour_layouts
+    for key_, t in (("paired_progress", tours), ("paired_progress_failure_decks", on_fail)):
+        if not t:
+            continue
+        block[key_] = {f"{m} - {name}": paired_difference(t[m]["progress"], t[name]["progress"])
+                       for m in t if m != name}
+        for control in ("random", "source"):
+            if f"{name}+cf" in t and f"{name}+{control}" in t:
+                block[key_][f"{name}+cf - {name}+{control}"] = paired_difference(
+                    t[f"{name}+cf"]["progress"], t[f"{name}+{control}"]["progress"])
+    plots.augmentation({m: {"completion_rate": t["completion_rate"],
+                            "completion_ci": t["completion_ci"],
+                            "mean_progress": t["mean_progress"], "cf_loss": None}
+                        for m, t in tours.items()}, out / "augment.png",
+                       title=f"failure-deck augmentation of controller {name} ({n_pick} decks "
+                             f"each; ± 95 % interval over {acfg.tour_layouts} held-out "
+                             f"layouts)")
+    _decks_figure(prep, decks["source"], decks["cf"], np.asarray(pool["pose_before"])[pick_],
+                  out / "augment_decks.png", title=f"source decks (top) and {name}'s "
+                  f"failure-inducing edits of them, which the demonstrator toured")
+    for m, t in tours.items():
+        extra_ = (f"; on {n_ev} fresh failure decks {on_fail[m]['completion_rate']:.2f}, "
+                  f"progress {on_fail[m]['mean_progress']:.3f}" if on_fail else "")
+        log(f"[robustness] augment {m}: tours {t['completion_rate']:.2f} "
+            f"{t['completion_ci']}, progress {t['mean_progress']:.3f}{extra_}")
+    return block
+
+
 # ----------------------------------------------------------------------------- the paper's claims
 def claims(results: dict) -> dict:
     """The paper's robustness findings as numbers of one run (our criteria, since the paper
@@ -1229,26 +1370,38 @@ def augment_over_seeds(blocks: list[dict]) -> dict:
     """The augmentation's ``"augment"`` blocks of several seeds: decks selected, each model's
     tour completion and mean progress (``over_seeds``), and each paired progress difference
     as a verdict over the seeds (``metrics.verdict`` of the per-seed means: "holds" when its
-    t-interval lies above 0) beside the difference pooled over every seed's held-out layouts
-    (a bootstrap over layouts: conditional on the models trained, narrower)."""
+    t-interval lies above 0) beside the difference pooled over every seed's layouts (a
+    bootstrap over layouts: conditional on the models trained, narrower). The held-out tours
+    give ``models[m]`` and ``paired_progress``; the failure decks of a fresh draw, where every
+    seed has them, ``models[m]["failure_decks"]`` and ``paired_progress_failure_decks``."""
     models = [m for m in blocks[0]["models"] if all(m in b["models"] for b in blocks)]
-    tours = lambda m, k: [b["models"][m]["tours"][k] for b in blocks]  # noqa: E731
-    pairs = [k for k in blocks[0]["paired_progress"]
-             if all(k in b["paired_progress"] for b in blocks)]
-    out = {"controller": blocks[0]["controller"],
+    out = {"controller": blocks[0]["controller"], "decks": blocks[0].get("decks", "goal"),
            "selected": over_seeds([b["selected"] for b in blocks]),
            "held_out_layouts": [b["held_out_layouts"] for b in blocks],
-           "models": {m: {"completion_rate": over_seeds(tours(m, "completion_rate"), (0, 1)),
-                          "mean_progress": over_seeds(tours(m, "mean_progress"), (0, 1))}
-                      for m in models},
-           "paired_progress": {}}
-    for k in pairs:
-        a, b = k.split(" - ")
-        means = [blk["paired_progress"][k]["mean"] for blk in blocks]
-        pooled = paired_difference(np.concatenate(tours(a, "progress")),
-                                   np.concatenate(tours(b, "progress")))
-        out["paired_progress"][k] = {**over_seeds(means), **metrics.verdict(
-            [[np.nan if m is None else m] for m in means]), "pooled_over_layouts": pooled}
+           "models": {m: {} for m in models}}
+    sets = [("tours", "paired_progress")]
+    if all("failure_decks" in b["models"].get(m, {}) for b in blocks for m in models):
+        sets.append(("failure_decks", "paired_progress_failure_decks"))
+        out["eval_decks"] = over_seeds([b["eval_decks"]["broken"] for b in blocks])
+    for where, pairs_key in sets:
+        tours = lambda m, k: [b["models"][m][where][k] for b in blocks]  # noqa: E731
+        rows = {m: {"completion_rate": over_seeds(tours(m, "completion_rate"), (0, 1)),
+                    "mean_progress": over_seeds(tours(m, "mean_progress"), (0, 1))}
+                for m in models}
+        for m in models:
+            if where == "tours":
+                out["models"][m].update(rows[m])
+            else:
+                out["models"][m][where] = rows[m]
+        pairs = [k for k in blocks[0][pairs_key] if all(k in b[pairs_key] for b in blocks)]
+        out[pairs_key] = {}
+        for k in pairs:
+            a, b = k.split(" - ")
+            means = [blk[pairs_key][k]["mean"] for blk in blocks]
+            pooled = paired_difference(np.concatenate(tours(a, "progress")),
+                                       np.concatenate(tours(b, "progress")))
+            out[pairs_key][k] = {**over_seeds(means), **metrics.verdict(
+                [[np.nan if m is None else m] for m in means]), "pooled_over_layouts": pooled}
     return out
 
 
