@@ -393,21 +393,23 @@ class CubeInsertionGenerator(nn.Module):
     has the fixed colour ``PALETTE[i % 5]``. A slot is drawn or not (presence > 0.5) in the
     forward pass, so every edit is a whole, opaque cube that could be put on the table; the
     backward pass is the straight-through one of the soft mask ``coverage · sigmoid(logit)``,
-    so both a slot's position and its presence get gradients. Presence logits start at -2 (no
-    cube: G starts as the identity).
+    so both a slot's position and its presence get gradients. Presence logits start at
+    ``presence_logit0`` (-2: no cube, G starts as the identity; > 0: every slot drawn).
     """
 
     arch: object  # nets.ConvArch of the encoder
     cfg: ArmConfig = ArmConfig()
     n_slots: int = 3
     hidden: int = 128
+    presence_logit0: float = -2.0
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         from cgen_jax import nets
 
         feats = nets.act(nn.Dense(self.hidden)(nets.ConvTrunk(self.arch)(x)))
-        raw = nn.Dense(4 * self.n_slots, bias_init=_slot_bias(self.n_slots))(feats)
+        raw = nn.Dense(4 * self.n_slots, bias_init=_slot_bias(self.n_slots,
+                                                                      self.presence_logit0))(feats)
         raw = raw.reshape((-1, self.n_slots, 4))
         xy = jnp.tanh(raw[..., :2]) * self.cfg.table_half_m * 0.9
         yaw = jax.nn.sigmoid(raw[..., 3]) * jnp.pi / 2
@@ -431,12 +433,12 @@ class CubeInsertionGenerator(nn.Module):
         return image
 
 
-def _slot_bias(n_slots: int):
+def _slot_bias(n_slots: int, presence_logit0: float = -2.0):
     """Slot positions spread along the start-target line (x across the table, y = 0) and
-    presence logits of -2."""
+    presence logits of ``presence_logit0``."""
     def init(key, shape, dtype=jnp.float32):
         del key
         b = jnp.zeros((n_slots, 4), dtype)
         b = b.at[:, 0].set(jnp.arctanh(jnp.linspace(-0.5, 0.5, n_slots)))
-        return b.at[:, 2].set(-2.0).reshape(shape)
+        return b.at[:, 2].set(presence_logit0).reshape(shape)
     return init
