@@ -217,3 +217,20 @@ def test_importing_the_scenes_prints_nothing():
     out = subprocess.run([sys.executable, "-c", "import cgen_jax.sim.husky, cgen_jax.sim.arm"],
                          capture_output=True, text=True, check=True)
     assert out.stdout == ""
+
+
+def test_runs_of_one_config_share_one_scene_and_compile_once():
+    """``shared_scene``: equal configs give the same scene object, so a jitted function that
+    takes the scene as a static argument compiles once across runs (a ``--seeds`` loop)."""
+    import dataclasses
+
+    cfg = hk.HuskyConfig(image_size=16)
+    a, b = hk.shared_scene(cfg), hk.shared_scene(dataclasses.replace(cfg))
+    assert a is b
+    assert hk.shared_scene(dataclasses.replace(cfg, image_size=24)) is not a
+    f = jax.jit(lambda scene, lay: scene.mocap(lay)[0].sum(), static_argnums=0)
+    lay = a.sample_layout(jax.random.key(0), "cones")
+    f(a, lay)
+    n = f._cache_size()
+    f(b, lay)
+    assert f._cache_size() == n == 1

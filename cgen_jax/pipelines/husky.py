@@ -348,7 +348,7 @@ def prepare(cfg: Config, out_dir, *, seed: int = 0, progress: bool = True, log=p
     ``out_dir`` when a run of the same settings saved them (keyed by the settings)."""
     out = Path(out_dir)
     stages = stages or Stages("husky", log)
-    scene = hk.HuskyScene(cfg.scene)
+    scene = hk.shared_scene(cfg.scene)
     keys = _prepare_keys(seed)
     with stages("data", f"{cfg.demos} demos per regime in MJX ({cfg.scene.image_size} px)"):
         data = _demos(cfg, scene, keys["data"], out, seed, progress, log)
