@@ -28,6 +28,12 @@ def _num(v) -> float:
     return float("nan") if v is None else v
 
 
+def _ci(d: dict, fmt: str) -> str:
+    """``mean [lo, hi]``, the interval left out where there is none (a single seed)."""
+    ci = d.get("ci")
+    return f"{_num(d.get('mean')):{fmt}}" + (f" [{ci[0]:{fmt}}, {ci[1]:{fmt}}]" if ci else "")
+
+
 def main(argv=None) -> int:
     p = base_parser(__doc__.splitlines()[0], robustness.PRESETS, data_dir=False)
     p.add_argument("--fresh", action="store_true",
@@ -111,17 +117,14 @@ def main(argv=None) -> int:
             summary = robustness.run_seeds(cfg, out, args.seeds, **kw)
             for m, rows in summary.get("scene", {}).items():
                 print(f"pooled verified, {m}: " + ", ".join(
-                    f"{n} {_num(r['pooled_verified_rate']['mean']):.3f}" + (
-                        " [{:.3f}, {:.3f}]".format(*r["pooled_verified_rate"]["ci"])
-                        if r["pooled_verified_rate"]["ci"] else "") for n, r in rows.items()))
+                    f"{n} {_ci(r['pooled_verified_rate'], '.3f')}" for n, r in rows.items()))
             for where, what in (("paired_progress", "held-out layouts"),
                                 ("paired_progress_failure_decks", "fresh failure decks")):
                 for k, r in summary.get("augment", {}).get(where, {}).items():
-                    print(f"augment progress on {what}, {k}: {r['mean']:+.3f} "
-                          f"[{r['ci'][0]:+.3f}, {r['ci'][1]:+.3f}] over seeds, {r['verdict']}")
+                    print(f"augment progress on {what}, {k}: {_ci(r, '+.3f')} over seeds, "
+                          f"{r['verdict']}")
             for f, r in summary["findings"].items():
-                ci = ", ".join(f"{d['mean']:+.3g} [{d['ci'][0]:+.3g}, {d['ci'][1]:+.3g}]"
-                               for d in r["differences"])
+                ci = ", ".join(_ci(d, "+.3g") for d in r["differences"])
                 print(f"{f:24s} {r['verdict']:12s} (holds in {r['holds_in']} of {r['of']} "
                       f"seeds; differences {ci})")
         else:

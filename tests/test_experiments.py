@@ -285,3 +285,12 @@ def test_reproduce_reads_finished_seeds_back_and_writes_their_summary_and_table(
     assert len(calls) == 1 and calls[0][-1].endswith("seed_0")
     with pytest.raises(ValueError, match="seed_0/results.json is no finished run"):
         rp._summary(e, "quick", tmp_path)
+
+
+def test_the_robustness_script_prints_a_single_seed_without_an_interval():
+    """``robustness.py --seeds 2`` alone: one seed has no interval, and the summary's lines say
+    the mean alone instead of failing on it."""
+    ci = _load_script("robustness")._ci
+    assert ci({"mean": 0.25, "ci": None}, "+.3f") == "+0.250"
+    assert ci({"mean": 0.25, "ci": [0.1, 0.4]}, ".2f") == "0.25 [0.10, 0.40]"
+    assert ci({"mean": None}, ".3f") == "nan"
