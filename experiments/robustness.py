@@ -53,8 +53,9 @@ def main(argv=None) -> int:
                    help="with --augment: held-out cones+barriers layouts every model tours "
                         "(the preset's tour_layouts: 64 quick, 128 gpu)")
     p.add_argument("--augment-frames", type=int, default=None, metavar="N",
-                   help="with --augment: training frames the augmentation's counterfactuals "
-                        "are searched on (the preset's pool_frames: 24 quick, 96 gpu)")
+                   help="with --augment-decks goal or --space latent: training frames the "
+                        "counterfactuals are searched on (the preset's pool_frames: 24 quick, "
+                        "96 gpu)")
     p.add_argument("--seeds", type=int, nargs="+", default=None,
                    help="run once per seed into DIR/seed_<s> and summarise them in "
                         "DIR/seeds.json and seeds.png (overrides --seed)")
@@ -106,6 +107,16 @@ def main(argv=None) -> int:
                 p.error("--augment-tours, --augment-frames, --augment-decks and "
                         "--augment-layouts need --augment")
             cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, **aug_kw))
+            failure = cfg.augment.decks == "failure" and args.space != "latent"
+            if failure and args.augment_frames is not None:
+                p.error("--augment-frames is for the goal-reaching decks: add --augment-decks "
+                        "goal (the failure decks are searched on --augment-layouts fresh ones)")
+            if not failure and args.augment_layouts is not None:
+                p.error("--augment-layouts is for the failure decks: drop --augment-decks goal "
+                        "and --space latent")
+            if args.space == "latent" and args.augment_decks is not None:
+                p.error("--augment-decks is for scene space: --space latent augments with "
+                        "its own latent counterfactuals")
         if scene_kw:
             h = cfg.husky
             cfg = dataclasses.replace(cfg, husky=dataclasses.replace(

@@ -294,3 +294,13 @@ def test_the_robustness_script_prints_a_single_seed_without_an_interval():
     assert ci({"mean": 0.25, "ci": None}, "+.3f") == "+0.250"
     assert ci({"mean": 0.25, "ci": [0.1, 0.4]}, ".2f") == "0.25 [0.10, 0.40]"
     assert ci({"mean": None}, ".3f") == "nan"
+
+
+def test_the_robustness_script_refuses_augmentation_flags_that_would_do_nothing(capsys):
+    script = _load_script("robustness")
+    for argv in (["--augment", "--augment-frames", "8"],  # the failure decks use layouts
+                 ["--augment", "--augment-decks", "goal", "--augment-layouts", "8"],
+                 ["--augment", "--space", "latent", "--augment-decks", "goal"]):
+        with pytest.raises(SystemExit):
+            script.main(["--preset", "tiny", *argv])
+        assert "--augment-" in capsys.readouterr().err

@@ -254,7 +254,13 @@ def test_failure_augmentation_adds_the_failure_decks_against_random_and_source_d
         toured[regime] = layouts
         return real_demos(scene, key, layouts, regime=regime, **kw)
 
-    real_demos = robustness.ds.husky_demos_on
+    real_demos, real_tour, real_decks = (robustness.ds.husky_demos_on, robustness._tour,
+                                         robustness._failure_decks)
+    drawn, tours = [], []
+    monkeypatch.setattr(robustness, "_failure_decks",
+                        lambda *a: drawn.append(real_decks(*a)) or drawn[-1])
+    monkeypatch.setattr(robustness, "_tour", lambda scene, predict, mpc_cfg, params, keys, lay: (
+        tours.append((keys, lay)) or real_tour(scene, predict, mpc_cfg, params, keys, lay)))
     monkeypatch.setattr(husky_failure, "failure_edits", broken)
     monkeypatch.setattr(robustness.ds, "husky_demos_on", demos_on)
     monkeypatch.setattr(robustness, "_retrain_on", lambda cfg, prep, out, seed, name, extra,
@@ -279,6 +285,12 @@ def test_failure_augmentation_adds_the_failure_decks_against_random_and_source_d
         assert row["tours"]["n_layouts"] == cfg.augment.tour_layouts
         assert row["failure_decks"]["n_layouts"] == ev
         assert len(row["failure_decks"]["progress"]) == ev
+    # each tour of a failure deck starts where b failed on it (the same world key)
+    ev_decks = drawn[1]
+    keys, lay = tours[-1]
+    np.testing.assert_allclose(husky_failure.start_poses(prep.scene, keys, lay),
+                               np.asarray(ev_decks["pose_before"])[ev_decks["broken"]])
+    assert "a - b" not in block["paired_progress_failure_decks"]  # b fails them by construction
     # the stub retrains nothing: every b+ model drives exactly as b on the same layouts
     for where, pairs in (("tours", "paired_progress"),
                          ("failure_decks", "paired_progress_failure_decks")):

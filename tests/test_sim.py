@@ -234,3 +234,6 @@ def test_runs_of_one_config_share_one_scene_and_compile_once():
     n = f._cache_size()
     f(b, lay)
     assert f._cache_size() == n == 1
+    f(hk.HuskyScene(cfg), lay)  # an equal scene built again: hashed by identity, compiled again
+    assert f._cache_size() == 2
+    assert hk.shared_scene() is hk.shared_scene(hk.HuskyConfig())

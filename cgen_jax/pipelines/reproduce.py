@@ -218,6 +218,8 @@ def _stale(e: Experiment, preset: str, s: dict) -> str | None:
         want = to_jsonable(dataclasses.asdict(regression.get_config(e.flags(preset)["--preset"])))
         if s.get("config") != want:
             return "its runs' config is not the preset's"
+    elif e.name == "robustness_augment" and (s.get("augment") or {}).get("decks") != "failure":
+        return "its augmentation is not the failure decks --augment runs"
     elif not e.own_seeds and s.get("command") != [*e.args[preset], "--seed", "<s>"]:
         return "its command is not the reproduction's"
     return None

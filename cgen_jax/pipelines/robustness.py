@@ -842,6 +842,8 @@ def _tours(cfg: Config, prep: husky.Prepared, params: dict, key=None, layouts=No
     keys: ``tour_layouts`` fresh cones + barriers ones drawn with ``key`` (never used for
     training), or the given ``layouts`` and ``keys``; completion with its 95 % interval and
     each tour's progress."""
+    if layouts is not None and keys is None:
+        raise ValueError("given layouts need their world keys: pass keys [N] too")
     if layouts is None:
         k_lay, k_run = jax.random.split(key)
         n = cfg.augment.tour_layouts
@@ -854,6 +856,13 @@ def _tours(cfg: Config, prep: husky.Prepared, params: dict, key=None, layouts=No
         row, tours = _tour(prep.scene, prep.predict, mpc.MPCConfig(), p, keys, layouts)
         out[name] = row | {"n_layouts": n, "progress": tours["progress"].tolist()}
     return out
+
+
+def _goal_selection(acfg: AugmentConfig) -> dict:
+    """The settings that choose the goal-reaching decks (``augment_scene``,
+    ``augment_controller``)."""
+    return {k: getattr(acfg, k) for k in ("pool_frames", "pool_goals", "fail_m",
+                                          "min_modifications")}
 
 
 def _demo_counts(extra: dict) -> dict:
@@ -870,7 +879,8 @@ def _retrain_on(cfg: Config, prep: husky.Prepared, out: Path, seed: int, name: s
     """Controller ``name`` retrained (its key, its own demos plus each set of ``extra``: kind
     -> ``husky_demos_on`` arrays) once per kind, cached under
     ``checkpoints/controller_<name>_<tag><kind>``, keyed by everything upstream (the decks
-    come from the search) plus ``spec_extra``. Returns "<name>+<kind>" -> params (kinds with
+    come from the search) plus ``spec_extra`` (the settings that chose the decks, and only
+    those: a setting of the measurement alone does not retrain). Returns "<name>+<kind>" -> params (kinds with
     no completed demo are skipped, and said so)."""
     hcfg = cfg.husky
     own, held = prep.data[_regime(name)], prep.held_out[_regime(name)]
@@ -883,7 +893,7 @@ def _retrain_on(cfg: Config, prep: husky.Prepared, out: Path, seed: int, name: s
         tr = np.concatenate([~held, np.ones(len(e["images"]), bool)])
         va = np.concatenate([held, np.zeros(len(e["images"]), bool)])
         spec = {**husky.controller_spec(hcfg, seed, name), "augment": kind, **spec_extra,
-                "augment_config": cfg.augment, "husky": hcfg}
+                "husky": hcfg}
         with stages(f"retrain_{name}_{kind}", f"controller {name} + {len(e['images'])} "
                     f"{kind} frames"):
             models[f"{name}+{kind}"], _ = cached(
@@ -934,7 +944,7 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
     fails = v["error_before"] > acfg.fail_m
     pick_ = v["realisable"] & (mods >= acfg.min_modifications) & fails
     block = {
-        "controller": name, "config": dataclasses.asdict(acfg),
+        "controller": name, "decks": "latent", "config": dataclasses.asdict(acfg),
         "pool": {"frames": acfg.pool_frames, "goals": acfg.pool_goals,
                  "searches": int(len(mods)), "from": f"training demos of {regime}, a barrier "
                                                      "in view, away from the corners"},
@@ -966,8 +976,8 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
                  "source": ds.husky_demos_on(prep.scene, k_demo, src, regime="source",
                                              **demo_kw)[0]}
     block["demos"] = _demo_counts(extra)
-    models = {name: params, **_retrain_on(cfg, prep, out, seed, name, extra, {}, "",
-                                           stages, log, progress)}
+    models = {name: params, **_retrain_on(cfg, prep, out, seed, name, extra,
+                                           _goal_selection(acfg), "", stages, log, progress)}
     rows = {}
     for m, p in models.items():
         if m == name and before is not None:
@@ -1062,7 +1072,7 @@ def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, na
     source_of = np.repeat(np.asarray(prep.data[regime]["demo"])[pool["index"]], n_g)
     pick_ = one_per_group(qualified, source_of, mods)
     n_pick = int(pick_.sum())
-    block = {"controller": name, "space": "scene (environment edits)",
+    block = {"controller": name, "space": "scene (environment edits)", "decks": "goal",
              "config": dataclasses.asdict(acfg),
              "pool": {"frames": n_f, "goals": n_g, "searches": int(len(mods)),
                       "verified_rate": float(ok.mean()),
@@ -1094,7 +1104,8 @@ def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, na
     block["demos"] = _demo_counts(extra)
     models = {name: prep.controllers[name],
               **_retrain_on(cfg, prep, out, seed, name, extra,
-                            {"space": "scene", "selection": "one per source deck"}, "scene_",
+                            {"space": "scene", "selection": "one per source deck",
+                             **_goal_selection(acfg)}, "scene_",
                             stages, log, progress)}
     with stages(f"tours_{name}", f"{len(models) + 1} models x {acfg.tour_layouts} held-out "
                 f"cones+barriers tours"):
@@ -1198,6 +1209,7 @@ def augment_failure(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, 
     models = {name: prep.controllers[name],
               **_retrain_on(cfg, prep, out, seed, name, extra,
                             {"space": "scene", "decks": "failure",
+                             "failure_layouts": acfg.failure_layouts,
                              "failure": dataclasses.asdict(fc)}, "failure_",
                             stages, log, progress)}
     models["a"] = prep.controllers["a"]
@@ -1210,6 +1222,7 @@ def augment_failure(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, 
         n_ev = int(ev["broken"].sum())
         block["eval_decks"] = {"layouts": acfg.eval_layouts, "broken": n_ev,
                                **husky_failure.summarise(ev)}
+        # the world keys of the drives that broke name: each tour starts where name failed
         on_fail = (_tours(cfg, prep, models, layouts=_take(ev["layout_chosen"], ev["broken"]),
                           keys=jnp.asarray(ev["keys"])[ev["broken"]]) if n_ev else {})
     block["models"] = {m: {"tours": t, **({"failure_decks": on_fail[m]} if on_fail else {})}
@@ -1218,8 +1231,11 @@ def augment_failure(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, 
     for key_, t in (("paired_progress", tours), ("paired_progress_failure_decks", on_fail)):
         if not t:
             continue
-        block[key_] = {f"{m} - {name}": paired_difference(t[m]["progress"], t[name]["progress"])
-                       for m in t if m != name}
+        # name's failure decks were chosen because name fails them: against name, every model
+        # wins there by construction, so only the augmentations are compared on them.
+        block[key_] = ({} if t is on_fail else {
+            f"{m} - {name}": paired_difference(t[m]["progress"], t[name]["progress"])
+            for m in t if m != name})
         for control in ("random", "source"):
             if f"{name}+cf" in t and f"{name}+{control}" in t:
                 block[key_][f"{name}+cf - {name}+{control}"] = paired_difference(
@@ -1372,10 +1388,12 @@ def augment_over_seeds(blocks: list[dict]) -> dict:
     as a verdict over the seeds (``metrics.verdict`` of the per-seed means: "holds" when its
     t-interval lies above 0) beside the difference pooled over every seed's layouts (a
     bootstrap over layouts: conditional on the models trained, narrower). The held-out tours
-    give ``models[m]`` and ``paired_progress``; the failure decks of a fresh draw, where every
-    seed has them, ``models[m]["failure_decks"]`` and ``paired_progress_failure_decks``."""
+    give ``models[m]`` (completion, progress, the share of tours with a collision) and
+    ``paired_progress``; the failure decks of a fresh draw, where every seed has them,
+    ``models[m]["failure_decks"]`` and ``paired_progress_failure_decks`` (the augmentations
+    against each other only: the controller fails those decks by construction)."""
     models = [m for m in blocks[0]["models"] if all(m in b["models"] for b in blocks)]
-    out = {"controller": blocks[0]["controller"], "decks": blocks[0].get("decks", "goal"),
+    out = {"controller": blocks[0]["controller"], "decks": blocks[0].get("decks"),
            "selected": over_seeds([b["selected"] for b in blocks]),
            "held_out_layouts": [b["held_out_layouts"] for b in blocks],
            "models": {m: {} for m in models}}
@@ -1384,16 +1402,18 @@ def augment_over_seeds(blocks: list[dict]) -> dict:
         sets.append(("failure_decks", "paired_progress_failure_decks"))
         out["eval_decks"] = over_seeds([b["eval_decks"]["broken"] for b in blocks])
     for where, pairs_key in sets:
-        tours = lambda m, k: [b["models"][m][where][k] for b in blocks]  # noqa: E731
-        rows = {m: {"completion_rate": over_seeds(tours(m, "completion_rate"), (0, 1)),
-                    "mean_progress": over_seeds(tours(m, "mean_progress"), (0, 1))}
+        tours = lambda m, k: [b["models"][m][where].get(k) for b in blocks]  # noqa: E731
+        rows = {m: {k: over_seeds(tours(m, k), (0, 1)) for k in
+                    ("completion_rate", "mean_progress", "tours_with_collision")}
                 for m in models}
         for m in models:
             if where == "tours":
                 out["models"][m].update(rows[m])
             else:
                 out["models"][m][where] = rows[m]
-        pairs = [k for k in blocks[0][pairs_key] if all(k in b[pairs_key] for b in blocks)]
+        pairs = [k for k in blocks[0][pairs_key] if all(k in b[pairs_key] for b in blocks)
+                 # on the controller's own failure decks it fails by construction: not a pair
+                 and not (where == "failure_decks" and k.endswith(f" - {out['controller']}"))]
         out[pairs_key] = {}
         for k in pairs:
             a, b = k.split(" - ")

@@ -296,12 +296,16 @@ class State:
     t: jax.Array
 
 
-@functools.lru_cache(maxsize=8)
 def shared_scene(cfg: HuskyConfig | None = None) -> "HuskyScene":
     """One ``HuskyScene`` per config for the whole process. The scene is a static argument
     (hashed by identity) of every jitted rollout and search, so runs that share it compile
     once: a ``--seeds`` loop would otherwise compile every function again each seed and keep
     the old executables alive until XLA:CPU runs out of memory maps."""
+    return _shared_scene(cfg or HuskyConfig())
+
+
+@functools.lru_cache(maxsize=8)
+def _shared_scene(cfg: HuskyConfig) -> "HuskyScene":
     return HuskyScene(cfg)
 
 
