@@ -21,17 +21,12 @@ from __future__ import annotations
 import sys
 
 from cgen_jax.pipelines import husky, robustness
-from cgen_jax.pipelines.common import base_parser, main_guard
-
-
-def _num(v) -> float:
-    return float("nan") if v is None else v
+from cgen_jax.pipelines.common import base_parser, main_guard, mean_ci
 
 
 def _ci(d: dict, fmt: str) -> str:
     """``mean [lo, hi]``, the interval left out where there is none (a single seed)."""
-    ci = d.get("ci")
-    return f"{_num(d.get('mean')):{fmt}}" + (f" [{ci[0]:{fmt}}, {ci[1]:{fmt}}]" if ci else "")
+    return mean_ci(d, fmt, missing=f"{float('nan'):{fmt}}")
 
 
 def main(argv=None) -> int:

@@ -109,6 +109,16 @@ def finished_results(path, *, seed: int, config=None) -> dict | None:
     return r
 
 
+def mean_ci(d: dict, fmt: str = ".3f", missing: str = "–") -> str:
+    """A summary entry (``metrics.over_seeds``, ``paired_difference``) as ``mean [lo, hi]``
+    in ``fmt``: the interval left out where there is none (one seed), ``missing`` where there
+    is no mean."""
+    if d.get("mean") is None:
+        return missing
+    ci = d.get("ci")
+    return f"{d['mean']:{fmt}}" + (f" [{ci[0]:{fmt}}, {ci[1]:{fmt}}]" if ci else "")
+
+
 def run_record(r: dict) -> dict:
     """What a summary over seeds keeps of each run's ``results.json``: its seed, device,
     commit, clean flag, versions and host CPU (``provenance``; None where the run predates it)."""

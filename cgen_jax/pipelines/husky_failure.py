@@ -163,8 +163,8 @@ def failure_edits(cfg: FailureConfig, scene: hk.HuskyScene, predict, params, lay
 
     Returns NumPy arrays per deck: ``min_edits`` (the measure: 0 already failing, the number
     of obstacle edits of the smallest verified failure, ``start_edits + 1`` none found),
-    ``failed_before``, ``found``, the world keys of the drives (``keys``), the original decks (``layout_before``, ``pose_before``)
-    and the controller's MJX path on them (``path_before`` [N, T + 1, 3]), per deck the
+    ``failed_before``, ``found``, the world keys of the drives (``keys``), the original decks
+    (``layout_before``, ``pose_before``) and the controller's MJX path on them (``path_before`` [N, T + 1, 3]), per deck the
     smallest verified failure's candidate (``chosen``; the first kept one where none is
     verified), its deck, path and edit count (``layout_chosen``, ``path_chosen``,
     ``edits_chosen``), ``candidates_failed`` / ``candidates_unrealisable`` /

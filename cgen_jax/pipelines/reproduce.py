@@ -23,7 +23,7 @@ import numpy as np
 from cgen_jax import metrics, plots
 from cgen_jax.io import to_jsonable, write_json
 from cgen_jax.pipelines import classification, regression, robustness
-from cgen_jax.pipelines.common import finished_results, run_record, runs_line
+from cgen_jax.pipelines.common import finished_results, mean_ci, run_record, runs_line
 
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"quick": "CPU default", "gpu": "GPU preset"}
@@ -202,13 +202,6 @@ BLOCKS = {
 }
 
 
-def _ci(d: dict, fmt: str = ".3f") -> str:
-    if d.get("mean") is None:
-        return "–"
-    ci = "" if d.get("ci") is None else f" [{d['ci'][0]:{fmt}}, {d['ci'][1]:{fmt}}]"
-    return f"{d['mean']:{fmt}}{ci}"
-
-
 def _stale(e: Experiment, preset: str, s: dict) -> str | None:
     """Why the summary ``s`` is not this experiment's current result at ``preset`` (other
     seeds, another config or command), else None."""
@@ -263,27 +256,27 @@ def results_table(root: Path = ROOT) -> str:
                 aug, tours = s["augment"], s["augment"]["models"]
                 pp = aug["paired_progress"]
                 res = ("tours completed, b + counterfactual / random / source decks: "
-                       + " / ".join(_ci(tours[f"b+{k}"]["completion_rate"], ".2f")
+                       + " / ".join(mean_ci(tours[f"b+{k}"]["completion_rate"], ".2f")
                                     for k in ("cf", "random", "source"))
-                       + f" (b alone {_ci(tours['b']['completion_rate'], '.2f')}); progress "
-                       f"cf − random {_ci(pp['b+cf - b+random'], '+.3f')}: "
+                       + f" (b alone {mean_ci(tours['b']['completion_rate'], '.2f')}); progress "
+                       f"cf − random {mean_ci(pp['b+cf - b+random'], '+.3f')}: "
                        f"{pp['b+cf - b+random']['verdict']}; cf − source "
-                       f"{_ci(pp['b+cf - b+source'], '+.3f')}: "
+                       f"{mean_ci(pp['b+cf - b+source'], '+.3f')}: "
                        f"{pp['b+cf - b+source']['verdict']}")
                 if pf := aug.get("paired_progress_failure_decks"):
                     res += (f"; on b's failure decks of a fresh draw, progress cf − random "
-                            f"{_ci(pf['b+cf - b+random'], '+.3f')}: "
+                            f"{mean_ci(pf['b+cf - b+random'], '+.3f')}: "
                             f"{pf['b+cf - b+random']['verdict']}")
             elif name == "arm":
-                res = (f"MJX-verified success {_ci(s['mjx_success_rate'])}; classical on the "
-                       f"image {_ci(s['classical_success_rate'])}; unmodified "
-                       f"{_ci(s['identity_mjx_success_rate'])}; cubes added "
-                       f"{_ci(s['objects_added'], '.2f')}")
+                res = (f"MJX-verified success {mean_ci(s['mjx_success_rate'])}; classical on the "
+                       f"image {mean_ci(s['classical_success_rate'])}; unmodified "
+                       f"{mean_ci(s['identity_mjx_success_rate'])}; cubes added "
+                       f"{mean_ci(s['objects_added'], '.2f')}")
             else:
                 n_coll = sum(bool(v) for v in s["collapsed"]["per_seed"])
-                res = (f"valid by both oracles {_ci(s['validity_both'])}; identity retrieval "
-                       f"{_ci(s['identity_retrieval'])}; universality "
-                       f"{_ci(s['residual_universality'])}; flagged collapsed on {n_coll} of "
+                res = (f"valid by both oracles {mean_ci(s['validity_both'])}; identity retrieval "
+                       f"{mean_ci(s['identity_retrieval'])}; universality "
+                       f"{mean_ci(s['residual_universality'])}; flagged collapsed on {n_coll} of "
                        f"{len(s['seeds'])}")
             line = runs_line(s).split("; ", 1)[1]
             lines.append(f"| {name} | {label} | {', '.join(map(str, s['seeds']))} | {res} | "

@@ -880,8 +880,8 @@ def _retrain_on(cfg: Config, prep: husky.Prepared, out: Path, seed: int, name: s
     -> ``husky_demos_on`` arrays) once per kind, cached under
     ``checkpoints/controller_<name>_<tag><kind>``, keyed by everything upstream (the decks
     come from the search) plus ``spec_extra`` (the settings that chose the decks, and only
-    those: a setting of the measurement alone does not retrain). Returns "<name>+<kind>" -> params (kinds with
-    no completed demo are skipped, and said so)."""
+    those: a setting of the measurement alone does not retrain). Returns "<name>+<kind>" ->
+    params (kinds with no completed demo are skipped, and said so)."""
     hcfg = cfg.husky
     own, held = prep.data[_regime(name)], prep.held_out[_regime(name)]
     models = {}
@@ -1015,6 +1015,46 @@ def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: in
     return block
 
 
+def _augmented(cfg: Config, prep: husky.Prepared, out: Path, seed: int, name: str,
+               decks: dict, key, spec_extra: dict, tag: str, what: str, stages: Stages, log,
+               progress: bool) -> tuple[dict, dict]:
+    """The demonstrator's tours of each set of ``decks`` (kind -> layouts, "cf" first; one
+    planning key ``key`` for all, so only the decks differ) and ``name`` retrained on each
+    (``_retrain_on`` with ``spec_extra`` and ``tag``). Returns the demo counts and the models
+    to tour: ``name``, ``name+<kind>`` and ``a``."""
+    hcfg = cfg.husky
+    n = len(np.asarray(decks["cf"].cone_mask))
+    with stages(f"augment_demos_{name}", f"the demonstrator on {n} {what}, random and source "
+                f"decks each"):
+        extra = {k: ds.husky_demos_on(prep.scene, key, d, regime=k, batch_size=hcfg.demo_batch,
+                                      record_every=hcfg.record_every, progress=progress)[0]
+                 for k, d in decks.items()}
+    models = {name: prep.controllers[name],
+              **_retrain_on(cfg, prep, out, seed, name, extra, spec_extra, tag, stages, log,
+                            progress),
+              "a": prep.controllers["a"]}
+    return _demo_counts(extra), models
+
+
+def _paired(tours: dict, name: str, *, against_name: bool = True) -> dict:
+    """Paired progress differences over the same tours: every model against ``name`` (unless
+    ``against_name`` is False), and ``name+cf`` against each control it has."""
+    out = ({f"{m} - {name}": paired_difference(tours[m]["progress"], tours[name]["progress"])
+            for m in tours if m != name} if against_name else {})
+    for control in ("random", "source"):
+        if f"{name}+cf" in tours and f"{name}+{control}" in tours:
+            out[f"{name}+cf - {name}+{control}"] = paired_difference(
+                tours[f"{name}+cf"]["progress"], tours[f"{name}+{control}"]["progress"])
+    return out
+
+
+def _tours_figure(tours: dict, path, title: str) -> None:
+    plots.augmentation({m: {"completion_rate": t["completion_rate"],
+                            "completion_ci": t["completion_ci"],
+                            "mean_progress": t["mean_progress"], "cf_loss": None}
+                        for m, t in tours.items()}, path, title=title)
+
+
 def one_per_group(mask, group, cost) -> np.ndarray:
     """Boolean [N]: of the rows where ``mask`` holds, one per value of ``group``, the one of
     lowest ``cost`` (the first among equals)."""
@@ -1091,40 +1131,23 @@ def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, na
     if not n_pick:
         block["result"] = "no counterfactual deck qualified: nothing to add, nothing retrained"
         return block
-    decks = {"cf": jax.tree.map(lambda a: np.asarray(a)[pick_], best["layout"]),
+    decks = {"cf": _take(best["layout"], pick_),
              "random": jax.tree.map(np.asarray, hk.sample_layouts(
                  prep.scene, jax.random.split(k_rand, n_pick), regime)),
-             "source": jax.tree.map(lambda a: a[pick_], src_all)}
-    demo_kw = dict(batch_size=hcfg.demo_batch, record_every=hcfg.record_every,
-                   progress=progress)
-    with stages(f"augment_demos_{name}", f"the demonstrator on {n_pick} counterfactual, "
-                f"random and source decks each"):  # one planning key: only the decks differ
-        extra = {k: ds.husky_demos_on(prep.scene, k_demo, d, regime=k, **demo_kw)[0]
-                 for k, d in decks.items()}
-    block["demos"] = _demo_counts(extra)
-    models = {name: prep.controllers[name],
-              **_retrain_on(cfg, prep, out, seed, name, extra,
-                            {"space": "scene", "selection": "one per source deck",
-                             **_goal_selection(acfg)}, "scene_",
-                            stages, log, progress)}
-    with stages(f"tours_{name}", f"{len(models) + 1} models x {acfg.tour_layouts} held-out "
+             "source": _take(src_all, pick_)}
+    block["demos"], models = _augmented(
+        cfg, prep, out, seed, name, decks, k_demo,
+        {"space": "scene", "selection": "one per source deck", **_goal_selection(acfg)},
+        "scene_", "counterfactual", stages, log, progress)
+    with stages(f"tours_{name}", f"{len(models)} models x {acfg.tour_layouts} held-out "
                 f"cones+barriers tours"):
-        tours = _tours(cfg, prep, {**models, "a": prep.controllers["a"]}, k_tours)
+        tours = _tours(cfg, prep, models, k_tours)
     block["models"] = {m: {"tours": t} for m, t in tours.items()}
-    block["paired_progress"] = {f"{m} - {name}": paired_difference(
-        tours[m]["progress"], tours[name]["progress"]) for m in tours if m != name}
-    for control in ("random", "source"):
-        if f"{name}+cf" in tours and f"{name}+{control}" in tours:
-            block["paired_progress"][f"{name}+cf - {name}+{control}"] = paired_difference(
-                tours[f"{name}+cf"]["progress"], tours[f"{name}+{control}"]["progress"])
+    block["paired_progress"] = _paired(tours, name)
     block["held_out_layouts"] = acfg.tour_layouts
-    plots.augmentation({m: {"completion_rate": t["completion_rate"],
-                            "completion_ci": t["completion_ci"],
-                            "mean_progress": t["mean_progress"], "cf_loss": None}
-                        for m, t in tours.items()}, out / "augment.png",
-                       title=f"scene-space counterfactual augmentation of controller {name} "
-                             f"({n_pick} decks each; ± 95 % interval over "
-                             f"{acfg.tour_layouts} held-out layouts)")
+    _tours_figure(tours, out / "augment.png",
+                  f"scene-space counterfactual augmentation of controller {name} ({n_pick} "
+                  f"decks each; ± 95 % interval over {acfg.tour_layouts} held-out layouts)")
     _decks_figure(prep, decks["source"], decks["cf"], np.repeat(pool["pose"], n_g, 0)[pick_],
                   out / "augment_decks.png")
     for m, t in tours.items():
@@ -1166,7 +1189,7 @@ def augment_failure(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, 
     where it failed). Returns the ``"augment"`` block of ``results.json``: selection, demos,
     per model both tours, paired progress differences on each; writes ``augment.png`` and
     ``augment_decks.png``."""
-    acfg, hcfg = cfg.augment, cfg.husky
+    acfg = cfg.augment
     regime = "cones+barriers"
     k_pool, k_demo, k_rand, k_tours, k_eval = jax.random.split(
         husky.key_of(seed, "augment_failure"), 5)
@@ -1199,20 +1222,10 @@ def augment_failure(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, 
              "random": jax.tree.map(np.asarray, hk.sample_layouts(
                  prep.scene, jax.random.split(k_rand, n_pick), regime)),
              "source": _take(pool["layout_before"], pick_)}
-    demo_kw = dict(batch_size=hcfg.demo_batch, record_every=hcfg.record_every,
-                   progress=progress)
-    with stages(f"augment_demos_{name}", f"the demonstrator on {n_pick} failure, random "
-                f"and source decks each"):  # one planning key: only the decks differ
-        extra = {k: ds.husky_demos_on(prep.scene, k_demo, d, regime=k, **demo_kw)[0]
-                 for k, d in decks.items()}
-    block["demos"] = _demo_counts(extra)
-    models = {name: prep.controllers[name],
-              **_retrain_on(cfg, prep, out, seed, name, extra,
-                            {"space": "scene", "decks": "failure",
-                             "failure_layouts": acfg.failure_layouts,
-                             "failure": dataclasses.asdict(fc)}, "failure_",
-                            stages, log, progress)}
-    models["a"] = prep.controllers["a"]
+    block["demos"], models = _augmented(
+        cfg, prep, out, seed, name, decks, k_demo,
+        {"space": "scene", "decks": "failure", "failure_layouts": acfg.failure_layouts,
+         "failure": dataclasses.asdict(fc)}, "failure_", "failure", stages, log, progress)
     with stages(f"tours_{name}", f"{len(models)} models x {acfg.tour_layouts} held-out "
                 f"{regime} tours"):
         tours = _tours(cfg, prep, models, k_tours)
@@ -1228,25 +1241,13 @@ def augment_failure(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, 
     block["models"] = {m: {"tours": t, **({"failure_decks": on_fail[m]} if on_fail else {})}
                        for m, t in tours.items()}
     block["held_out_layouts"] = acfg.tour_layouts
-    for key_, t in (("paired_progress", tours), ("paired_progress_failure_decks", on_fail)):
-        if not t:
-            continue
-        # name's failure decks were chosen because name fails them: against name, every model
-        # wins there by construction, so only the augmentations are compared on them.
-        block[key_] = ({} if t is on_fail else {
-            f"{m} - {name}": paired_difference(t[m]["progress"], t[name]["progress"])
-            for m in t if m != name})
-        for control in ("random", "source"):
-            if f"{name}+cf" in t and f"{name}+{control}" in t:
-                block[key_][f"{name}+cf - {name}+{control}"] = paired_difference(
-                    t[f"{name}+cf"]["progress"], t[f"{name}+{control}"]["progress"])
-    plots.augmentation({m: {"completion_rate": t["completion_rate"],
-                            "completion_ci": t["completion_ci"],
-                            "mean_progress": t["mean_progress"], "cf_loss": None}
-                        for m, t in tours.items()}, out / "augment.png",
-                       title=f"failure-deck augmentation of controller {name} ({n_pick} decks "
-                             f"each; ± 95 % interval over {acfg.tour_layouts} held-out "
-                             f"layouts)")
+    block["paired_progress"] = _paired(tours, name)
+    if on_fail:  # name's failure decks were chosen because name fails them: against name,
+        # every model wins there by construction, so only the augmentations are compared
+        block["paired_progress_failure_decks"] = _paired(on_fail, name, against_name=False)
+    _tours_figure(tours, out / "augment.png",
+                  f"failure-deck augmentation of controller {name} ({n_pick} decks each; "
+                  f"± 95 % interval over {acfg.tour_layouts} held-out layouts)")
     _decks_figure(prep, decks["source"], decks["cf"], np.asarray(pool["pose_before"])[pick_],
                   out / "augment_decks.png", title=f"source decks (top) and {name}'s "
                   f"failure-inducing edits of them, which the demonstrator toured")
