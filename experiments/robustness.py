@@ -44,6 +44,10 @@ def main(argv=None) -> int:
     p.add_argument("--augment-layouts", type=int, default=None, metavar="N",
                    help="with --augment (failure decks): fresh cones+barriers layouts the "
                         "failure edits are searched on (the preset's failure_layouts: 96)")
+    p.add_argument("--augment-eval-layouts", type=int, default=None, metavar="N",
+                   help="with --augment (failure decks): fresh cones+barriers layouts of the "
+                        "second draw whose failure decks every model tours (the preset's "
+                        "eval_layouts: 256)")
     p.add_argument("--augment-tours", type=int, default=None, metavar="N",
                    help="with --augment: held-out cones+barriers layouts every model tours "
                         "(the preset's tour_layouts: 64 quick, 128 gpu)")
@@ -96,19 +100,22 @@ def main(argv=None) -> int:
         aug_kw = {k: v for k, v in (("tour_layouts", args.augment_tours),
                                     ("pool_frames", args.augment_frames),
                                     ("decks", args.augment_decks),
-                                    ("failure_layouts", args.augment_layouts)) if v is not None}
+                                    ("failure_layouts", args.augment_layouts),
+                                    ("eval_layouts", args.augment_eval_layouts))
+                  if v is not None}
         if aug_kw:
             if args.augment is None:
-                p.error("--augment-tours, --augment-frames, --augment-decks and "
-                        "--augment-layouts need --augment")
+                p.error("--augment-tours, --augment-frames, --augment-decks, "
+                        "--augment-layouts and --augment-eval-layouts need --augment")
             cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, **aug_kw))
             failure = cfg.augment.decks == "failure" and args.space != "latent"
             if failure and args.augment_frames is not None:
                 p.error("--augment-frames is for the goal-reaching decks: add --augment-decks "
                         "goal (the failure decks are searched on --augment-layouts fresh ones)")
-            if not failure and args.augment_layouts is not None:
-                p.error("--augment-layouts is for the failure decks: drop --augment-decks goal "
-                        "and --space latent")
+            if not failure and (args.augment_layouts, args.augment_eval_layouts) != (None,
+                                                                                      None):
+                p.error("--augment-layouts and --augment-eval-layouts are for the failure "
+                        "decks: drop --augment-decks goal and --space latent")
             if args.space == "latent" and args.augment_decks is not None:
                 p.error("--augment-decks is for scene space: --space latent augments with "
                         "its own latent counterfactuals")

@@ -300,6 +300,8 @@ def test_the_robustness_script_refuses_augmentation_flags_that_would_do_nothing(
     script = _load_script("robustness")
     for argv in (["--augment", "--augment-frames", "8"],  # the failure decks use layouts
                  ["--augment", "--augment-decks", "goal", "--augment-layouts", "8"],
+                 ["--augment", "--augment-decks", "goal", "--augment-eval-layouts", "8"],
+                 ["--augment-eval-layouts", "8"],
                  ["--augment", "--space", "latent", "--augment-decks", "goal"]):
         with pytest.raises(SystemExit):
             script.main(["--preset", "tiny", *argv])

@@ -65,7 +65,9 @@ class AugmentConfig:
 
     decks: str = "failure"
     failure_layouts: int = 96
-    eval_layouts: int = 64
+    # 256 fresh layouts give about 60 failure decks a seed at the quick preset (64 gave 12 to
+    # 17: the cf - random difference there was not resolved over 62 decks of four seeds)
+    eval_layouts: int = 256
     pool_frames: int = 24
     pool_goals: int = 5
     fail_m: float = 0.5
