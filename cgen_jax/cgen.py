@@ -83,7 +83,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
                     t_c: float = 1.0, critic: str = "bce", r1_gamma: float = 0.0,
                     identity_weight: float = 0.0, identity_ratio: float = 0.8,
                     prior: Callable[[jax.Array], jax.Array] | None = None,
-                    prior_weight: float = 0.0, erase_weight: float = 0.0) -> CGenSteps:
+                    prior_weight: float = 0.0, erase_weight: float = 0.0,
+                    alternatives: Apply | None = None) -> CGenSteps:
     """Build the jitted generator / discriminator steps of cGen.
 
     Args:
@@ -113,6 +114,16 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
         L1) added to ``L_g`` (0: none), for edits that should only add (a 0 made an 8 keeps its
         stroke); logged as ``price_erase``. Both weights, like ``identity_weight``, are fixed
         when the steps are built.
+      alternatives: for a generator with discrete on / off choices (e.g.
+        ``arm.CubeInsertionGenerator``'s cube slots), ``(g_params, x) -> (x_drawn [B, ...],
+        x_flipped [B, S, ...], logits [B, S])``: G's output with no gradient path to its
+        choices, the same with choice ``i`` flipped, and each choice's logit (on when > 0).
+        The generator step then descends each choice's local expectation, the mean over
+        choices of ``σ·ℓ(on) + (1 - σ)·ℓ(off)`` with the per-example loss ℓ (Titsias &
+        Lázaro-Gredilla 2015): a choice's logit gets the exact difference the loss makes
+        with it on and off, where a straight-through slope sees none when P is flat around
+        a satisfied prediction. It costs S more passes of C and P a step. The logged parts
+        are those of ``x_drawn``. Not with the batch-level prices (identity, prior).
 
     Returns:
       ``CGenSteps``. The ``weights`` of each call are traced arguments: changing them does not
@@ -130,6 +141,9 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
     check_price("erase_weight", erase_weight)
     if prior_weight and not callable(prior):
         raise ValueError("prior_weight is set but no prior is given: pass prior=fn(x_cf)")
+    if alternatives is not None and (identity_weight or prior_weight):
+        raise ValueError("alternatives prices each example alone: the identity and prior "
+                         "prices compare a batch; set identity_weight = prior_weight = 0")
 
     price_weights = {"price_identity": identity_weight, "price_prior": prior_weight,
                      "price_erase": erase_weight}
@@ -161,10 +175,56 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
             l_p = jnp.mean(jax.vmap(losses.d_p)(p_apply(p_params, x_cf), batch["t_r"]))
         return losses.LossParts(l_g, l_c, l_p, jnp.zeros_like(l_g)), prices
 
+    def per_example(x, x_ref, t_r, x_cf, c_params, p_params) -> dict:
+        """Each example's unweighted parts ``l_g`` (its erase price in it), ``l_c``, ``l_p``
+        [N] and ``price_erase`` where it is priced."""
+        d_g = jax.vmap(losses.d_g, in_axes=(0, 0, None))
+        l_g = d_g(x, x_cf, kind_g)
+        if x_ref is not None:
+            l_g = 0.5 * (l_g + d_g(x_ref, x_cf, kind_g))
+        out = {}
+        if erase_weight:
+            out["price_erase"] = jax.vmap(losses.erased)(x, x_cf)
+            l_g = l_g + erase_weight * out["price_erase"]
+        logits = c_apply(c_params, x_cf)
+        out["l_c"] = jax.vmap(losses.d_c, in_axes=(0, None, None))(logits, t_c, kind_c)
+        out["l_p"] = (jnp.zeros_like(l_g) if p_apply is None
+                      else jax.vmap(losses.d_p)(p_apply(p_params, x_cf), t_r))
+        return {"l_g": l_g, **out}
+
+    def local_expectation(g_params, c_params, p_params, batch, weights):
+        """The objective ``alternatives`` gives (see above), and the drawn output's parts."""
+        x = as_float(batch["x"])
+        x_ref = as_float(batch["x_ref"]) if "x_ref" in batch else None
+        t_r = batch.get("t_r")
+        x_cf, x_flip, logits = alternatives(g_params, x)
+        chex.assert_equal_shape((x, x_cf))
+        n, s = logits.shape
+        w_g, w_c, w_p = weights
+
+        def loss(p):
+            return w_g * p["l_g"] + w_c * p["l_c"] + w_p * p["l_p"]
+
+        drawn = per_example(x, x_ref, t_r, x_cf, c_params, p_params)
+        rep = lambda a: None if a is None else jnp.repeat(a, s, axis=0)  # noqa: E731
+        flip = per_example(rep(x), rep(x_ref), rep(t_r), x_flip.reshape((n * s,) + x.shape[1:]),
+                           c_params, p_params)
+        l_d, l_f = loss(drawn)[:, None], loss(flip).reshape(n, s)
+        on = logits > 0
+        prob = jax.nn.sigmoid(logits)
+        objective = jnp.mean(prob * jnp.where(on, l_d, l_f)
+                             + (1.0 - prob) * jnp.where(on, l_f, l_d))
+        means = {k: jnp.mean(v) for k, v in drawn.items()}
+        parts = losses.weighted(losses.LossParts(means["l_g"], means["l_c"], means["l_p"],
+                                                 jnp.zeros_like(means["l_g"])), weights)
+        return objective, (parts, {k: v for k, v in means.items() if k.startswith("price_")})
+
     @jax.jit
     def generator_step(g_state: TrainState, batch, *, c_params, p_params=None,
                        weights: losses.Weights):
         def loss_fn(g_params):
+            if alternatives is not None:
+                return local_expectation(g_params, c_params, p_params, batch, weights)
             parts, prices = parts_of(g_params, c_params, p_params, batch)
             parts = losses.weighted(parts, weights)
             return parts.l_cgen, (parts, prices)

@@ -19,6 +19,9 @@ def main(argv=None) -> int:
     p = base_parser(__doc__.splitlines()[0], regression.PRESETS, data_dir=False)
     for w, d in (("alpha", 0.8), ("beta", 0.1), ("gamma", 0.1)):
         p.add_argument(f"--{w}", type=float, default=None, help=f"weight {w} (default {d})")
+    p.add_argument("--presence-grad", choices=["straight_through", "local_expectation"],
+                   default=None, help="how the cube slots' presences learn (the preset's: "
+                   "straight_through on the CPU, local_expectation on the GPU)")
     p.add_argument("--seeds", type=int, nargs="+", default=None,
                    help="run each seed into DIR/seed_<s> (finished ones are read back), then "
                         "DIR/seeds.json and seeds.png: mean and 95 %% interval (overrides --seed)")
@@ -26,7 +29,7 @@ def main(argv=None) -> int:
 
     def run():
         cfg = regression.get_config(args.preset, alpha=args.alpha, beta=args.beta,
-                                    gamma=args.gamma)
+                                    gamma=args.gamma, presence_grad=args.presence_grad)
         out = args.out or f"runs/arm_{args.preset}"
         if args.seeds:
             regression.run_seeds(cfg, out, args.seeds, progress=not args.no_progress)

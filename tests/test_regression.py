@@ -85,8 +85,9 @@ def test_matching_keeps_a_match_that_a_far_pair_would_take():
 
 @pytest.mark.slow
 def test_arm_cube_game_runs_end_to_end(tmp_path):
-    """The default's game (rendered cubes, shifted views, no denoising) on the tiny size."""
-    cfg = regression.get_config("tiny", **regression.IMPROVED)
+    """The GPU preset's game (rendered cubes, shifted views, no denoising, the presences'
+    local-expectation gradient) on the tiny size."""
+    cfg = regression.get_config("tiny", **regression.IMPROVED, presence_grad="local_expectation")
     res = regression.run(cfg, tmp_path / "cubes", progress=False, log=lambda *_: None)
     assert res["config"]["generator"] == "cubes" and "autoencoder_baseline" not in res
     assert res["before_denoising"]["mjx_success_rate"] == res["mjx_success_rate"]
@@ -170,6 +171,89 @@ def test_cube_generator_starts_as_identity_and_draws_whole_cubes(key):
     assert np.all(np.abs(np.asarray(g_on[:, :2])) > 0)
 
 
+def test_cube_alternatives_flip_one_slot_each_and_match_the_drawn_output(key):
+    """``alternatives``: x_drawn is G(x) (slot 0 on, slot 1 off), x_flipped[:, i] the image
+    that ``draw`` gives with slot i's presence flipped; no gradient reaches the logits
+    through them, positions still get one."""
+    G = am.CubeInsertionGenerator(nets.rgb64_arch(4, 8), SCENE.cfg, n_slots=2)
+    arrays, _ = ds.arm_scenes(SCENE, key, 3, batch_size=3, simulate=False, progress=False)
+    x = arrays["images"].astype(np.float32) / 255.0
+    params = G.init(jax.random.key(1), x)["params"]
+    bias = params["Dense_1"]["bias"].reshape(2, 4).at[:, 2].set(jnp.array([3.0, -3.0]))
+    params["Dense_1"] = {**params["Dense_1"], "bias": bias.reshape(-1)}
+    drawn, flipped, logits = G.apply({"params": params}, x, method="alternatives")
+    assert flipped.shape == (3, 2, 64, 64, 3) and logits.shape == (3, 2)
+    np.testing.assert_allclose(np.asarray(drawn), np.asarray(G.apply({"params": params}, x)),
+                               atol=1e-6)
+    for i, flip in enumerate(([-3.0, -3.0], [3.0, 3.0])):
+        b = bias.at[:, 2].set(jnp.array(flip))
+        p_i = {**params, "Dense_1": {**params["Dense_1"], "bias": b.reshape(-1)}}
+        np.testing.assert_allclose(np.asarray(flipped[:, i]),
+                                   np.asarray(G.apply({"params": p_i}, x)), atol=1e-6)
+    assert np.abs(np.asarray(flipped[:, 1]) - np.asarray(drawn)).max() > 0.5  # a cube drawn
+
+    def loss(p):
+        d, f, _ = G.apply({"params": p}, x, method="alternatives")
+        return jnp.mean((d - 0.3) ** 2) + jnp.mean((f - 0.3) ** 2)
+
+    g = np.asarray(jax.grad(loss)(params)["Dense_1"]["bias"].reshape(2, 4))
+    assert np.all(g[:, 2] == 0) and np.all(np.abs(g[:, :2]) > 0)
+
+
+def test_local_expectation_gives_each_choice_its_exact_loss_difference():
+    """With ``alternatives``, a logit's gradient is σ'(l)·(ℓ(on) - ℓ(off)) / S, batch-averaged
+    (here one step of SGD at rate 1 reads it off), whichever way the choice is drawn; the
+    logged parts are those of the drawn output."""
+    import optax
+    from flax.training.train_state import TrainState
+
+    s_, h = 3, 4
+    target = jnp.zeros((h, h, 1)).at[0, 0, 0].set(1.0)
+
+    def draw(params, x, presence):  # slot i lights pixel (i, i) by its presence
+        add = jnp.zeros((s_, h, h, 1)).at[jnp.arange(s_), jnp.arange(s_), jnp.arange(s_), 0].set(1.0)
+        return jnp.clip(x + jnp.einsum("s,shwc->hwc", presence, add) * params["v"], 0, 1)
+
+    def g_apply(params, x):
+        return jax.vmap(lambda xi: draw(params, xi, (params["logit"] > 0).astype(x.dtype)))(x)
+
+    def alternatives(params, x):
+        on = (params["logit"] > 0).astype(x.dtype)
+        flips = jnp.where(jnp.eye(s_, dtype=bool), 1.0 - on, on)
+        drawn = g_apply(params, x)
+        flipped = jax.vmap(lambda xi: jax.vmap(lambda p: draw(params, xi, p))(flips))(x)
+        return drawn, flipped, jnp.broadcast_to(params["logit"], (len(x), s_))
+
+    c_apply = lambda c, x: jnp.zeros((len(x), 1))  # noqa: E731  (a constant critic)
+    p_apply = lambda p, x: jnp.sum(x * target, axis=(1, 2, 3))[:, None]  # noqa: E731
+    x = jnp.zeros((2, h, h, 1))
+    batch = {"x": x, "t_r": jnp.ones((2, 1))}  # P wants pixel (0, 0) lit: slot 0 on
+    params = {"logit": jnp.array([-0.5, 0.7, -0.2]), "v": jnp.array(0.9)}
+    w = losses.regression_weights(0.8, 0.1, 0.1)
+    steps = cgen.make_cgen_steps(g_apply, c_apply, p_apply, alternatives=alternatives)
+    state = TrainState.create(apply_fn=None, params=params, tx=optax.sgd(1.0))
+    new, parts = steps.generator(state, batch, c_params=None, p_params=None, weights=w)
+
+    def ell(presence):  # the per-example loss of one output, as the engine prices it
+        xc = draw(params, x[0], presence)[None]
+        l_g = losses.d_g(x[0], xc[0], "mse")
+        l_c = losses.d_c(c_apply(None, xc)[0], 1.0, "mse")
+        l_p = losses.d_p(p_apply(None, xc)[0], batch["t_r"][0])
+        return w.w_g * l_g + w.w_c * l_c + w.w_p * l_p
+
+    on = (params["logit"] > 0).astype(jnp.float32)
+    sig = jax.nn.sigmoid(params["logit"])
+    want = [sig[i] * (1 - sig[i]) * (ell(on.at[i].set(1.0)) - ell(on.at[i].set(0.0))) / s_
+            for i in range(s_)]
+    np.testing.assert_allclose(np.asarray(params["logit"] - new.params["logit"]),
+                               np.asarray(want), rtol=1e-5, atol=1e-7)
+    assert float(want[0]) < 0  # turning slot 0 on lowers the loss: its logit rises
+    np.testing.assert_allclose(float(parts["l_cgen"]), float(ell(on)), rtol=1e-5)
+    with pytest.raises(ValueError, match="identity and prior"):
+        cgen.make_cgen_steps(g_apply, c_apply, p_apply, alternatives=alternatives,
+                             identity_weight=0.1)
+
+
 def test_surrogate_is_frozen_structurally(key):
     """The regression game trains G only: P's params are an argument of the step, never in the
     optimiser state, and come out of the alternation bit for bit as they went in."""
@@ -210,6 +294,10 @@ def test_config_rejects_bad_settings():
         regression.get_config("tiny", gamma=1.5)
     with pytest.raises(ValueError, match="generator"):
         regression.get_config("tiny", generator="gan")
+    with pytest.raises(ValueError, match="presence_grad must be one of"):
+        regression.get_config("tiny", **regression.IMPROVED, presence_grad="reinforce")
+    with pytest.raises(ValueError, match="is for generator 'cubes'"):
+        regression.get_config("tiny", presence_grad="local_expectation")
     with pytest.raises(ValueError, match="unknown preset"):
         regression.get_config("huge")
 

@@ -68,6 +68,11 @@ class Config:
     # nothing to pre-train or denoise).
     generator: str = "autoencoder"
     n_slots: int = 3  # generator "cubes": the most cubes one counterfactual adds
+    # generator "cubes": how a slot's presence (on / off) learns. "straight_through": the
+    # slope of the soft mask; "local_expectation": the exact loss difference with the slot on
+    # and off (``cgen.make_cgen_steps(alternatives=...)``; n_slots more passes of P and the
+    # critic a step), which also sees what losing a cube costs where P is flat.
+    presence_grad: str = "straight_through"
     denoise: bool = True  # the reported counterfactual is D(G(x)), as in the paper
     # L_p averages P over x' and its copies shifted by this many pixels left, right, up and
     # down (0: P(x') alone): an edit must lower P wherever it sits within P's own training
@@ -85,11 +90,15 @@ class Config:
             check_weight(name, getattr(self, name))
         for f, ok in (("kind_g", ("mse", "bce", "l1+l2")), ("kind_c", ("mse", "bce", "hinge")),
                       ("critic_loss", ("bce", "hinge")),
-                      ("generator", ("autoencoder", "masked_residual", "cubes"))):
+                      ("generator", ("autoencoder", "masked_residual", "cubes")),
+                      ("presence_grad", ("straight_through", "local_expectation"))):
             if getattr(self, f) not in ok:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.presence_grad != "straight_through" and self.generator != "cubes":
+            raise ValueError(f"presence_grad {self.presence_grad!r} is for generator 'cubes' "
+                             f"(slots drawn or not), not {self.generator!r}")
         if self.generator == "cubes" and self.denoise:
             raise ValueError("generator 'cubes' draws rendered cubes, there is no autoencoder "
                              "to denoise with: set denoise=False")
@@ -124,8 +133,11 @@ PAPER = dict(generator="autoencoder", kind_g="mse", kind_c="mse", critic_loss="b
 PRESETS = {
     "quick": Config(nets.rgb64_arch(8, 64), _surrogate(16, 12), **IMPROVED),
     "paper": Config(nets.rgb64_arch(8, 64), _surrogate(16, 12), **PAPER),
+    # The CPU default's game at a GPU's size, the presences learning by their exact loss
+    # difference: with the straight-through slope G switched every cube off within a round on
+    # seeds 0 and 1 (docs/results/arm_gpu_seeds).
     "gpu": Config(nets.rgb64_arch(32, 128), _surrogate(32, 30), n_scenes=24576, n_eval=1024,
-                  rounds=8, batch_size=128, **IMPROVED),
+                  rounds=8, batch_size=128, **IMPROVED, presence_grad="local_expectation"),
     "tiny": Config(nets.rgb64_arch(4, 8), _surrogate(4, 1), n_scenes=256, n_eval=8,
                    batch_size=16, ae_epochs=1, rounds=1, n_figure=4),
 }
@@ -317,9 +329,11 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bo
                             scale=cfg.surrogate.target_scale / cfg.p_unit_m)
     if cfg.p_shift_px:
         p_apply = _ShiftAveraged(p_apply, cfg.p_shift_px)
+    alternatives = (nets.apply_fn(G, "alternatives")
+                    if cfg.presence_grad == "local_expectation" else None)
     steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), p_apply, kind_g=cfg.kind_g,
                                  kind_c=cfg.kind_c, critic=cfg.critic_loss,
-                                 r1_gamma=cfg.r1_gamma)
+                                 r1_gamma=cfg.r1_gamma, alternatives=alternatives)
     g_state = train.new_state(train.VariablesApply(G), g0_params, cfg.g_lr)
     c_state = train.create_state(C, keys["critic"], images[:1], cfg.c_lr)
     weights = losses.regression_weights(cfg.alpha, cfg.beta, cfg.gamma)

@@ -395,6 +395,8 @@ class CubeInsertionGenerator(nn.Module):
     backward pass is the straight-through one of the soft mask ``coverage · sigmoid(logit)``,
     so both a slot's position and its presence get gradients. Presence logits start at
     ``presence_logit0`` (-2: no cube, G starts as the identity; > 0: every slot drawn).
+    ``alternatives`` gives each slot's drawn and flipped images instead, for the engine's
+    local-expectation gradient of the presences.
     """
 
     arch: object  # nets.ConvArch of the encoder
@@ -404,7 +406,7 @@ class CubeInsertionGenerator(nn.Module):
     presence_logit0: float = -2.0
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, alternatives: bool = False):
         from cgen_jax import nets
 
         feats = nets.act(nn.Dense(self.hidden)(nets.ConvTrunk(self.arch)(x)))
@@ -413,24 +415,49 @@ class CubeInsertionGenerator(nn.Module):
         raw = raw.reshape((-1, self.n_slots, 4))
         xy = jnp.tanh(raw[..., :2]) * self.cfg.table_half_m * 0.9
         yaw = jax.nn.sigmoid(raw[..., 3]) * jnp.pi / 2
-        return jax.vmap(self.draw)(x.reshape((-1,) + x.shape[-3:]), xy, yaw,
-                                   raw[..., 2]).reshape(x.shape)
+        images = x.reshape((-1,) + x.shape[-3:])
+        if alternatives:
+            return jax.vmap(self._flips)(images, xy, yaw, raw[..., 2])
+        return jax.vmap(self.draw)(images, xy, yaw, raw[..., 2]).reshape(x.shape)
+
+    def alternatives(self, x: jax.Array):
+        """G's discrete choices spelled out, for a local-expectation gradient of the presences
+        (``cgen.make_cgen_steps(alternatives=...)``): ``(x_drawn [B, H, W, 3], x_flipped
+        [B, S, H, W, 3], logits [B, S])``. ``x_drawn`` is ``G(x)`` with no gradient path to the
+        presences (each slot drawn or not, as ``__call__`` draws it), ``x_flipped[:, i]`` the
+        same with slot ``i``'s presence flipped; positions get gradients through both."""
+        return self(x, alternatives=True)
+
+    def _coverage(self, image, xy, yaw):
+        cfg = self.cfg
+        colors = jnp.asarray(PALETTE)[jnp.arange(self.n_slots) % len(PALETTE)]
+        cam = rd.camera([0.0, 0.0], jnp.pi / 2, 2 * cfg.table_half_m)
+        return rd.coverage(rd.boxes(xy, cfg.cube_half_m, yaw, colors), cam, image.shape[0],
+                           image.shape[1]), colors
+
+    @staticmethod
+    def _composite(image, alpha, colors):
+        for i in range(alpha.shape[0]):
+            a = alpha[i][..., None]
+            image = image * (1.0 - a) + a * colors[i]
+        return image
 
     def draw(self, image: jax.Array, xy: jax.Array, yaw: jax.Array, logit: jax.Array
              ) -> jax.Array:
         """``image [H, W, 3]`` with the slots at ``xy [S, 2]``, turned by ``yaw [S]``, drawn
         where ``logit [S] > 0``."""
-        cfg, h = self.cfg, image.shape[0]
-        colors = jnp.asarray(PALETTE)[jnp.arange(self.n_slots) % len(PALETTE)]
-        cam = rd.camera([0.0, 0.0], jnp.pi / 2, 2 * cfg.table_half_m)
-        cov = rd.coverage(rd.boxes(xy, cfg.cube_half_m, yaw, colors), cam, h, image.shape[1])
+        cov, colors = self._coverage(image, xy, yaw)
         soft = cov * jax.nn.sigmoid(logit)[:, None, None]
         hard = cov * (logit > 0)[:, None, None]
-        alpha = soft + jax.lax.stop_gradient(hard - soft)
-        for i in range(self.n_slots):
-            a = alpha[i][..., None]
-            image = image * (1.0 - a) + a * colors[i]
-        return image
+        return self._composite(image, soft + jax.lax.stop_gradient(hard - soft), colors)
+
+    def _flips(self, image, xy, yaw, logit):
+        cov, colors = self._coverage(image, xy, yaw)
+        on = (logit > 0).astype(cov.dtype)
+        flipped = jnp.where(jnp.eye(self.n_slots, dtype=bool), 1.0 - on, on)  # row i: i flipped
+        drawn = self._composite(image, cov * on[:, None, None], colors)
+        return drawn, jax.vmap(lambda p: self._composite(image, cov * p[:, None, None],
+                                                         colors))(flipped), logit
 
 
 def _slot_bias(n_slots: int, presence_logit0: float = -2.0):
