@@ -306,3 +306,22 @@ def test_the_robustness_script_refuses_augmentation_flags_that_would_do_nothing(
         with pytest.raises(SystemExit):
             script.main(["--preset", "tiny", *argv])
         assert "--augment-" in capsys.readouterr().err
+
+
+def test_a_run_saved_before_a_config_field_existed_matches_only_at_its_default():
+    """``same_config``: a field the saved config lacks is the old behaviour only at the field's
+    default (the arm's CPU runs predate ``presence_grad``; the GPU preset's value is not it)."""
+    import dataclasses
+
+    from cgen_jax.io import to_jsonable
+    from cgen_jax.pipelines import regression
+    from cgen_jax.pipelines.common import same_config
+    for preset, same in (("quick", True), ("gpu", False)):
+        cfg = regression.get_config(preset)
+        saved = to_jsonable(dataclasses.asdict(cfg))
+        assert same_config(saved, cfg)
+        del saved["presence_grad"]
+        assert same_config(saved, cfg) is same
+    saved["n_slots"] = 5
+    assert not same_config(saved, regression.get_config("quick"))
+    assert not same_config(None, regression.get_config("quick"))

@@ -98,15 +98,28 @@ def host_cpu() -> str:
 def finished_results(path, *, seed: int, config=None) -> dict | None:
     """The ``results.json`` at ``path`` when it is readable, of ``seed`` and, with ``config``
     (a config dataclass), of that config; else None. The check every ``--seeds`` read-back
-    starts from."""
+    starts from (the config compared by ``same_config``)."""
     try:
         r = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
-    if r.get("seed") != seed or (config is not None and r.get("config") != to_jsonable(
-            dataclasses.asdict(config))):
+    if r.get("seed") != seed or (config is not None and not same_config(r.get("config"),
+                                                                         config)):
         return None
     return r
+
+
+def same_config(saved, config) -> bool:
+    """Whether ``saved`` (a run's JSON config) is ``config`` (a config dataclass). A field
+    ``saved`` lacks (added to the dataclass since) counts as equal when ``config`` holds that
+    field's default, which keeps the old behaviour."""
+    if not isinstance(saved, dict):
+        return False
+    want = to_jsonable(dataclasses.asdict(config))
+    defaults = {f.name: to_jsonable(f.default) for f in dataclasses.fields(config)
+                if f.default is not dataclasses.MISSING}
+    new = {k for k in set(want) - set(saved) if k in defaults and want[k] == defaults[k]}
+    return {k: v for k, v in want.items() if k not in new} == saved
 
 
 def mean_ci(d: dict, fmt: str = ".3f", missing: str = "–") -> str:

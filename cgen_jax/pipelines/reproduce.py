@@ -23,7 +23,8 @@ import numpy as np
 from cgen_jax import metrics, plots
 from cgen_jax.io import to_jsonable, write_json
 from cgen_jax.pipelines import classification, regression, robustness
-from cgen_jax.pipelines.common import finished_results, mean_ci, run_record, runs_line
+from cgen_jax.pipelines.common import (finished_results, mean_ci, run_record, runs_line,
+                                       same_config)
 
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {"quick": "CPU default", "gpu": "GPU preset"}
@@ -208,8 +209,7 @@ def _stale(e: Experiment, preset: str, s: dict) -> str | None:
     if list(s.get("seeds", [])) != list(e.seeds[preset]):
         return f"its seeds are {s.get('seeds')}, the reproduction's {list(e.seeds[preset])}"
     if e.name == "arm":
-        want = to_jsonable(dataclasses.asdict(regression.get_config(e.flags(preset)["--preset"])))
-        if s.get("config") != want:
+        if not same_config(s.get("config"), regression.get_config(e.flags(preset)["--preset"])):
             return "its runs' config is not the preset's"
     elif e.name == "robustness_augment" and (s.get("augment") or {}).get("decks") != "failure":
         return "its augmentation is not the failure decks --augment runs"
