@@ -112,3 +112,45 @@ def test_the_readmes_tables_are_what_their_json_gives(tmp_path):
         path.write_text(json.dumps(s))
         assert rp.render(readme, tmp_path) != readme
         path.write_text(json.dumps(json.loads((REPO / path.relative_to(tmp_path)).read_text())))
+
+
+# The package's layers: the generic modules (the cGen game, searches, networks, metrics, I/O)
+# know no scene; the library (everything but the pipelines) knows no pipeline.
+SCENES = ("cgen_jax.sim", "cgen_jax.control", "cgen_jax.verify", "cgen_jax.verify_husky")
+GENERIC = ("nets", "losses", "train", "cgen", "search", "metrics", "robustness", "plots", "io",
+           "checkpoint", "data")
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module ``path`` imports, at any depth of its code (``from cgen_jax import sim``
+    counts as ``cgen_jax.sim``)."""
+    import ast
+
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            found.add(node.module)
+            found |= {f"{node.module}.{a.name}" for a in node.names}
+    return found
+
+
+def _under(name: str, prefixes) -> bool:
+    return any(name == p or name.startswith(p + ".") for p in prefixes)
+
+
+def test_generic_modules_import_no_scene_and_the_library_no_pipeline():
+    pkg = REPO / "cgen_jax"
+    bad = []
+    for f in sorted(pkg.rglob("*.py")):
+        mod = ".".join(f.relative_to(REPO).with_suffix("").parts).removesuffix(".__init__")
+        rel = mod.removeprefix("cgen_jax.")
+        imports = _imports(f)
+        if _under(rel, GENERIC):
+            bad += [f"{mod} imports the scene module {i}" for i in imports if _under(i, SCENES)]
+        if not _under(mod, ("cgen_jax.pipelines",)):
+            bad += [f"{mod} imports the pipeline {i}" for i in imports
+                    if _under(i, ("cgen_jax.pipelines",))]
+    assert not bad, "; ".join(sorted(bad))
+    assert _under("cgen_jax.sim.arm", SCENES) and not _under("cgen_jax.simulate", SCENES)
