@@ -1,5 +1,7 @@
 """Report, never fail: which pinned packages (constraints.txt) a plain `pip install -e .[test]`
-would move today, and to what (pip's dry-run resolver; nothing is installed)."""
+would move today, and to what (pip's dry-run resolver; nothing is installed). It resolves a
+copy of pyproject.toml in a temporary folder, so it writes nothing into the checkout and may run
+beside the install and the tests."""
 import json
 import subprocess
 import sys
@@ -15,8 +17,13 @@ for line in (root / "constraints.txt").read_text().splitlines():
         pins[name.lower().replace("_", "-")] = version
 with tempfile.TemporaryDirectory() as tmp:
     report = Path(tmp) / "report.json"
+    project = Path(tmp) / "project"  # the metadata files and an empty package
+    (project / "cgen_jax").mkdir(parents=True)
+    (project / "cgen_jax" / "__init__.py").write_text("")
+    for name in ("pyproject.toml", "README.md"):
+        (project / name).write_text((root / name).read_text())
     subprocess.run([sys.executable, "-m", "pip", "install", "--dry-run", "--ignore-installed",
-                    "--quiet", "--report", str(report), "-e", f"{root}[test]"],
+                    "--quiet", "--report", str(report), f"{project}[test]"],
                    check=True, timeout=180, capture_output=True)
     resolved = {i["metadata"]["name"].lower().replace("_", "-"): i["metadata"]["version"]
                 for i in json.loads(report.read_text())["install"]}
