@@ -33,10 +33,11 @@ def main(argv=None) -> int:
     p = base_parser(__doc__.splitlines()[0], robustness.PRESETS, data_dir=False)
     p.add_argument("--fresh", action="store_true",
                    help="retrain everything instead of reusing the checkpoints in --out")
-    p.add_argument("--augment", nargs="?", const="b", choices=["b", "c"], default=None,
+    p.add_argument("--augment", nargs="?", const="b", choices=["a", "b", "c"], default=None,
                    help="also run the counterfactual data augmentation of controller b (or "
-                        "the one named): retrain it on demos of its counterfactual decks and "
-                        "compare tours on held-out cones+barriers layouts")
+                        "the one named; a with the failure decks only): retrain it on demos of "
+                        "its counterfactual decks and compare tours on held-out cones+barriers "
+                        "layouts")
     p.add_argument("--augment-decks", choices=["failure", "goal"], default=None,
                    help="with --augment: its failure-inducing deck edits on fresh layouts "
                         "(failure, the default) or its goal-reaching counterfactual decks on "

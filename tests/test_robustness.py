@@ -60,6 +60,13 @@ def test_bad_inputs_and_configs_are_refused():
         robustness.AugmentConfig(decks="random")
     with pytest.raises(ValueError, match="eval_layouts must be positive"):
         robustness.AugmentConfig(eval_layouts=0)
+    tiny = robustness.get_config("tiny")
+    for kw in ({"augment": "d"}, {"augment": "a", "space": "latent"}):
+        with pytest.raises(ValueError, match="augment"):
+            robustness.run(tiny, "/nonexistent/never_written", **kw)
+    with pytest.raises(ValueError, match="augment 'a' is for the failure decks"):
+        robustness.run(dataclasses.replace(tiny, augment=robustness.AugmentConfig(decks="goal")),
+                       "/nonexistent/never_written", augment="a")
 
 
 def test_cf_sweep_is_the_batched_search_on_the_scenario_goal_grid():

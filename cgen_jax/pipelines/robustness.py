@@ -301,16 +301,21 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         ``out_dir`` are removed first); otherwise what a run of the same settings left there
         is reused: the trained networks (``checkpoints/``) and each scene sweep
         (``sweeps/``, while its inputs and the package's sources are unchanged).
-      augment: "b" or "c": also run the counterfactual data augmentation of that controller
-        (``augment``; results under ``"augment"``, figure ``augment.png``).
+      augment: "b" or "c" (or "a", with the failure decks): also run the counterfactual data
+        augmentation of that controller (``augment``; results under ``"augment"``, figure
+        ``augment.png``).
       space: where the counterfactuals are searched: "scene" (the deck itself, every one
         built and driven in MJX), "latent" (the paper's VAE latent, the frame parsed back into
         a deck) or "both" (the latent path reported beside the scene's on the same pairs).
         The per-controller headline numbers (and the findings) come from the scene's first
         mode unless ``space`` is "latent".
     """
-    if augment is not None and augment not in ("b", "c"):
-        raise ValueError(f"augment is for controller b or c, got {augment!r}")
+    if augment is not None and augment not in ("a", "b", "c"):
+        raise ValueError(f"augment is for controller a, b or c, got {augment!r}")
+    if augment == "a" and (space == "latent" or cfg.augment.decks != "failure"):
+        raise ValueError("augment 'a' is for the failure decks in scene space (a's goal-reaching "
+                         "and latent augmentations are not built): use decks='failure' and "
+                         "space 'scene' or 'both'")
     if space not in SPACES:
         raise ValueError(f"space must be one of {', '.join(SPACES)}, got {space!r}")
     out = Path(out_dir)
