@@ -266,6 +266,10 @@ def test_reproduce_reads_finished_seeds_back_and_writes_their_summary_and_table(
     table = (tmp_path / "README.md").read_text()
     assert "| mnist | CPU default | 0, 1, 2, 3, 4 | valid by both oracles 0.900 [" in table
     assert "flagged collapsed on 1 of 5" in table and "owed" in table  # the arm's row
+    assert "| 0.0 min |" in table  # each run's timings_s: 1 s a seed
+    assert rp.seed_minutes({"runs": [{"total_s": 60.0}, {"total_s": None}, {"total_s": 180.0}]}
+                           ) == "2.0 min"
+    assert rp.seed_minutes({"runs": [{}]}) == "–"
     # a run of another preset's config is not a finished run of this one
     bad = tmp_path / e.folder("quick") / "seed_0" / "results.json"
     r = json.loads(bad.read_text())

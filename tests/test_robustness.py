@@ -584,6 +584,13 @@ def test_seed_summary_of_scene_rates_and_finished_runs_are_read_back(tmp_path):
     assert robustness.finished_run(path, cfg, seed=3) is None
     assert robustness.finished_run(path, cfg, seed=2, augment="b") is None
     assert robustness.finished_run(path, robustness.get_config("quick"), seed=2) is None
+    # the augmentation's settings matter only to a run that augments
+    other = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, eval_layouts=9))
+    assert robustness.finished_run(path, other, seed=2)["device"] == "cpu"
+    write_json(path, {"seed": 2, "space": "scene", "device": "cpu", "augment": {
+        "controller": "b"}, "config": dataclasses.asdict(cfg)})
+    assert robustness.finished_run(path, cfg, seed=2, augment="b")["device"] == "cpu"
+    assert robustness.finished_run(path, other, seed=2, augment="b") is None
     path.write_text("{not json")
     assert robustness.finished_run(path, cfg, seed=2) is None
     write_json(path, {"seed": 2, "space": "scene", "device": "gpu",

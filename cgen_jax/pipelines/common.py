@@ -109,13 +109,14 @@ def finished_results(path, *, seed: int, config=None) -> dict | None:
     return r
 
 
-def same_config(saved, config) -> bool:
-    """Whether ``saved`` (a run's JSON config) is ``config`` (a config dataclass). A field
-    ``saved`` lacks (added to the dataclass since) counts as equal when ``config`` holds that
-    field's default, which keeps the old behaviour."""
+def same_config(saved, config, ignore: tuple[str, ...] = ()) -> bool:
+    """Whether ``saved`` (a run's JSON config) is ``config`` (a config dataclass), the fields
+    ``ignore`` aside. A field ``saved`` lacks (added to the dataclass since) counts as equal
+    when ``config`` holds that field's default, which keeps the old behaviour."""
     if not isinstance(saved, dict):
         return False
-    want = to_jsonable(dataclasses.asdict(config))
+    saved = {k: v for k, v in saved.items() if k not in ignore}
+    want = {k: v for k, v in to_jsonable(dataclasses.asdict(config)).items() if k not in ignore}
     defaults = {f.name: to_jsonable(f.default) for f in dataclasses.fields(config)
                 if f.default is not dataclasses.MISSING}
     new = {k for k in set(want) - set(saved) if k in defaults and want[k] == defaults[k]}

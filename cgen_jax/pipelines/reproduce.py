@@ -231,11 +231,22 @@ def headline_table(root: Path = ROOT) -> str:
     return robustness.headline_table(summaries)
 
 
+def seed_minutes(summary: dict) -> str:
+    """A summary's mean wall time a seed in minutes, from its ``total_s`` (over seeds) or its
+    runs' (each run's own, as far as they recorded it): "–" where none did. A seed read back
+    from an earlier run counts that run's time."""
+    total = summary.get("total_s")
+    vals = (total.get("per_seed") if isinstance(total, dict) else
+            [r.get("total_s") for r in summary.get("runs", [])])
+    vals = [v for v in vals or [] if v is not None]
+    return f"{np.mean(vals) / 60:.1f} min" if vals else "–"
+
+
 def results_table(root: Path = ROOT) -> str:
     """Every other experiment over its seeds, one row a preset, from its seeds.json (a row
     says "owed" with the command where that file is absent)."""
     lines = ["| experiment | preset | seeds | result (mean [95 % t-interval] over seeds) "
-             "| machine, versions, commit |", "|---|---|---|---|---|"]
+             "| time a seed | machine, versions, commit |", "|---|---|---|---|---|---|"]
     for name, e in EXPERIMENTS.items():
         if name == "robustness":
             continue
@@ -243,14 +254,14 @@ def results_table(root: Path = ROOT) -> str:
             path = root / e.folder(preset) / "seeds.json"
             if not path.is_file():
                 lines.append(f"| {name} | {label} | – | owed: `python experiments/reproduce.py "
-                             f"--preset {preset} --only {name}` | – |")
+                             f"--preset {preset} --only {name}` | – | – |")
                 continue
             s = json.loads(path.read_text())
             stale = _stale(e, preset, s)
             if stale:
                 lines.append(f"| {name} | {label} | {', '.join(map(str, s['seeds']))} | owed: "
                              f"{stale}; `python experiments/reproduce.py --preset {preset} "
-                             f"--only {name}` | – |")
+                             f"--only {name}` | – | – |")
                 continue
             if name == "robustness_augment":
                 aug, tours = s["augment"], s["augment"]["models"]
@@ -280,7 +291,7 @@ def results_table(root: Path = ROOT) -> str:
                        f"{len(s['seeds'])}")
             line = runs_line(s).split("; ", 1)[1]
             lines.append(f"| {name} | {label} | {', '.join(map(str, s['seeds']))} | {res} | "
-                         f"{line} (`{e.folder(preset)}/seeds.json`) |")
+                         f"{seed_minutes(s)} | {line} (`{e.folder(preset)}/seeds.json`) |")
     return "\n".join(lines) + "\n"
 
 

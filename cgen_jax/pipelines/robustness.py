@@ -38,7 +38,7 @@ from cgen_jax.io import write_json, write_npz
 from cgen_jax.metrics import over_seeds
 from cgen_jax.pipelines import husky, husky_failure, husky_scene
 from cgen_jax.pipelines.common import (Stages, cached, device_kind, finished_results, pick,
-                                       provenance, run_record, runs_line)
+                                       provenance, run_record, runs_line, same_config)
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
 
@@ -1436,9 +1436,12 @@ def augment_over_seeds(blocks: list[dict]) -> dict:
 def finished_run(path, cfg: Config, *, seed: int, space: str = "scene",
                  augment: str | None = None) -> dict | None:
     """The ``results.json`` at ``path`` when a finished run of these settings wrote it (the same
-    config, seed, space and augmentation; any machine), else None."""
-    r = finished_results(path, seed=seed, config=cfg)
-    same = (r is not None and r.get("space") == space
+    config, seed, space and augmentation; any machine), else None. Without ``augment`` the
+    augmentation's settings, which such a run does not use, are not compared."""
+    r = finished_results(path, seed=seed)
+    same = (r is not None and same_config(r.get("config"), cfg,
+                                          ignore=() if augment else ("augment",))
+            and r.get("space") == space
             and (r.get("augment") or {}).get("controller") == augment)
     return r if same else None
 
