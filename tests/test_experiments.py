@@ -329,3 +329,26 @@ def test_a_run_saved_before_a_config_field_existed_matches_only_at_its_default()
     saved["n_slots"] = 5
     assert not same_config(saved, regression.get_config("quick"))
     assert not same_config(None, regression.get_config("quick"))
+
+
+def test_an_augmentation_summary_of_other_settings_is_owed(tmp_path):
+    """``_stale``: the robustness_augment row is current only when every seed's run is of the
+    config the reproduction's command gives (here: a second draw of 64 layouts, not 256)."""
+    import dataclasses
+
+    from cgen_jax.io import write_json
+    from cgen_jax.pipelines import reproduce as rp
+    e = rp.EXPERIMENTS["robustness_augment"]
+    cfg = rp._augment_config(e, "quick")
+    assert cfg.augment.tour_layouts == 256 and cfg.augment.eval_layouts == 256
+    seeds = list(e.seeds["quick"])
+    summary = {"seeds": seeds, "augment": {"decks": "failure"}}
+    for c, stale in ((cfg, None), (dataclasses.replace(cfg, augment=dataclasses.replace(
+            cfg.augment, eval_layouts=64)), "seed 0's run is not of the preset's config")):
+        for k in seeds:
+            write_json(tmp_path / e.folder("quick") / f"seed_{k}" / "results.json",
+                       {"seed": k, "space": "scene", "augment": {"controller": "b"},
+                        "config": dataclasses.asdict(c)})
+        assert rp._stale(e, "quick", summary, tmp_path) == stale
+    assert "not the failure decks" in rp._stale(e, "quick", {**summary, "augment": {
+        "decks": "goal"}}, tmp_path)

@@ -1,6 +1,7 @@
 """The arm regression cGen: verification by execution, the modification counts, the hop rule's
 left-to-right catch, the frozen surrogate, the denoising pass and the experiment end to end."""
 
+import dataclasses
 import json
 
 import jax
@@ -85,9 +86,8 @@ def test_matching_keeps_a_match_that_a_far_pair_would_take():
 
 @pytest.mark.slow
 def test_arm_cube_game_runs_end_to_end(tmp_path):
-    """The GPU preset's game (rendered cubes, shifted views, no denoising, the presences'
-    local-expectation gradient) on the tiny size."""
-    cfg = regression.get_config("tiny", **regression.IMPROVED, presence_grad="local_expectation")
+    """The default's game (rendered cubes, shifted views, no denoising) on the tiny size."""
+    cfg = regression.get_config("tiny", **regression.IMPROVED)
     res = regression.run(cfg, tmp_path / "cubes", progress=False, log=lambda *_: None)
     assert res["config"]["generator"] == "cubes" and "autoencoder_baseline" not in res
     assert res["before_denoising"]["mjx_success_rate"] == res["mjx_success_rate"]
@@ -201,57 +201,98 @@ def test_cube_alternatives_flip_one_slot_each_and_match_the_drawn_output(key):
 
 
 def test_local_expectation_gives_each_choice_its_exact_loss_difference():
-    """With ``alternatives``, a logit's gradient is σ'(l)·(ℓ(on) - ℓ(off)) / S, batch-averaged
-    (here one step of SGD at rate 1 reads it off), whichever way the choice is drawn; the
-    logged parts are those of the drawn output."""
+    """With ``alternatives``, a logit's gradient is σ'(l)·(ℓ(on) - ℓ(off)) / S averaged over
+    the batch (one step of SGD at rate 1 reads it off), whichever way each choice is drawn:
+    here two different examples whose logits differ, so a batch mixed up (tiled for repeated,
+    a wrong reshape) fails; the logged parts are those of the drawn outputs."""
     import optax
     from flax.training.train_state import TrainState
 
     s_, h = 3, 4
     target = jnp.zeros((h, h, 1)).at[0, 0, 0].set(1.0)
+    lights = jnp.zeros((s_, h, h, 1)).at[jnp.arange(s_), jnp.arange(s_), jnp.arange(s_),
+                                          0].set(1.0)
 
-    def draw(params, x, presence):  # slot i lights pixel (i, i) by its presence
-        add = jnp.zeros((s_, h, h, 1)).at[jnp.arange(s_), jnp.arange(s_), jnp.arange(s_), 0].set(1.0)
-        return jnp.clip(x + jnp.einsum("s,shwc->hwc", presence, add) * params["v"], 0, 1)
+    def logits_of(params, xi):  # the last pixel of an example shifts its logits
+        return params["logit"] + params["shift"] * xi[h - 1, h - 1, 0]
+
+    def draw(params, xi, presence):  # slot i lights pixel (i, i) by its presence
+        return jnp.clip(xi + jnp.einsum("s,shwc->hwc", presence, lights) * params["v"], 0, 1)
 
     def g_apply(params, x):
-        return jax.vmap(lambda xi: draw(params, xi, (params["logit"] > 0).astype(x.dtype)))(x)
+        return jax.vmap(lambda xi: draw(params, xi, (logits_of(params, xi) > 0).astype(
+            x.dtype)))(x)
 
     def alternatives(params, x):
-        on = (params["logit"] > 0).astype(x.dtype)
-        flips = jnp.where(jnp.eye(s_, dtype=bool), 1.0 - on, on)
-        drawn = g_apply(params, x)
-        flipped = jax.vmap(lambda xi: jax.vmap(lambda p: draw(params, xi, p))(flips))(x)
-        return drawn, flipped, jnp.broadcast_to(params["logit"], (len(x), s_))
+        def one(xi):
+            on = (logits_of(params, xi) > 0).astype(x.dtype)
+            flips = jnp.where(jnp.eye(s_, dtype=bool), 1.0 - on, on)
+            return jax.vmap(lambda p: draw(params, xi, p))(flips)
+        return g_apply(params, x), jax.vmap(one)(x), jax.vmap(lambda xi: logits_of(params,
+                                                                                  xi))(x)
 
     c_apply = lambda c, x: jnp.zeros((len(x), 1))  # noqa: E731  (a constant critic)
     p_apply = lambda p, x: jnp.sum(x * target, axis=(1, 2, 3))[:, None]  # noqa: E731
-    x = jnp.zeros((2, h, h, 1))
-    batch = {"x": x, "t_r": jnp.ones((2, 1))}  # P wants pixel (0, 0) lit: slot 0 on
-    params = {"logit": jnp.array([-0.5, 0.7, -0.2]), "v": jnp.array(0.9)}
+    x = jnp.zeros((2, h, h, 1)).at[1, h - 1, h - 1, 0].set(1.0)
+    batch = {"x": x, "t_r": jnp.array([[1.0], [0.0]])}  # example 0 wants pixel (0, 0) lit
+    params = {"logit": jnp.array([-0.5, 0.7, -0.2]), "shift": jnp.array([1.0, -1.5, 0.5]),
+              "v": jnp.array(0.9)}
     w = losses.regression_weights(0.8, 0.1, 0.1)
     steps = cgen.make_cgen_steps(g_apply, c_apply, p_apply, alternatives=alternatives)
     state = TrainState.create(apply_fn=None, params=params, tx=optax.sgd(1.0))
     new, parts = steps.generator(state, batch, c_params=None, p_params=None, weights=w)
 
-    def ell(presence):  # the per-example loss of one output, as the engine prices it
-        xc = draw(params, x[0], presence)[None]
-        l_g = losses.d_g(x[0], xc[0], "mse")
+    def ell(b, presence):  # example b's loss with these presences, as the engine prices it
+        xc = draw(params, x[b], presence)[None]
+        l_g = losses.d_g(x[b], xc[0], "mse")
         l_c = losses.d_c(c_apply(None, xc)[0], 1.0, "mse")
-        l_p = losses.d_p(p_apply(None, xc)[0], batch["t_r"][0])
+        l_p = losses.d_p(p_apply(None, xc)[0], batch["t_r"][b])
         return w.w_g * l_g + w.w_c * l_c + w.w_p * l_p
 
-    on = (params["logit"] > 0).astype(jnp.float32)
-    sig = jax.nn.sigmoid(params["logit"])
-    want = [sig[i] * (1 - sig[i]) * (ell(on.at[i].set(1.0)) - ell(on.at[i].set(0.0))) / s_
-            for i in range(s_)]
+    want, drawn = jnp.zeros(s_), []
+    for b in range(2):
+        lg = logits_of(params, x[b])
+        on = (lg > 0).astype(jnp.float32)
+        sig = jax.nn.sigmoid(lg)
+        want += jnp.array([sig[i] * (1 - sig[i]) * (ell(b, on.at[i].set(1.0))
+                                                  - ell(b, on.at[i].set(0.0)))
+                           for i in range(s_)]) / (2 * s_)
+        drawn.append(ell(b, on))
     np.testing.assert_allclose(np.asarray(params["logit"] - new.params["logit"]),
                                np.asarray(want), rtol=1e-5, atol=1e-7)
-    assert float(want[0]) < 0  # turning slot 0 on lowers the loss: its logit rises
-    np.testing.assert_allclose(float(parts["l_cgen"]), float(ell(on)), rtol=1e-5)
+    np.testing.assert_allclose(float(parts["l_cgen"]), float(np.mean(drawn)), rtol=1e-5)
     with pytest.raises(ValueError, match="identity and prior"):
         cgen.make_cgen_steps(g_apply, c_apply, p_apply, alternatives=alternatives,
                              identity_weight=0.1)
+
+
+def test_the_gpu_presets_presences_learn_by_their_local_expectation(key):
+    """``regression.cgen_steps``: with presence_grad="local_expectation" the game's generator
+    step descends the slots' local expectation (``alternatives``), which moves an absent
+    slot's presence logit by another amount than the straight-through slope does."""
+    import optax
+    from flax.training.train_state import TrainState
+    cfg = regression.get_config("tiny", **regression.IMPROVED)
+    G = am.CubeInsertionGenerator(cfg.arch, SCENE.cfg, n_slots=2)
+    C = nets.Classifier(cfg.arch, num_outputs=1)
+    arrays, _ = ds.arm_scenes(SCENE, key, 2, batch_size=2, simulate=False, progress=False)
+    x = arrays["images"].astype(np.float32) / 255.0
+    g_params = G.init(jax.random.key(1), x)["params"]
+    c_params = C.init(jax.random.key(2), x)["params"]
+    p_apply = lambda p, xs: jnp.mean(xs[..., 1:2], axis=(1, 2))  # noqa: E731  (a toy P)
+    batch = {"x": x, "t_r": jnp.ones((2, 1))}
+    moved = {}
+    for grad in ("straight_through", "local_expectation"):
+        steps = regression.cgen_steps(dataclasses.replace(cfg, presence_grad=grad), G, C,
+                                      p_apply)
+        state = TrainState.create(apply_fn=None, params=g_params, tx=optax.sgd(1.0))
+        new, parts = steps.generator(state, batch, c_params=c_params, p_params=None,
+                                     weights=losses.regression_weights())
+        assert np.isfinite(float(parts["l_cgen"]))
+        moved[grad] = np.asarray(new.params["Dense_1"]["bias"] - g_params["Dense_1"]["bias"]
+                                 ).reshape(2, 4)[:, 2]
+    assert np.all(moved["local_expectation"] != 0)
+    assert not np.allclose(moved["local_expectation"], moved["straight_through"])
 
 
 def test_surrogate_is_frozen_structurally(key):

@@ -185,6 +185,16 @@ def _generator(cfg: Config, arm_cfg: am.ArmConfig | None = None):
     return nets.Autoencoder(cfg.arch), None
 
 
+def cgen_steps(cfg: Config, G, C, p_apply) -> cgen.CGenSteps:
+    """The game's steps for generator ``G``, critic ``C`` and the surrogate ``p_apply``: the
+    cube slots' presences learn by their local expectation where ``cfg.presence_grad`` says."""
+    alternatives = (nets.apply_fn(G, "alternatives")
+                    if cfg.presence_grad == "local_expectation" else None)
+    return cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), p_apply, kind_g=cfg.kind_g,
+                                kind_c=cfg.kind_c, critic=cfg.critic_loss,
+                                r1_gamma=cfg.r1_gamma, alternatives=alternatives)
+
+
 def _pretrain_generator(cfg: Config, G, ae_method, key, x, progress: bool):
     k_init, k_train = jax.random.split(key)
     state = train.create_autoencoder_state(G, k_init, x, cfg.lr)
@@ -329,11 +339,7 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bo
                             scale=cfg.surrogate.target_scale / cfg.p_unit_m)
     if cfg.p_shift_px:
         p_apply = _ShiftAveraged(p_apply, cfg.p_shift_px)
-    alternatives = (nets.apply_fn(G, "alternatives")
-                    if cfg.presence_grad == "local_expectation" else None)
-    steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), p_apply, kind_g=cfg.kind_g,
-                                 kind_c=cfg.kind_c, critic=cfg.critic_loss,
-                                 r1_gamma=cfg.r1_gamma, alternatives=alternatives)
+    steps = cgen_steps(cfg, G, C, p_apply)
     g_state = train.new_state(train.VariablesApply(G), g0_params, cfg.g_lr)
     c_state = train.create_state(C, keys["critic"], images[:1], cfg.c_lr)
     weights = losses.regression_weights(cfg.alpha, cfg.beta, cfg.gamma)

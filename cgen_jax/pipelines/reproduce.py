@@ -203,7 +203,16 @@ BLOCKS = {
 }
 
 
-def _stale(e: Experiment, preset: str, s: dict) -> str | None:
+def _augment_config(e: Experiment, preset: str) -> robustness.Config:
+    """The config ``robustness.py`` runs with this experiment's arguments at ``preset``."""
+    flags = e.flags(preset)
+    cfg = robustness.get_config(flags["--preset"])
+    tours = int(flags.get("--augment-tours", cfg.augment.tour_layouts))
+    return dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment,
+                                                                tour_layouts=tours))
+
+
+def _stale(e: Experiment, preset: str, s: dict, root: Path = ROOT) -> str | None:
     """Why the summary ``s`` is not this experiment's current result at ``preset`` (other
     seeds, another config or command), else None."""
     if list(s.get("seeds", [])) != list(e.seeds[preset]):
@@ -211,8 +220,14 @@ def _stale(e: Experiment, preset: str, s: dict) -> str | None:
     if e.name == "arm":
         if not same_config(s.get("config"), regression.get_config(e.flags(preset)["--preset"])):
             return "its runs' config is not the preset's"
-    elif e.name == "robustness_augment" and (s.get("augment") or {}).get("decks") != "failure":
-        return "its augmentation is not the failure decks --augment runs"
+    elif e.name == "robustness_augment":
+        if (s.get("augment") or {}).get("decks") != "failure":
+            return "its augmentation is not the failure decks --augment runs"
+        cfg, folder = _augment_config(e, preset), root / e.folder(preset)
+        for k in s["seeds"]:
+            if robustness.finished_run(folder / f"seed_{k}" / "results.json", cfg, seed=k,
+                                       augment=e.flags(preset)["--augment"]) is None:
+                return f"seed {k}'s run is not of the preset's config"
     elif not e.own_seeds and s.get("command") != [*e.args[preset], "--seed", "<s>"]:
         return "its command is not the reproduction's"
     return None
@@ -257,7 +272,7 @@ def results_table(root: Path = ROOT) -> str:
                              f"--preset {preset} --only {name}` | – | – |")
                 continue
             s = json.loads(path.read_text())
-            stale = _stale(e, preset, s)
+            stale = _stale(e, preset, s, root)
             if stale:
                 lines.append(f"| {name} | {label} | {', '.join(map(str, s['seeds']))} | owed: "
                              f"{stale}; `python experiments/reproduce.py --preset {preset} "
