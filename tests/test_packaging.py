@@ -98,8 +98,10 @@ def test_the_readmes_tables_are_what_their_json_gives(tmp_path):
     # the tables come from the JSON alone: copied elsewhere it gives the same README, and a
     # number moved in it moves the table
     readme = (REPO / "README.md").read_text()
-    for path in REPO.glob("docs/results/*_seeds/seeds.json"):
-        (tmp_path / path.parent.relative_to(REPO)).mkdir(parents=True)
+    # (the augmentation's row also reads its seeds' runs, whose config it checks)
+    for path in [*REPO.glob("docs/results/*_seeds/seeds.json"),
+                 *REPO.glob("docs/results/robustness_augment_*_seeds/seed_*/results.json")]:
+        (tmp_path / path.parent.relative_to(REPO)).mkdir(parents=True, exist_ok=True)
         (tmp_path / path.relative_to(REPO)).write_text(path.read_text())
     assert rp.render(readme, tmp_path) == readme
     for name, key in (("robustness", None), ("mnist", "validity_both")):

@@ -64,7 +64,7 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("robustness_augment", "robustness",
                {p: ("--preset", p, "--augment", "b", "--augment-tours", "256")
                 for p in ("quick", "gpu")},
-               {"quick": (0, 1, 2, 3), "gpu": (0, 1, 2)}, own_seeds=True),
+               {"quick": (0, 1, 2, 3, 4), "gpu": (0, 1, 2)}, own_seeds=True),
     Experiment("arm", "arm", {"quick": ("--preset", "quick"), "gpu": ("--preset", "gpu")},
                {"quick": (0, 1, 2), "gpu": (0, 1, 2)}, own_seeds=True),
     Experiment("mnist", "mnist", {"quick": ("--preset", "improved"),
