@@ -3,6 +3,8 @@ python table.py"""
 import json
 from pathlib import Path
 
+from cgen_jax.pipelines.common import mean_ci as ci
+
 here = Path(__file__).parent
 s = json.loads((here / "seeds.json").read_text())
 aug = s["augment"]
@@ -20,11 +22,6 @@ rows = [("fresh layouts searched", lambda b: b["pool"]["layouts"]),
         ("b's failure decks of the second draw", lambda b: b["eval_decks"]["broken"])]
 for name, f in rows:
     print(f"| {name} | " + " | ".join(str(f(b)) for b in blocks) + " |")
-
-
-def ci(d, fmt=".3f"):
-    return f"{d['mean']:{fmt}}" + (f" [{d['ci'][0]:{fmt}}, {d['ci'][1]:{fmt}}]" if d.get("ci")
-                                   else "")
 
 
 print(f"\n| model | held-out layouts ({blocks[0]['held_out_layouts']} a seed), per seed | mean [95 % t] | b's "
