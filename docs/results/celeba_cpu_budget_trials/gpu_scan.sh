@@ -21,15 +21,20 @@ for f in ("list_attr_celeba.txt", "list_eval_partition.txt"):
 print(len(off) - 1, "faces")
 PY
 python3 docs/results/celeba_code_prior_trials/faces_webp.py unpack .devdata/celeba_subset >> $OUT/gpu.txt 2>&1 || exit 1
-t() { (timeout ${T:-540} python3 -u docs/results/celeba_game_size_trials/trial.py "$@" > /tmp/tr/$1.log 2>&1; echo "rc $?" >> /tmp/tr/$1.log; python3 -c "
+t() { (timeout ${T:-540} python3 -u docs/results/celeba_cpu_budget_trials/trial.py "$@" > /tmp/tr/$1.log 2>&1; echo "rc $?" >> /tmp/tr/$1.log; python3 -c "
 import json; r=json.load(open('/tmp/tr/$1/results.json'))
 print('$1', json.dumps({k: (round(v,3) if isinstance(v,float) else v) for k,v in r.items() if k in ('alpha','validity','validity_oracle2','validity_both','identity_retrieval_pixel','identity_retrieval_latent','residual_universality','transplant_validity','diversity','proximity_l2','collapsed')}), 'real', json.dumps(r['real_target_images']), 'ae_loss', round(r['generator_pretrain_loss'][-1], 5), 'time', {k: round(v) for k, v in r['timings_s'].items()})" >> $OUT/summary.txt 2>>$OUT/err.txt) & }
 F='"alpha_select":[],"alpha":0.7'
 for A in Eyeglasses Smiling; do
-t ${A}_B40 celeba improved "{\"attribute\":\"$A\",$F}"
-t ${A}_O12 celeba improved "{\"attribute\":\"$A\",$F,\"ae_schedule\":\"one_cycle\",\"ae_epochs\":12,\"ae_peak_lr\":0.003}"
-t ${A}_O16 celeba improved "{\"attribute\":\"$A\",$F,\"ae_schedule\":\"one_cycle\",\"ae_epochs\":16,\"ae_peak_lr\":0.003}"
-t ${A}_O20 celeba improved "{\"attribute\":\"$A\",$F,\"ae_schedule\":\"one_cycle\",\"ae_epochs\":20,\"ae_peak_lr\":0.002}"
+if [ "${SCAN:-schedule}" = schedule ]; then  # the first call (ca5291e)
+t ${A}_B40 $A "{$F}"
+t ${A}_O12 $A "{$F,\"ae_schedule\":\"one_cycle\",\"ae_epochs\":12,\"ae_peak_lr\":0.003}"
+t ${A}_O16 $A "{$F,\"ae_schedule\":\"one_cycle\",\"ae_epochs\":16,\"ae_peak_lr\":0.003}"
+t ${A}_O20 $A "{$F,\"ae_schedule\":\"one_cycle\",\"ae_epochs\":20,\"ae_peak_lr\":0.002}"
+else  # SCAN=mirrored: the mirrored decoder, 40 and 60 epochs at the constant step
+t ${A}_M40 $A "{$F,\"decoder\":\"mirrored\"}"
+t ${A}_M60 $A "{$F,\"decoder\":\"mirrored\",\"ae_epochs\":60}"
+fi
 done
 wait
 cd /tmp/tr && tar czf $OUT/scan.tgz --exclude=checkpoints --exclude=counterfactuals.npz --exclude=resume */results.json */*.png *.log
