@@ -39,12 +39,6 @@ class ConvArch:
         same functions of the same params as matrix products: im2col for the convolutions,
         the sub-pixel form for the stride-2 transposed ones; on XLA:CPU faster at these
         sizes: ``benchmarks/conv_layers.py``, ``benchmarks/RESULTS.md``).
-      decoder: the decoder's form. "wide": a transposed convolution for each encoder stage,
-        its channels the encoder's reversed, so the last runs at full resolution with the
-        encoder's first width, and a per-pixel dense output. "mirrored": the encoder mirrored
-        resolution for resolution (each upsampling ends with the channels the encoder had
-        there, the last one gives the image), about a third of the wide form's arithmetic at
-        64 px and no full-resolution feature map.
     """
 
     image_shape: tuple[int, int, int] = (28, 28, 1)
@@ -53,14 +47,10 @@ class ConvArch:
     latent_dim: int = 32
     kernel: int = 3
     conv: str = dataclasses.field(default="lax", metadata=OMIT_DEFAULT)
-    decoder: str = dataclasses.field(default="wide", metadata=OMIT_DEFAULT)
 
     def __post_init__(self):
         if self.conv not in ("lax", "matmul"):
             raise ValueError(f"ConvArch: conv must be 'lax' or 'matmul', got {self.conv!r}")
-        if self.decoder not in ("wide", "mirrored"):
-            raise ValueError(f"ConvArch: decoder must be 'wide' or 'mirrored', got "
-                             f"{self.decoder!r}")
         if len(self.features) != len(self.strides):
             raise ValueError(
                 f"ConvArch: features {self.features} and strides {self.strides} differ in length; "
@@ -258,18 +248,11 @@ class Decoder(nn.Module):
         x = act(nn.Dense(h0 * w0 * feats[0])(z))
         x = x.reshape(z.shape[:-1] + (h0, w0, feats[0]))
         k = (a.kernel, a.kernel)
-        channels = self.arch.image_shape[-1] + self.extra_channels
-        if a.decoder == "mirrored":  # the last upsampling is the output (named for its bias)
-            for f, s in zip(feats[1:], tuple(reversed(a.strides))[:-1]):
-                x = act(ConvTranspose(f, k, strides=(s, s), padding="SAME", impl=a.conv)(x))
-            s = a.strides[0]
-            return nn.sigmoid(ConvTranspose(channels, k, strides=(s, s), padding="SAME",
-                                            impl=a.conv, name="out")(x))
         for f, s in zip(feats, reversed(a.strides)):
             x = act(ConvTranspose(f, k, strides=(s, s), padding="SAME", impl=a.conv)(x))
         # Fully connected sigmoid output, applied to every pixel's feature vector. Its bias is
         # named so training can start it at the data mean (``train.init_output_bias``).
-        return nn.sigmoid(nn.Dense(channels, name="out")(x))
+        return nn.sigmoid(nn.Dense(a.image_shape[-1] + self.extra_channels, name="out")(x))
 
 
 class Autoencoder(nn.Module):

@@ -97,21 +97,8 @@ def init_output_bias(params, x: np.ndarray):
     return {**params, "decoder": dec}
 
 
-def one_cycle(peak_lr: float, total_steps: int, warmup_frac: float = 0.05) -> optax.Schedule:
-    """A linear warm-up to ``peak_lr`` over the first ``warmup_frac`` of ``total_steps``, then a
-    cosine decay to 1 % of it at the last step, for a fixed budget of steps."""
-    if not (peak_lr > 0 and np.isfinite(peak_lr)):
-        raise ValueError(f"one_cycle: peak_lr must be positive and finite, got {peak_lr}")
-    if total_steps < 2 or not 0 < warmup_frac < 1:
-        raise ValueError(f"one_cycle: needs total_steps >= 2 and 0 < warmup_frac < 1, got "
-                         f"{total_steps} and {warmup_frac}")
-    warmup = max(1, int(round(warmup_frac * total_steps)))
-    return optax.warmup_cosine_decay_schedule(0.0, peak_lr, warmup, total_steps,
-                                              end_value=0.01 * peak_lr)
-
-
-def create_autoencoder_state(module: nn.Module, key: jax.Array, x: np.ndarray,
-                             lr: float | optax.Schedule, *init_args) -> TrainState:
+def create_autoencoder_state(module: nn.Module, key: jax.Array, x: np.ndarray, lr: float,
+                             *init_args) -> TrainState:
     """``create_state`` for an ``Autoencoder`` / ``VAE`` with ``init_output_bias`` applied."""
     params = module.init(key, as_float(x[:1]), *init_args)["params"]
     return new_state(VariablesApply(module), init_output_bias(params, x), lr)

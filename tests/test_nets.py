@@ -1,10 +1,9 @@
-import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cgen_jax import nets, train
+from cgen_jax import nets
 
 ARCHS = {"mnist": nets.mnist_arch(4, 8), "rgb64": nets.rgb64_arch(4, 8)}
 
@@ -69,8 +68,7 @@ def test_arch_rejects_bad_strides():
         nets.ConvArch((28, 28, 1), (4, 4), (2, 2, 1))
 
 
-@pytest.mark.parametrize("arch", [nets.rgb_arch(32, 4, 8), nets.mnist_arch(4, 8),
-                                  dataclasses.replace(nets.rgb_arch(32, 4, 8), decoder="mirrored")])
+@pytest.mark.parametrize("arch", [nets.rgb_arch(32, 4, 8), nets.mnist_arch(4, 8)])
 def test_matmul_convolutions_compute_the_same_networks(arch):
     """conv="matmul" (im2col, sub-pixel transposed convolutions): the same params (names,
     shapes, initial values) and the same outputs and input gradients as XLA's convolutions."""
@@ -96,31 +94,6 @@ def test_matmul_convolutions_compute_the_same_networks(arch):
     # the field existed still match; another value is recorded.
     from cgen_jax.io import to_jsonable
     assert "conv" not in to_jsonable(arch) and to_jsonable(mm)["conv"] == "matmul"
-
-
-@pytest.mark.parametrize("arch", [nets.rgb_arch(32, 4, 8), nets.mnist_arch(4, 8)])
-def test_mirrored_decoder(arch, key):
-    """decoder="mirrored": each upsampling ends at the encoder's channels for its resolution,
-    the last one ("out", its bias started at the data mean) gives the image; the wide form's
-    full-resolution feature map is gone, so it has fewer params and the same shapes."""
-    mir = dataclasses.replace(arch, decoder="mirrored")
-    x = jax.random.uniform(key, (2,) + arch.image_shape)
-    p = nets.Autoencoder(mir).init(jax.random.key(1), x)["params"]
-    assert nets.Autoencoder(mir).apply({"params": p}, x).shape == x.shape
-    c = arch.image_shape[-1]
-    assert p["decoder"]["out"]["kernel"].shape == (3, 3, arch.features[0], c)
-    n = lambda t: sum(v.size for v in jax.tree.leaves(t))  # noqa: E731
-    assert n(p) < n(nets.Autoencoder(arch).init(jax.random.key(1), x)["params"])
-    state = train.create_autoencoder_state(nets.Autoencoder(mir), key,
-                                           np.full((4,) + arch.image_shape, 0.25, np.float32), 1e-3)
-    np.testing.assert_allclose(state.params["decoder"]["out"]["bias"], np.log(0.25 / 0.75),
-                               rtol=1e-5)
-    out = nets.MaskedResidualGenerator(mir).init(jax.random.key(1), x)["params"]
-    assert out["decoder"]["out"]["bias"].shape == (c + 1,)  # the mask channel too
-    from cgen_jax.io import to_jsonable
-    assert "decoder" not in to_jsonable(arch) and to_jsonable(mir)["decoder"] == "mirrored"
-    with pytest.raises(ValueError, match="decoder must be 'wide' or 'mirrored'"):
-        dataclasses.replace(arch, decoder="narrow")
 
 
 def test_resnet_oracle_forms(key):

@@ -60,10 +60,6 @@ class Config:
     batch_size: int = 64
     lr: float = 1e-3
     ae_epochs: int = 10  # G pre-training on the original class
-    # G pre-training's step: "constant" (``lr`` throughout) or "one_cycle" (``train.one_cycle``:
-    # a warm-up to ``ae_peak_lr``, then a cosine decay over the ``ae_epochs``).
-    ae_schedule: str = dataclasses.field(default="constant", metadata=OMIT_DEFAULT)
-    ae_peak_lr: float = dataclasses.field(default=3e-3, metadata=OMIT_DEFAULT)
     clf_epochs: int = 3  # C pre-training, target vs rest
     oracle_epochs: int = 3
     im_ae_epochs: int = 5  # AE_target, AE_original, AE_all for IM1 / IM2
@@ -176,13 +172,10 @@ class Config:
                       ("g_pretrain_data", ("original", "all")),
                       ("critic_loss", ("bce", "hinge")), ("critic_real", ("target", "all")),
                       ("class_loss", ("probability", "margin")),
-                      ("report_split", ("val", "test")),
-                      ("ae_schedule", ("constant", "one_cycle"))):
+                      ("report_split", ("val", "test"))):
             if getattr(self, f) not in ok:
                 raise ValueError(f"{f} must be one of {', '.join(ok)}; got {getattr(self, f)!r}")
         check_weight("critic_weight", self.critic_weight)
-        if not (self.ae_peak_lr > 0 and np.isfinite(self.ae_peak_lr)):
-            raise ValueError(f"ae_peak_lr must be positive and finite, got {self.ae_peak_lr}")
         cgen.check_identity(self.identity_weight, self.identity_ratio)
         cgen.check_price("code_prior_weight", self.code_prior_weight)
         cgen.check_price("erase_weight", self.erase_weight)
@@ -626,7 +619,7 @@ def _pretrain(task: ClassTask, cfg: Config, G, ae_method: str | None, keys: dict
         what = f"'{task.class_names[task.original]}'"
     with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(x_orig)} "
                 f"{what} images"):
-        g_state = train.create_autoencoder_state(G, keys["g_init"], x_orig, _ae_lr(cfg, len(x_orig)))
+        g_state = train.create_autoencoder_state(G, keys["g_init"], x_orig, cfg.lr)
         g_state = g_state.replace(apply_fn=train.VariablesApply(G, ae_method))
         g_state, g_hist = train.train_autoencoder(g_state, x_orig, keys["g_pre"],
                                                   epochs=cfg.ae_epochs, batch_size=bs,
@@ -636,14 +629,6 @@ def _pretrain(task: ClassTask, cfg: Config, G, ae_method: str | None, keys: dict
                                                progress)
         class_params = _class_params(task, cfg, c_state, keys, progress)
     return g_state, g_hist, c_state, c_hist, class_params
-
-
-def _ae_lr(cfg: Config, n: int):
-    """G pre-training's step size (``cfg.ae_schedule``) over ``n`` images."""
-    if cfg.ae_schedule == "constant":
-        return cfg.lr
-    return train.one_cycle(cfg.ae_peak_lr,
-                           cfg.ae_epochs * train.batches_per_epoch(n, cfg.batch_size))
 
 
 def _pretrain_classifier(task: ClassTask, cfg: Config, k_init, k_train, progress: bool):
