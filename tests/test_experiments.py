@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -25,7 +26,7 @@ def _check_provenance(res):
     prov = res["provenance"]
     assert {"jax", "jaxlib", "flax", "optax", "mujoco", "mujoco-mjx"} <= set(prov["versions"])
     assert prov["versions"]["jax"] and prov["device"] == res["device"]
-    assert {"commit", "clean", "backend", "host_cpu"} <= set(prov)
+    assert {"commit", "clean", "backend", "host_cpu", "xla_flags"} <= set(prov)
 
 
 def _check_outputs(out, h, w, c):
@@ -125,6 +126,25 @@ def test_cli_missing_data_is_one_line(tmp_path, capsys):
     assert rc == 2 and err.count("\n") == 0
     assert err.startswith("error: MNIST folder") and "--data-dir" in err
     assert not (tmp_path / "o").exists()  # nothing half-written
+
+
+def test_experiments_ask_for_deterministic_gpu_kernels_only_while_they_can():
+    """deterministic_gpu appends XLA's flag before the backends start, keeps a user's own
+    setting of it (=false included), and changes nothing once they have started."""
+    from cgen_jax.pipelines.common import DETERMINISTIC_GPU, deterministic_gpu
+    env = {"XLA_FLAGS": "--xla_dump_to=/tmp/x"}
+    assert deterministic_gpu(env, started=False)
+    assert env["XLA_FLAGS"] == f"--xla_dump_to=/tmp/x {DETERMINISTIC_GPU}"
+    assert deterministic_gpu(env, started=False) and env["XLA_FLAGS"].count("determin") == 1
+    env = {}
+    assert deterministic_gpu(env, started=False) and env["XLA_FLAGS"] == DETERMINISTIC_GPU
+    off = {"XLA_FLAGS": "--xla_gpu_deterministic_ops=false"}
+    assert not deterministic_gpu(off, started=False)
+    assert off["XLA_FLAGS"] == "--xla_gpu_deterministic_ops=false"
+    late = {}
+    assert not deterministic_gpu(late, started=True) and late == {}
+    jax.devices()  # this process's backends have started now
+    assert not deterministic_gpu({})
 
 
 def test_cli_rejects_alpha_out_of_range(mnist_dir, tmp_path, capsys):

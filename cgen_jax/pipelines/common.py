@@ -7,6 +7,7 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import os
 import pickle
 import shutil
 import sys
@@ -75,7 +76,34 @@ def provenance() -> dict:
         pass
     return {"versions": versions, "device": device_kind(), "backend": jax.default_backend(),
             "device_count": jax.device_count(), "host_cpu": host_cpu(),
-            "commit": commit, "clean": clean}
+            "commit": commit, "clean": clean, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+
+DETERMINISTIC_GPU = "--xla_gpu_deterministic_ops=true"
+
+
+def deterministic_gpu(environ=None, *, started: bool | None = None) -> bool:
+    """Ask XLA for deterministic GPU kernels: append ``DETERMINISTIC_GPU`` to ``XLA_FLAGS``
+    unless it already names ``xla_gpu_deterministic_ops`` (set it ``=false`` to opt out). With
+    it, two processes (and two H100 machines on two days) trained the robustness GPU preset's
+    demos, controllers, VAE and critic bit for bit alike, in the same time as without it
+    (docs/results/gpu_determinism). No effect on the CPU.
+
+    XLA reads the flag when JAX starts its backends, so this does nothing once they have
+    started (``started``: whether they have; None asks JAX) and returns whether the flag is in
+    force, so ``provenance``'s record of ``XLA_FLAGS`` stays true. The experiments call it
+    first (``main_guard``)."""
+    env = os.environ if environ is None else environ
+    flags = env.get("XLA_FLAGS", "")
+    if "xla_gpu_deterministic_ops" in flags:
+        return DETERMINISTIC_GPU in flags.split()
+    if started is None:
+        from jax._src import xla_bridge
+        started = xla_bridge.backends_are_initialized()
+    if started:
+        return False
+    env["XLA_FLAGS"] = f"{flags} {DETERMINISTIC_GPU}".strip()
+    return True
 
 
 def host_cpu() -> str:
@@ -279,7 +307,9 @@ def base_parser(description: str, presets: Sequence[str], *, data_dir: bool = Tr
 
 
 def main_guard(fn: Callable[[], object]) -> int:
-    """Run ``fn``; a data or configuration error prints one line on stderr and exits 2."""
+    """Run ``fn`` with deterministic GPU kernels (``deterministic_gpu``); a data or
+    configuration error prints one line on stderr and exits 2."""
+    deterministic_gpu()
     try:
         fn()
     except (DataError, ValueError) as e:
