@@ -330,6 +330,13 @@ def test_the_robustness_script_refuses_augmentation_flags_that_would_do_nothing(
         with pytest.raises(SystemExit):
             script.main(["--preset", "tiny", *argv])
         assert "--augment-" in capsys.readouterr().err
+    # The library's mapping (which reproduce shares) says so as a ValueError.
+    from cgen_jax.pipelines import robustness
+    with pytest.raises(ValueError, match="need --augment"):
+        robustness.config_from_args(robustness.parser().parse_args(["--augment-tours", "8"]))
+    cfg = robustness.config_from_args(robustness.parser().parse_args(
+        ["--preset", "tiny", "--augment", "--augment-tours", "8", "--modes", "pose"]))
+    assert cfg.augment.tour_layouts == 8 and cfg.husky.scene_search.modes == ("pose",)
 
 
 def test_a_run_saved_before_a_config_field_existed_matches_only_at_its_default():

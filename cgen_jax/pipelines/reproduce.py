@@ -204,12 +204,9 @@ BLOCKS = {
 
 
 def _augment_config(e: Experiment, preset: str) -> robustness.Config:
-    """The config ``robustness.py`` runs with this experiment's arguments at ``preset``."""
-    flags = e.flags(preset)
-    cfg = robustness.get_config(flags["--preset"])
-    tours = int(flags.get("--augment-tours", cfg.augment.tour_layouts))
-    return dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment,
-                                                                tour_layouts=tours))
+    """The config ``robustness.py`` runs with this experiment's arguments at ``preset``: its
+    own parser and flag-to-config mapping (``robustness.parser``, ``config_from_args``)."""
+    return robustness.config_from_args(robustness.parser().parse_args(list(e.args[preset])))
 
 
 def _stale(e: Experiment, preset: str, s: dict, root: Path = ROOT) -> str | None:

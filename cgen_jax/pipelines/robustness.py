@@ -16,6 +16,7 @@ and ``counterfactuals.npz``.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 import resource
@@ -37,7 +38,7 @@ from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.metrics import over_seeds
 from cgen_jax.pipelines import husky, husky_failure, husky_scene
-from cgen_jax.pipelines.common import (Stages, cached, device_kind, finished_results, pick,
+from cgen_jax.pipelines.common import (Stages, base_parser, cached, device_kind, finished_results, pick,
                                        provenance, run_record, runs_line, same_config)
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
@@ -142,6 +143,109 @@ PRESETS = {
 
 def get_config(preset: str, **overrides) -> Config:
     return pick(PRESETS, preset, **overrides)
+
+
+def parser(description: str = "The paper's robustness analysis end to end.") -> argparse.ArgumentParser:
+    """``experiments/robustness.py``'s flags: ``common.base_parser``'s and its own. Parse them
+    and pass the result to ``config_from_args`` for the config the script runs."""
+    p = base_parser(description, PRESETS, data_dir=False)
+    p.add_argument("--fresh", action="store_true",
+                   help="retrain everything instead of reusing the checkpoints in --out")
+    p.add_argument("--augment", nargs="?", const="b", choices=["a", "b", "c"], default=None,
+                   help="also run the counterfactual data augmentation of controller b (or "
+                        "the one named; a with the failure decks only): retrain it on demos of "
+                        "its counterfactual decks and compare tours on held-out cones+barriers "
+                        "layouts")
+    p.add_argument("--augment-decks", choices=["failure", "goal"], default=None,
+                   help="with --augment: its failure-inducing deck edits on fresh layouts "
+                        "(failure, the default) or its goal-reaching counterfactual decks on "
+                        "training frames (goal)")
+    p.add_argument("--augment-layouts", type=int, default=None, metavar="N",
+                   help="with --augment (failure decks): fresh cones+barriers layouts the "
+                        "failure edits are searched on (the preset's failure_layouts: 96)")
+    p.add_argument("--augment-eval-layouts", type=int, default=None, metavar="N",
+                   help="with --augment (failure decks): fresh cones+barriers layouts of the "
+                        "second draw whose failure decks every model tours (the preset's "
+                        "eval_layouts: 256)")
+    p.add_argument("--augment-tours", type=int, default=None, metavar="N",
+                   help="with --augment: held-out cones+barriers layouts every model tours "
+                        "(the preset's tour_layouts: 64 quick, 128 gpu)")
+    p.add_argument("--augment-frames", type=int, default=None, metavar="N",
+                   help="with --augment-decks goal or --space latent: training frames the "
+                        "counterfactuals are searched on (the preset's pool_frames: 24 quick, "
+                        "96 gpu)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="run once per seed into DIR/seed_<s> and summarise them in "
+                        "DIR/seeds.json and seeds.png (overrides --seed)")
+    p.add_argument("--space", choices=list(SPACES), default="scene",
+                   help="search the deck itself (scene, the default: every counterfactual a "
+                        "deck driven in MJX), the paper's VAE latent (latent), or both on the "
+                        "same pairs")
+    p.add_argument("--second-draw", type=int, default=None, metavar="N",
+                   help="also search a second draw of N scenarios per group (none / cones / "
+                        "barriers) the first draw did not take, in scene space")
+    p.add_argument("--modes", nargs="+", choices=["pose", "environment"], default=None,
+                   help="scene space: search with the robot's pose offset (pose), obstacle "
+                        "edits only (environment), or both (the preset's default)")
+    p.add_argument("--screened", type=float, nargs="+", default=None, metavar="B",
+                   help="scene space: also run the screened random baseline (random edits "
+                        "scored by the controller's kinematic closed loop, the best driven in "
+                        "MJX) at these multiples of the gradient search's controller passes "
+                        "(1x in the quick and gpu presets; pooled with the gradient search)")
+    p.add_argument("--goals", type=int, default=None, metavar="N",
+                   help="goal rays per scenario, evenly over [-45°, 45°] (default 19)")
+    p.add_argument("--truth-layouts", type=int, default=None, metavar="N",
+                   help="ground truth: tour every controller in MJX on N fresh layouts per "
+                        "regime, with no counterfactual")
+    p.add_argument("--failure-decks", type=int, default=None, metavar="N",
+                   help="the smallest failure-inducing edit of N fresh decks per regime for "
+                        "every controller: random obstacle edits ranked by its kinematic drive, "
+                        "the best driven in MJX, the expert touring each")
+    p.add_argument("--variants", nargs="*", default=None, metavar="NAME",
+                   choices=list(husky.VARIANTS),
+                   help="also train and measure these extra controllers made to differ on "
+                        f"purpose ({', '.join(husky.VARIANTS)}; all when none is named); with "
+                        "--truth-layouts, each measure's rank agreement with the simulator")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    """The config ``experiments/robustness.py`` runs with the flags ``args`` (``parser``):
+    the preset with the flags' overrides. A combination of flags that would do nothing is a
+    ValueError naming the flag to drop or add."""
+    cfg = get_config(
+        args.preset, second_draw=args.second_draw, truth_layouts=args.truth_layouts,
+        n_goals=args.goals, failure_decks=args.failure_decks,
+        variants=None if args.variants is None else tuple(args.variants or husky.VARIANTS))
+    scene_kw = {k: tuple(v) for k, v in (("modes", args.modes),
+                                         ("screened_budgets", args.screened)) if v}
+    aug_kw = {k: v for k, v in (("tour_layouts", args.augment_tours),
+                                ("pool_frames", args.augment_frames),
+                                ("decks", args.augment_decks),
+                                ("failure_layouts", args.augment_layouts),
+                                ("eval_layouts", args.augment_eval_layouts))
+              if v is not None}
+    if aug_kw:
+        if args.augment is None:
+            raise ValueError("--augment-tours, --augment-frames, --augment-decks, "
+                             "--augment-layouts and --augment-eval-layouts need --augment")
+        cfg = dataclasses.replace(cfg, augment=dataclasses.replace(cfg.augment, **aug_kw))
+        failure = cfg.augment.decks == "failure" and args.space != "latent"
+        if failure and args.augment_frames is not None:
+            raise ValueError("--augment-frames is for the goal-reaching decks: add "
+                             "--augment-decks goal (the failure decks are searched on "
+                             "--augment-layouts fresh ones)")
+        if not failure and (args.augment_layouts, args.augment_eval_layouts) != (None, None):
+            raise ValueError("--augment-layouts and --augment-eval-layouts are for the failure "
+                             "decks: drop --augment-decks goal and --space latent")
+        if args.space == "latent" and args.augment_decks is not None:
+            raise ValueError("--augment-decks is for scene space: --space latent augments "
+                             "with its own latent counterfactuals")
+    if scene_kw:
+        h = cfg.husky
+        cfg = dataclasses.replace(cfg, husky=dataclasses.replace(
+            h, scene_search=dataclasses.replace(h.scene_search, **scene_kw)))
+    return cfg
 
 
 def scenarios(cfg: Config, prep: husky.Prepared) -> dict:
