@@ -538,7 +538,7 @@ def test_alpha_figure_shows_the_sweep_or_else_the_selection(monkeypatch, tmp_pat
 
 
 def test_improved_presets_play_the_critic_game():
-    """Every improved preset: the critic game as the README lists its deviations."""
+    """Every improved preset: the critic game as docs/guide.md lists its deviations."""
     from cgen_jax.pipelines import classification as cl
 
     for dataset in ("mnist", "celeba"):

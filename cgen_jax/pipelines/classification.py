@@ -228,8 +228,8 @@ PAPER_GAME = dict(kind_g="mse", kind_c="mse", alpha=0.8, g_epochs=1, c_epochs=1,
 # 3e-5 in the alternation and Gaussian noise on C's pre-training images (0.3 MNIST, 0.1
 # CelebA); docs/RESULTS.md keeps those runs under their settings.
 
-# The improved game (trials in docs/RESULTS.md; each deviation from PAPER_GAME listed in the
-# README): a critic trained from scratch on real digits/faces vs G's (hinge, R1) beside the
+# The improved game (trials in docs/RESULTS.md; each deviation from PAPER_GAME listed in
+# docs/guide.md): a critic trained from scratch on real digits/faces vs G's (hinge, R1) beside the
 # frozen class classifier C (trained with shifts), decoded edits (the latent-shift generator
 # on a frozen autoencoder of all training images), L1 + L2 proximity, α = 0.5, Adam 3e-4, G
 # averaged over rounds, reported on the held-out test split.
@@ -239,7 +239,7 @@ IMPROVED_GAME = dict(method="critic", generator="latent_shift", g_pretrain_data=
                      c_lr=3e-4, c_shift_px=2, g_average=0.8, alpha=0.5, report_split="test")
 
 # MNIST's prices of shape and identity for the improved game (docs/RESULTS.md, "A code prior
-# and an erase price" and "Session 19"; each listed in the README): the identity price (w 40,
+# and an erase price" and "Session 19"; each listed in docs/guide.md): the identity price (w 40,
 # margin ρ 0.6: each counterfactual nearer its own zero than 0.6 times any other's), the code
 # prior (w 1: x' should encode near some real eight), the erase price (w 10: keep the zero's
 # ink), with α and the latent shift's factor t chosen on the validation half among candidates
@@ -264,7 +264,7 @@ CELEBA_ORACLE2 = dict(oracle2_widths=(16, 32, 64, 128), oracle2_stem_stride=2, o
 
 # "quick": CPU-sized, with d_g = BCE (the paper's loss option), which keeps the original's
 # strokes: with MSE for both distances the (1-α) = 0.2 weight of a per-pixel-mean d_g is too
-# weak at α = 0.8 and G erases parts of the digit (the README reports both). "paper": the
+# weak at α = 0.8 and G erases parts of the digit (docs/RESULTS.md reports both). "paper": the
 # paper's game (PAPER_GAME) with larger networks, for a GPU. "tiny": tests and smoke runs.
 PRESETS: dict[str, dict[str, Config]] = {
     "mnist": {

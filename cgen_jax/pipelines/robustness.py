@@ -38,8 +38,9 @@ from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.metrics import over_seeds
 from cgen_jax.pipelines import husky, husky_failure, husky_scene
-from cgen_jax.pipelines.common import (Stages, base_parser, cached, device_kind, finished_results, pick,
-                                       provenance, run_record, runs_line, same_config)
+from cgen_jax.pipelines.common import (Stages, base_parser, cached, device_kind,
+                                       finished_results, pick, provenance, run_record,
+                                       runs_line, same_config)
 from cgen_jax.sim import datasets as ds
 from cgen_jax.sim import husky as hk
 
@@ -145,7 +146,8 @@ def get_config(preset: str, **overrides) -> Config:
     return pick(PRESETS, preset, **overrides)
 
 
-def parser(description: str = "The paper's robustness analysis end to end.") -> argparse.ArgumentParser:
+def parser(description: str = "The paper's robustness analysis end to end."
+           ) -> argparse.ArgumentParser:
     """``experiments/robustness.py``'s flags: ``common.base_parser``'s and its own. Parse them
     and pass the result to ``config_from_args`` for the config the script runs."""
     p = base_parser(description, PRESETS, data_dir=False)
