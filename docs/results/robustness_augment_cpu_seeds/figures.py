@@ -1,6 +1,6 @@
 """Redraw augment_seeds.png from seeds.json: each model's tour completion per seed (dots), mean
-and 95 % t-interval over seeds, on the 256 held-out cones + barriers layouts (left) and on b's
-failure decks of a fresh draw (right). python figures.py"""
+and 95 % t-interval over seeds, on the held-out cones + barriers layouts (left) and on the
+augmented controller's failure decks of a fresh draw (right). python figures.py"""
 import json
 from pathlib import Path
 
@@ -14,9 +14,10 @@ here = Path(__file__).parent
 s = json.loads((here / "seeds.json").read_text())
 aug = s["augment"]
 models = list(aug["models"])
+c = aug["controller"]
 fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
-panels = [("256 held-out cones+barriers layouts", lambda m: aug["models"][m]["completion_rate"]),
-          (f"b's failure decks of a fresh draw ({' / '.join(map(str, aug['eval_decks']['per_seed']))}"
+panels = [(f"{aug['held_out_layouts'][0]} held-out cones+barriers layouts", lambda m: aug["models"][m]["completion_rate"]),
+          (f"{c}'s failure decks of a fresh draw ({' / '.join(map(str, aug['eval_decks']['per_seed']))}"
            " a seed)", lambda m: aug["models"][m]["failure_decks"]["completion_rate"])]
 for ax, (title, get) in zip(axes, panels):
     for i, m in enumerate(models):
@@ -30,7 +31,7 @@ for ax, (title, get) in zip(axes, panels):
     ax.set_ylim(0, 1)
     ax.set_title(title, fontsize=9)
 axes[0].set_ylabel("tours completed")
-fig.suptitle(f"failure-deck augmentation of b, seeds {', '.join(map(str, s['seeds']))} "
+fig.suptitle(f"failure-deck augmentation of {c}, seeds {', '.join(map(str, s['seeds']))} "
              f"({' / '.join(map(str, aug['selected']['per_seed']))} decks a set); mean and 95 % "
              "t-interval over seeds", fontsize=9)
 fig.tight_layout()
