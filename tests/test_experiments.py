@@ -147,6 +147,20 @@ def test_experiments_ask_for_deterministic_gpu_kernels_only_while_they_can():
     assert not deterministic_gpu({})
 
 
+def test_provenance_takes_the_source_commit_of_a_copy(monkeypatch):
+    """A copy of the work tree elsewhere (a GPU machine's) records the commit it was given."""
+    from cgen_jax.pipelines.common import provenance
+    monkeypatch.delenv("CGEN_COMMIT", raising=False)
+    own = provenance()
+    assert "commit_from" not in own and own["clean"] in (True, False, None)
+    monkeypatch.setenv("CGEN_COMMIT", "abc1234")
+    monkeypatch.setenv("CGEN_CLEAN", "1")
+    p = provenance()
+    assert (p["commit"], p["clean"], p["commit_from"]) == ("abc1234", True, "CGEN_COMMIT")
+    monkeypatch.setenv("CGEN_CLEAN", "0")
+    assert provenance()["clean"] is False
+
+
 def test_cli_rejects_alpha_out_of_range(mnist_dir, tmp_path, capsys):
     rc = _load_script("mnist").main(["--alpha", "1.5", "--data-dir", str(mnist_dir),
                                      "--out", str(tmp_path / "o")])

@@ -52,8 +52,13 @@ PACKAGES = ("jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "chex", "mujoc
 
 def provenance() -> dict:
     """What made a result: the package versions, the device and its count, the host's CPU,
-    and the git commit of this checkout with whether its tree was clean (None where it is no repository,
-    e.g. a copy without .git)."""
+    ``XLA_FLAGS``, and the git commit of this checkout with whether its tree was clean (None
+    where it is no repository, e.g. a copy without .git).
+
+    A copy of a checkout whose .git is not the source's (a remote machine's copy of the work
+    tree) names the source's commit in ``CGEN_COMMIT`` and, when the source's tree was clean,
+    ``CGEN_CLEAN=1``: they are recorded instead of the copy's git state, with
+    ``"commit_from": "CGEN_COMMIT"``."""
     import importlib.metadata as md
     import subprocess
 
@@ -74,9 +79,14 @@ def provenance() -> dict:
         clean = not dirty
     except (OSError, subprocess.SubprocessError):
         pass
+    given = {}
+    if os.environ.get("CGEN_COMMIT"):
+        commit, clean = os.environ["CGEN_COMMIT"], os.environ.get("CGEN_CLEAN") == "1"
+        given = {"commit_from": "CGEN_COMMIT"}
     return {"versions": versions, "device": device_kind(), "backend": jax.default_backend(),
             "device_count": jax.device_count(), "host_cpu": host_cpu(),
-            "commit": commit, "clean": clean, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+            "commit": commit, "clean": clean, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            **given}
 
 
 DETERMINISTIC_GPU = "--xla_gpu_deterministic_ops=true"
