@@ -226,9 +226,9 @@ PAPER_GAME = dict(kind_g="mse", kind_c="mse", alpha=0.8, g_epochs=1, c_epochs=1,
 # Until 2026-12-17 the paper presets reported on the validation originals.
 # Until 2026-12-15 the "paper" presets added three generator epochs per round, Adam steps of
 # 3e-5 in the alternation and Gaussian noise on C's pre-training images (0.3 MNIST, 0.1
-# CelebA); docs/RESULTS.md keeps those runs under their settings.
+# CelebA); docs/LOG.md keeps those runs under their settings.
 
-# The improved game (trials in docs/RESULTS.md; each deviation from PAPER_GAME listed in
+# The improved game (trials in docs/LOG.md; each deviation from PAPER_GAME listed in
 # docs/guide.md): a critic trained from scratch on real digits/faces vs G's (hinge, R1) beside the
 # frozen class classifier C (trained with shifts), decoded edits (the latent-shift generator
 # on a frozen autoencoder of all training images), L1 + L2 proximity, α = 0.5, Adam 3e-4, G
@@ -238,7 +238,7 @@ IMPROVED_GAME = dict(method="critic", generator="latent_shift", g_pretrain_data=
                      critic_weight=0.1, critic_real="all", g_epochs=1, c_epochs=1, g_lr=3e-4,
                      c_lr=3e-4, c_shift_px=2, g_average=0.8, alpha=0.5, report_split="test")
 
-# MNIST's prices of shape and identity for the improved game (docs/RESULTS.md, "A code prior
+# MNIST's prices of shape and identity for the improved game (docs/LOG.md, "A code prior
 # and an erase price" and "Session 19"; each listed in docs/guide.md): the identity price (w 40,
 # margin ρ 0.6: each counterfactual nearer its own zero than 0.6 times any other's), the code
 # prior (w 1: x' should encode near some real eight), the erase price (w 10: keep the zero's
@@ -253,7 +253,7 @@ MNIST_SHAPE = dict(identity_weight=40.0, identity_ratio=0.6, code_prior_weight=1
                    alpha_select=(0.7, 0.75, 0.8), edit_scales=(1.0, 1.125, 1.25, 1.375, 1.5))
 # The GPU preset's wide G (32-64) can edit more gently at a given t, so its t reaches 2, and its
 # erase price stays 3: at 10 its seed 1 was flagged (universality 0.61), at 3 none of the three
-# (CPU stand-ins on cached pre-training; docs/RESULTS.md, "Session 19").
+# (CPU stand-ins on cached pre-training; docs/LOG.md, "Session 19").
 MNIST_GPU_SHAPE = MNIST_SHAPE | dict(erase_weight=3.0,
                                      edit_scales=(1.0, 1.125, 1.25, 1.375, 1.5, 1.75, 2.0))
 
@@ -264,7 +264,7 @@ CELEBA_ORACLE2 = dict(oracle2_widths=(16, 32, 64, 128), oracle2_stem_stride=2, o
 
 # "quick": CPU-sized, with d_g = BCE (the paper's loss option), which keeps the original's
 # strokes: with MSE for both distances the (1-α) = 0.2 weight of a per-pixel-mean d_g is too
-# weak at α = 0.8 and G erases parts of the digit (docs/RESULTS.md reports both). "paper": the
+# weak at α = 0.8 and G erases parts of the digit (docs/LOG.md reports both). "paper": the
 # paper's game (PAPER_GAME) with larger networks, for a GPU. "tiny": tests and smoke runs.
 PRESETS: dict[str, dict[str, Config]] = {
     "mnist": {
@@ -281,7 +281,7 @@ PRESETS: dict[str, dict[str, Config]] = {
                            **IMPROVED_GAME, **MNIST_SHAPE),
         # The same game at the width of the session-13/15 trials: G's autoencoder 32-64 wide
         # (30 epochs), C and the critic 16-32, both oracles 10 epochs; no sweep. Measured on
-        # the CPU (40 min there from scratch; docs/RESULTS.md), its GPU run is owed.
+        # the CPU (40 min there from scratch; docs/LOG.md), its GPU run is owed.
         "improved_gpu": Config(nets.mnist_arch(32, 64), nets.mnist_arch(24, 32), ae_epochs=30,
                                clf_arch=nets.mnist_arch(16, 32), clf_epochs=3,
                                oracle_epochs=10, oracle2_epochs=10, im_ae_epochs=5, rounds=16,
@@ -304,7 +304,7 @@ PRESETS: dict[str, dict[str, Config]] = {
                         sweep_rounds=6),
         # CPU-sized in time, not in G: the GPU preset's autoencoder (width 32, latent 128, 40
         # epochs), whose edits differ per face where width 8 or 16, or 20 epochs, paste one
-        # smear on all (docs/RESULTS.md), with its convolutions as matrix products (the same
+        # smear on all (docs/LOG.md), with its convolutions as matrix products (the same
         # functions of the same params, 20x faster on XLA:CPU at width 32); C and the critic
         # at width 8 (4x wider: the same on the smile; the glasses flagged at either width),
         # α chosen on validation, no sweep.

@@ -108,7 +108,7 @@ PRESETS = {
     # (docs/results/controller_floor_trials); the VAE and critic keep about their number of
     # updates on the 3x frames (epochs 10 -> 4, 3 -> 1). Its baseline is the screened one
     # (random edits scored by the closed loop: the stronger and the cheaper of the two,
-    # docs/RESULTS.md), pooled with the gradient search. 4 restarts a pair, not 8: the main
+    # docs/LOG.md), pooled with the gradient search. 4 restarts a pair, not 8: the main
     # job's 15-minute budget on this CPU; on controller a, pooled 0.905 against 0.921 with the
     # pose on, 0.405 against 0.437 with obstacle edits only (docs/results/restarts_trials).
     "quick": Config(hk.HuskyConfig(image_size=32), _controller(32, 16, 10),

@@ -116,7 +116,7 @@ def _surrogate(width: int, epochs: int) -> pr.PredictorConfig:
                               shift_px=2, target_scale=0.3, lr_schedule="cosine")
 
 
-# What the CPU default adds to the paper's game, each measured (docs/RESULTS.md, arm trials):
+# What the CPU default adds to the paper's game, each measured (docs/LOG.md, arm trials):
 # whole rendered cubes as the edit (the paper's autoencoder G and the masked residual fool
 # the surrogate with faint patterns that either vanish in the denoising pass or are not
 # cubes), L1 + L2 proximity, L_p over x' and four views shifted by 2 px, in units of 0.3 m
