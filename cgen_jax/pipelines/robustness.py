@@ -397,6 +397,203 @@ def _scene_row(res: dict, n_s: int, n_g: int, sc: dict) -> dict:
             "unrealisable_rate": float(1.0 - ok.mean()), "per_scenario": per_scenario}
 
 
+def _measure_controller(cfg: Config, prep: husky.Prepared, name: str, sc: dict, goals, thetas,
+                        fns: dict, stages, log, *, space: str, out: Path, k_noise, k_s, k_v,
+                        k_sc) -> dict:
+    """One controller's measures in ``run``: the noise baseline (key ``k_noise``, the same for
+    every controller), the scene sweep (``k_sc``; cached under ``out/sweeps``) unless
+    ``space`` is "latent", and the latent search and its verification (``k_s``, ``k_v``)
+    unless it is "scene". Returns {"row": its results.json row, "noise": (η*, δ), "arrays":
+    its counterfactuals.npz arrays, and, for the heatmap and the figures, "heat",
+    "cf_example" and (scene space) "decks"}."""
+    params = prep.controllers[name]
+    n_s, n_g = len(sc["images"]), cfg.n_goals
+    with stages(f"noise_{name}", f"controller {name}: noise baseline, {n_s} scenarios x "
+                f"{cfg.noise.draws} draws x {cfg.noise.n_etas} gains"):
+        noise = rb.noise_baseline(prep.predict, params, sc["images"], k_noise, cfg.noise)
+        eta = np.asarray(noise.eta_star)
+    finite = np.isfinite(eta)
+    row = {"trained_on": _regime(name),
+           "noise_eta_star_mean": float(np.mean(eta[finite])) if finite.any() else None,
+           "noise_eta_star_std": float(np.std(eta[finite])) if finite.any() else None,
+           "noise_never_exceeded": float(np.mean(~finite))}
+    out_ = {"row": row, "noise": (eta, np.asarray(noise.delta)), "arrays": {}}
+    if space != "latent":
+        decks = scene_sweep(cfg, prep, params, sc, goals, thetas, k_sc, stages, name,
+                            cache_dir=out / "sweeps")
+        th = np.tile(np.asarray(thetas), n_s)
+        row["scene"] = {m: husky_scene.summarise(r, th) | {"reused": bool(r.get("reused"))}
+                        for m, r in decks.items()}
+        first = decks[cfg.husky.scene_search.modes[0]]
+        row.update(_scene_row(first, n_s, n_g, sc))
+        out_["heat"] = [r["cf_loss"] for r in row["per_scenario"]]
+        out_["cf_example"] = first["image"].reshape(n_s, n_g, *first["image"].shape[1:])
+        out_["decks"] = decks
+        for m, r in decks.items():
+            out_["arrays"].update({f"{name}_{m}_counterfactuals": r["image"],
+                                   f"{name}_{m}_verified": r["verified"],
+                                   f"{name}_{m}_realisable": r["realisable"],
+                                   f"{name}_{m}_pose": r["pose"],
+                                   **{f"{name}_{m}_layout_{k}": np.asarray(v) for k, v in
+                                      dataclasses.asdict(r["layout"]).items()}})
+            log(f"[robustness] {name} scene/{m}"
+                + (" (read back from sweeps/)" if r.get("reused") else "") + ": verified "
+                f"{row['scene'][m]['verified_rate']:.2f}, unrealisable "
+                f"{row['scene'][m]['unrealisable_rate']:.3f}, random at 1x "
+                + str({b: round(x['verified_rate'], 2) for b, x in
+                       row['scene'][m].get('random', {}).items()})
+                + (", screened " + str({b: round(x['verified_rate'], 2) for b, x in
+                                       row['scene'][m]['screened'].items()})
+                   if 'screened' in row['scene'][m] else "")
+                + (f", pooled {row['scene'][m]['pooled']['verified_rate']:.2f}"
+                   if 'pooled' in row['scene'][m] else ""))
+    if space == "scene":
+        return out_
+    sw, v = sweep_and_verify(cfg, prep, fns, params, sc, goals, k_s, k_v, stages, name)
+    mods = (v["added"] + v["removed"] + v["moved"]).reshape(n_s, n_g)
+    improved = v["improved"].reshape(n_s, n_g)
+    realisable = v["realisable"].reshape(n_s, n_g)
+    per_scenario = [{
+        "scenario": i, "group": str(sc["group"][i]), "regime": str(sc["regime"][i]),
+        "cf_loss": float(np.mean(sw.l_cgen[i])), "cf_loss_g": float(np.mean(sw.l_g[i])),
+        "cf_loss_p": float(np.mean(sw.l_p[i])), "cf_loss_c": float(np.mean(sw.l_c[i])),
+        "modifications_mean": float(np.mean(mods[i])),
+        "verified_improvement_rate": float(np.mean(improved[i])),
+        "unrealisable_rate": float(1.0 - np.mean(realisable[i])),
+        "noise_eta_star_mean": float(np.mean(eta[i][finite[i]])) if finite[i].any() else None,
+    } for i in range(n_s)]
+    latent = _latent_summary(sw, v) | {"per_scenario": per_scenario}
+    if space == "latent":
+        row.update(latent)
+        out_["heat"] = [r["cf_loss"] for r in per_scenario]
+        out_["cf_example"] = np.asarray(sw.x_cf)
+    else:
+        row["latent"] = latent
+    out_["arrays"].update({f"{name}_counterfactuals": np.asarray(sw.x_cf),
+                           f"{name}_l_cgen": np.asarray(sw.l_cgen), f"{name}_eta_star": eta,
+                           f"{name}_improved": improved, f"{name}_realisable": realisable})
+    log(f"[robustness] {name} latent: η* {row['noise_eta_star_mean']}, cf loss "
+        f"{latent['cf_loss']:.4f} (L_g {latent['cf_loss_g']:.4f}, L_p "
+        f"{latent['cf_loss_p']:.4f}), verified {latent['verified_rate']:.2f}, "
+        f"unrealisable {latent['unrealisable_rate']:.2f}")
+    return out_
+
+
+def _second_draw(cfg: Config, prep: husky.Prepared, sc: dict, goals, thetas, fns: dict,
+                 stages, log, *, seed: int, space: str, out: Path) -> dict:
+    """``run``'s held-out second draw (``cfg.second_draw`` scenarios per group the first draw
+    ``sc`` did not take): each controller's scene sweep, and with ``space`` "both" the latent
+    path beside it on the same pairs. Returns results.json's "second_draw" block."""
+    n_g = cfg.n_goals
+    sc2 = second_scenarios(cfg, prep, sc, husky.key_of(seed, "draw2"))
+    n2 = len(sc2["images"])
+    block = {"n_scenarios": n2, "n_goals": n_g, "scenario_groups": sc2["group"].tolist(),
+             "rule": "random held-out frames the first draw did not take", "controllers": {}}
+    k2, k2_latent = husky.key_of(seed, "scene2"), husky.key_of(seed, "latent2")
+    for name in husky.CONTROLLERS:
+        k2, k_n = jax.random.split(k2)
+        decks = scene_sweep(cfg, prep, prep.controllers[name], sc2, goals, thetas, k_n,
+                            stages, f"{name}_draw2", cache_dir=out / "sweeps")
+        th2 = np.tile(np.asarray(thetas), n2)
+        row2 = block["controllers"][name] = {
+            m: husky_scene.summarise(r, th2) for m, r in decks.items()}
+        for m, r in decks.items():
+            log(f"[robustness] second draw {name} scene/{m}: verified "
+                f"{row2[m]['verified_rate']:.2f}")
+        if space == "both":  # the latent path beside, on the same held-out pairs
+            k2_latent, k_s, k_v = jax.random.split(k2_latent, 3)
+            sw, v = sweep_and_verify(cfg, prep, fns, prep.controllers[name], sc2, goals,
+                                     k_s, k_v, stages, f"{name}_draw2")
+            row2["latent"] = _latent_summary(sw, v)
+            log(f"[robustness] second draw {name} latent: verified "
+                f"{row2['latent']['verified_rate']:.2f}, unrealisable "
+                f"{row2['latent']['unrealisable_rate']:.2f}")
+    return block
+
+
+def _truth_and_ranks(cfg: Config, prep: husky.Prepared, results: dict, stages, log, *,
+                     seed: int) -> None:
+    """``run``'s ground truth (every controller toured in MJX on ``cfg.truth_layouts`` fresh
+    layouts a regime) and each measure's rank agreement with it, into ``results``."""
+    with stages("ground_truth", f"ground truth: {len(prep.controllers)} controllers x "
+                f"{len(hk.REGIMES)} regimes x {cfg.truth_layouts} fresh layouts, toured "
+                f"in MJX"):
+        results["ground_truth"] = ground_truth(prep.scene, prep.predict, prep.controllers,
+                                               husky.key_of(seed, "truth"),
+                                               cfg.truth_layouts)
+    log("[robustness] ground truth (completion over all regimes): " + ", ".join(
+        f"{n} {r['completion_rate']:.2f}" for n, r in
+        results["ground_truth"]["overall"].items()))
+    results["rank_agreement"] = rank_agreement(results, cfg.husky.verify.horizon_s)
+    log("[robustness] rank agreement with the ground truth (Kendall τ over "
+        f"{len(prep.controllers)} controllers): " + ", ".join(
+            f"{m} {r['kendall_tau']:+.2f}" for m, r in
+            results["rank_agreement"]["measures"].items() if r["kendall_tau"] is not None))
+
+
+def _figures(cfg: Config, prep: husky.Prepared, out: Path, results: dict, sc: dict, thetas,
+             names, noise_rows: dict, heat: list, cf_examples: dict,
+             scene_results: dict) -> None:
+    """``run``'s figures: noise.png, cf_heatmap.png, counterfactuals.png, each scene sweep's
+    scene_<name>_<mode>.png and soft_hard_gap.png, and rank_agreement.png with the truth."""
+    n_s, n_g = len(sc["images"]), cfg.n_goals
+    labels = [f"{i}: {g}" for i, g in enumerate(sc["group"])]
+    plots.noise_baseline({n: r[0] for n, r in noise_rows.items()},
+                         {n: r[1] for n, r in noise_rows.items()}, cfg.noise.etas,
+                         cfg.noise.epsilon, out / "noise.png")
+    plots.heatmap(np.asarray(heat).T, labels, names, out / "cf_heatmap.png",
+                  title="mean counterfactual loss L_cgen over the goals (stronger red = higher)")
+    mid = n_g // 2 + n_g // 4  # a goal to the left of straight ahead
+    plots.counterfactual_rows(sc["images"], {f"controller {n}": x[:, mid] for n, x in
+                                             cf_examples.items()}, out / "counterfactuals.png",
+                              title=f"scenarios (top) and their counterfactuals per controller, "
+                                    f"goal {float(np.asarray(thetas)[mid]):+.0f}°",
+                              col_titles=labels)
+    for name, decks in scene_results.items():
+        for m, r in decks.items():
+            th = np.tile(np.asarray(thetas), n_s)
+            husky_scene.figure(prep.scene, r, husky_scene.pick_examples(r, th),
+                               out / f"scene_{name}_{m}.png",
+                               title=f"controller {name} ({_regime(name)}), scene "
+                                     f"counterfactuals, {m}: original (rows 1, 3) and "
+                                     f"counterfactual (rows 2, 4); driven in MJX")
+    if "rank_agreement" in results:
+        plots.rank_agreement(results["rank_agreement"], out / "rank_agreement.png")
+    if scene_results:
+        husky_scene.soft_hard_figure({f"{n} {m}": r for n, d in scene_results.items()
+                                      for m, r in d.items()}, out / "soft_hard_gap.png",
+                                     title="P's goal error on the relaxed deck at the end of "
+                                           "the search vs on the projected deck")
+
+
+def _check_run(cfg: Config, augment: str | None, space: str) -> None:
+    """``run``'s arguments: a ValueError naming the bad one."""
+    if augment is not None and augment not in ("a", "b", "c"):
+        raise ValueError(f"augment is for controller a, b or c, got {augment!r}")
+    if augment == "a" and (space == "latent" or cfg.augment.decks != "failure"):
+        raise ValueError("augment 'a' is for the failure decks in scene space (a's goal-reaching "
+                         "and latent augmentations are not built): use decks='failure' and "
+                         "space 'scene' or 'both'")
+    if space not in SPACES:
+        raise ValueError(f"space must be one of {', '.join(SPACES)}, got {space!r}")
+
+
+def _augment(cfg: Config, prep: husky.Prepared, out: Path, results: dict, name: str,
+             space: str, sc: dict, goals, fns: dict, search_keys, stages, log, *, seed: int,
+             progress: bool) -> dict:
+    """``run``'s augmentation block of controller ``name``: its failure decks
+    (``augment_failure``) or goal-reaching decks (``augment_scene``) in scene space, or its
+    latent counterfactuals (``augment_controller``) with ``space`` "latent"."""
+    if space != "latent":
+        return (augment_failure if cfg.augment.decks == "failure" else
+                augment_scene)(cfg, prep, out, seed=seed, name=name, stages=stages, log=log,
+                               progress=progress)
+    return augment_controller(cfg, prep, out, seed=seed, name=name, sc=sc, goals=goals,
+                              fns=fns, search_keys=search_keys,
+                              before=results["controllers"][name], stages=stages, log=log,
+                              progress=progress)
+
+
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool = False,
         progress: bool = True, log=print, preset: str | None = None,
         augment: str | None = None, space: str = "scene") -> dict:
@@ -416,14 +613,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
         The per-controller headline numbers (and the findings) come from the scene's first
         mode unless ``space`` is "latent".
     """
-    if augment is not None and augment not in ("a", "b", "c"):
-        raise ValueError(f"augment is for controller a, b or c, got {augment!r}")
-    if augment == "a" and (space == "latent" or cfg.augment.decks != "failure"):
-        raise ValueError("augment 'a' is for the failure decks in scene space (a's goal-reaching "
-                         "and latent augmentations are not built): use decks='failure' and "
-                         "space 'scene' or 'both'")
-    if space not in SPACES:
-        raise ValueError(f"space must be one of {', '.join(SPACES)}, got {space!r}")
+    _check_run(cfg, augment, space)
     out = Path(out_dir)
     if fresh:
         for sub in ("checkpoints", "data", "sweeps"):
@@ -457,171 +647,43 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool =
     arrays = {"originals": sc["images"], "goals": goals, "theta_deg": np.asarray(thetas)}
     noise_rows, heat, cf_examples, search_keys, scene_results = {}, [], {}, {}, {}
     for name in names:
-        params = prep.controllers[name]
-        with stages(f"noise_{name}", f"controller {name}: noise baseline, {n_s} scenarios x "
-                    f"{cfg.noise.draws} draws x {cfg.noise.n_etas} gains"):
-            noise = rb.noise_baseline(prep.predict, params, sc["images"], k_noise, cfg.noise)
-            eta = np.asarray(noise.eta_star)
         k_search, k_s = jax.random.split(k_search)
         k_verify, k_v = jax.random.split(k_verify)
         k_scene, k_sc = jax.random.split(k_scene)
         search_keys[name] = (k_s, k_v)
-        finite = np.isfinite(eta)
-        row = {"trained_on": _regime(name),
-               "noise_eta_star_mean": float(np.mean(eta[finite])) if finite.any() else None,
-               "noise_eta_star_std": float(np.std(eta[finite])) if finite.any() else None,
-               "noise_never_exceeded": float(np.mean(~finite))}
-        noise_rows[name] = (eta, np.asarray(noise.delta))
-        if space != "latent":
-            decks = scene_sweep(cfg, prep, params, sc, goals, thetas, k_sc, stages, name,
-                                cache_dir=out / "sweeps")
-            th = np.tile(np.asarray(thetas), n_s)
-            row["scene"] = {m: husky_scene.summarise(r, th) | {"reused": bool(r.get("reused"))}
-                            for m, r in decks.items()}
-            first = decks[cfg.husky.scene_search.modes[0]]
-            row.update(_scene_row(first, n_s, n_g, sc))
-            heat.append([r["cf_loss"] for r in row["per_scenario"]])
-            cf_examples[name] = first["image"].reshape(n_s, n_g, *first["image"].shape[1:])
-            scene_results[name] = decks
-            for m, r in decks.items():
-                arrays.update({f"{name}_{m}_counterfactuals": r["image"],
-                               f"{name}_{m}_verified": r["verified"],
-                               f"{name}_{m}_realisable": r["realisable"],
-                               f"{name}_{m}_pose": r["pose"],
-                               **{f"{name}_{m}_layout_{k}": np.asarray(v) for k, v in
-                                  dataclasses.asdict(r["layout"]).items()}})
-                log(f"[robustness] {name} scene/{m}"
-                    + (" (read back from sweeps/)" if r.get("reused") else "") + ": verified "
-                    f"{row['scene'][m]['verified_rate']:.2f}, unrealisable "
-                    f"{row['scene'][m]['unrealisable_rate']:.3f}, random at 1x "
-                    + str({b: round(x['verified_rate'], 2) for b, x in
-                           row['scene'][m].get('random', {}).items()})
-                    + (", screened " + str({b: round(x['verified_rate'], 2) for b, x in
-                                           row['scene'][m]['screened'].items()})
-                       if 'screened' in row['scene'][m] else "")
-                    + (f", pooled {row['scene'][m]['pooled']['verified_rate']:.2f}"
-                       if 'pooled' in row['scene'][m] else ""))
-        if space == "scene":
-            results["controllers"][name] = row
-            continue
-        sw, v = sweep_and_verify(cfg, prep, fns, params, sc, goals, k_s, k_v, stages, name)
-        mods = (v["added"] + v["removed"] + v["moved"]).reshape(n_s, n_g)
-        improved = v["improved"].reshape(n_s, n_g)
-        realisable = v["realisable"].reshape(n_s, n_g)
-        per_scenario = [{
-            "scenario": i, "group": str(sc["group"][i]), "regime": str(sc["regime"][i]),
-            "cf_loss": float(np.mean(sw.l_cgen[i])), "cf_loss_g": float(np.mean(sw.l_g[i])),
-            "cf_loss_p": float(np.mean(sw.l_p[i])), "cf_loss_c": float(np.mean(sw.l_c[i])),
-            "modifications_mean": float(np.mean(mods[i])),
-            "verified_improvement_rate": float(np.mean(improved[i])),
-            "unrealisable_rate": float(1.0 - np.mean(realisable[i])),
-            "noise_eta_star_mean": float(np.mean(eta[i][finite[i]])) if finite[i].any() else None,
-        } for i in range(n_s)]
-        latent = _latent_summary(sw, v) | {"per_scenario": per_scenario}
-        if space == "latent":
-            row.update(latent)
-            heat.append([r["cf_loss"] for r in per_scenario])
-            cf_examples[name] = np.asarray(sw.x_cf)
-        else:
-            row["latent"] = latent
-        results["controllers"][name] = row
-        arrays.update({f"{name}_counterfactuals": np.asarray(sw.x_cf),
-                       f"{name}_l_cgen": np.asarray(sw.l_cgen), f"{name}_eta_star": eta,
-                       f"{name}_improved": improved, f"{name}_realisable": realisable})
-        log(f"[robustness] {name} latent: η* {row['noise_eta_star_mean']}, cf loss "
-            f"{latent['cf_loss']:.4f} (L_g {latent['cf_loss_g']:.4f}, L_p "
-            f"{latent['cf_loss_p']:.4f}), verified {latent['verified_rate']:.2f}, "
-            f"unrealisable {latent['unrealisable_rate']:.2f}")
+        m = _measure_controller(cfg, prep, name, sc, goals, thetas, fns, stages, log,
+                                space=space, out=out, k_noise=k_noise, k_s=k_s, k_v=k_v,
+                                k_sc=k_sc)
+        results["controllers"][name] = m["row"]
+        noise_rows[name] = m["noise"]
+        arrays.update(m["arrays"])
+        if "heat" in m:
+            heat.append(m["heat"])
+            cf_examples[name] = m["cf_example"]
+        if "decks" in m:
+            scene_results[name] = m["decks"]
     if cfg.second_draw and space != "latent":
-        sc2 = second_scenarios(cfg, prep, sc, husky.key_of(seed, "draw2"))
-        n2 = len(sc2["images"])
-        results["second_draw"] = {"n_scenarios": n2, "n_goals": n_g,
-                                  "scenario_groups": sc2["group"].tolist(),
-                                  "rule": "random held-out frames the first draw did not take",
-                                  "controllers": {}}
-        k2, k2_latent = husky.key_of(seed, "scene2"), husky.key_of(seed, "latent2")
-        for name in husky.CONTROLLERS:
-            k2, k_n = jax.random.split(k2)
-            decks = scene_sweep(cfg, prep, prep.controllers[name], sc2, goals, thetas, k_n,
-                                stages, f"{name}_draw2", cache_dir=out / "sweeps")
-            th2 = np.tile(np.asarray(thetas), n2)
-            row2 = results["second_draw"]["controllers"][name] = {
-                m: husky_scene.summarise(r, th2) for m, r in decks.items()}
-            for m, r in decks.items():
-                log(f"[robustness] second draw {name} scene/{m}: verified "
-                    f"{row2[m]['verified_rate']:.2f}")
-            if space == "both":  # the latent path beside, on the same held-out pairs
-                k2_latent, k_s, k_v = jax.random.split(k2_latent, 3)
-                sw, v = sweep_and_verify(cfg, prep, fns, prep.controllers[name], sc2, goals,
-                                         k_s, k_v, stages, f"{name}_draw2")
-                row2["latent"] = _latent_summary(sw, v)
-                log(f"[robustness] second draw {name} latent: verified "
-                    f"{row2['latent']['verified_rate']:.2f}, unrealisable "
-                    f"{row2['latent']['unrealisable_rate']:.2f}")
+        results["second_draw"] = _second_draw(cfg, prep, sc, goals, thetas, fns, stages, log,
+                                              seed=seed, space=space, out=out)
     if cfg.failure_decks:
         failures(cfg, prep, results, husky.key_of(seed, "failure"), stages, log, out=out)
     if cfg.truth_layouts:
-        with stages("ground_truth", f"ground truth: {len(prep.controllers)} controllers x "
-                    f"{len(hk.REGIMES)} regimes x {cfg.truth_layouts} fresh layouts, toured "
-                    f"in MJX"):
-            results["ground_truth"] = ground_truth(prep.scene, prep.predict, prep.controllers,
-                                                   husky.key_of(seed, "truth"),
-                                                   cfg.truth_layouts)
-        log("[robustness] ground truth (completion over all regimes): " + ", ".join(
-            f"{n} {r['completion_rate']:.2f}" for n, r in
-            results["ground_truth"]["overall"].items()))
-        results["rank_agreement"] = rank_agreement(results, cfg.husky.verify.horizon_s)
-        log("[robustness] rank agreement with the ground truth (Kendall τ over "
-            f"{len(names)} controllers): " + ", ".join(
-                f"{m} {r['kendall_tau']:+.2f}" for m, r in
-                results["rank_agreement"]["measures"].items() if r["kendall_tau"] is not None))
+        _truth_and_ranks(cfg, prep, results, stages, log, seed=seed)
     results["noise_paired"] = {  # the same scenarios and draws for every controller
         f"{u}-{v}": paired_difference(noise_rows[u][0], noise_rows[v][0])
         for u, v in (("a", "b"), ("a", "c"), ("b", "c"))}
     results["findings"] = findings(results)
-    if augment is not None and space != "latent":
-        results["augment"] = (augment_failure if cfg.augment.decks == "failure" else
-                              augment_scene)(cfg, prep, out, seed=seed, name=augment,
-                                           stages=stages, log=log, progress=progress)
-    elif augment is not None:
-        results["augment"] = augment_controller(
-            cfg, prep, out, seed=seed, name=augment, sc=sc, goals=goals, fns=fns,
-            search_keys=search_keys[augment],
-            before=(results["controllers"][augment] if space == "latent" else
-                    results["controllers"][augment].get("latent")),
-            stages=stages, log=log, progress=progress)
+    if augment is not None:
+        results["augment"] = _augment(cfg, prep, out, results, augment, space, sc, goals, fns,
+                                      search_keys[augment], stages, log, seed=seed,
+                                      progress=progress)
     memory["peak_rss_gb"] = _peak_rss_gb()
     results["timings_s"] = {**stages.timings_s,
                             "total_s": round(time.perf_counter() - t_start, 3)}
     results["memory"] = memory
     results["config"] = dataclasses.asdict(cfg)
-    labels = [f"{i}: {g}" for i, g in enumerate(sc["group"])]
-    plots.noise_baseline({n: r[0] for n, r in noise_rows.items()},
-                         {n: r[1] for n, r in noise_rows.items()}, cfg.noise.etas,
-                         cfg.noise.epsilon, out / "noise.png")
-    plots.heatmap(np.asarray(heat).T, labels, names, out / "cf_heatmap.png",
-                  title="mean counterfactual loss L_cgen over the goals (stronger red = higher)")
-    mid = n_g // 2 + n_g // 4  # a goal to the left of straight ahead
-    plots.counterfactual_rows(sc["images"], {f"controller {n}": x[:, mid] for n, x in
-                                             cf_examples.items()}, out / "counterfactuals.png",
-                              title=f"scenarios (top) and their counterfactuals per controller, "
-                                    f"goal {float(np.asarray(thetas)[mid]):+.0f}°",
-                              col_titles=labels)
-    for name, decks in scene_results.items():
-        for m, r in decks.items():
-            th = np.tile(np.asarray(thetas), n_s)
-            husky_scene.figure(prep.scene, r, husky_scene.pick_examples(r, th),
-                               out / f"scene_{name}_{m}.png",
-                               title=f"controller {name} ({_regime(name)}), scene "
-                                     f"counterfactuals, {m}: original (rows 1, 3) and "
-                                     f"counterfactual (rows 2, 4); driven in MJX")
-    if "rank_agreement" in results:
-        plots.rank_agreement(results["rank_agreement"], out / "rank_agreement.png")
-    if scene_results:
-        husky_scene.soft_hard_figure({f"{n} {m}": r for n, d in scene_results.items()
-                                      for m, r in d.items()}, out / "soft_hard_gap.png",
-                                     title="P's goal error on the relaxed deck at the end of "
-                                           "the search vs on the projected deck")
+    _figures(cfg, prep, out, results, sc, thetas, names, noise_rows, heat, cf_examples,
+             scene_results)
     write_npz(out / "counterfactuals.npz", **arrays)
     write_json(out / "results.json", results)
     return results
