@@ -215,6 +215,23 @@ def collapsed(universality: float, retrieval: float, diversity_ratio: float,
                 or diversity_ratio < thresholds["diversity_min"])
 
 
+def choose_candidate(candidates: list[dict], min_retrieval: float = 0.9) -> int:
+    """The index of the candidate counterfactual set to keep (e.g. one per α, each a dict with
+    ``validity_both``, ``identity_retrieval_pixel`` and ``collapsed``): the highest
+    ``validity_both`` among those with ``identity_retrieval_pixel >= min_retrieval`` and not
+    collapsed; else among those not collapsed; else among those with that retrieval; else among
+    all. Ties go to the first."""
+    if not candidates:
+        raise ValueError("choose_candidate: no candidates to choose from")
+    keeps = [c["identity_retrieval_pixel"] >= min_retrieval for c in candidates]
+    pools = ([i for i, c in enumerate(candidates) if keeps[i] and not c["collapsed"]],
+             [i for i, c in enumerate(candidates) if not c["collapsed"]],
+             [i for i in range(len(candidates)) if keeps[i]],
+             list(range(len(candidates))))
+    pool = next(p for p in pools if p)
+    return max(pool, key=lambda i: (candidates[i]["validity_both"], -i))
+
+
 def im1_per_image(x_cf, recon_target, recon_original, eps: float = 1e-8) -> np.ndarray:
     """Per-image IM1 values [N] (``im1`` is their mean)."""
     num = np.sum((_flat(x_cf) - _flat(recon_target)) ** 2, axis=1)

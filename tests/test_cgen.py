@@ -449,6 +449,10 @@ def test_alpha_is_chosen_on_validation_by_both_oracles_among_the_honest_candidat
     assert cl.choose_alpha([c(0.99, 0.6, True), c(0.8, 0.95, True)]) == 1
     assert cl.choose_alpha([c(0.8, 0.95), c(0.8, 0.99)]) == 0  # ties: the first
     assert cl.choose_alpha([c(0.8, 0.85), c(0.7, 0.95)], min_retrieval=0.8) == 0
+    from cgen_jax import metrics
+    assert cl.choose_alpha is metrics.choose_candidate  # the rule lives in the library
+    with pytest.raises(ValueError, match="no candidates"):
+        metrics.choose_candidate([])
     with pytest.raises(ValueError, match="set report_split='test'"):
         cl.get_config("mnist", "tiny", alpha_select=(0.5, 0.7))
     with pytest.raises(ValueError, match="give alpha or alpha_select, not both"):

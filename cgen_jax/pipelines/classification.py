@@ -759,6 +759,62 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTa
                     progress=progress, log=log)
 
 
+def _baselines(G, ae_method, g_state, x_eval, x_g0, target: int, judges: Judges) -> dict:
+    """The scores of the identity (x' = x) and of the pre-trained autoencoder alone: G₀ itself,
+    or the proposal / reconstruction that pre-training fitted for the residual generators."""
+    x_ae = train.make_predict(G, method=ae_method)(g_state.params, x_eval)
+    return {"identity_baseline": _evaluate(x_eval, x_eval, x_g0, target, judges),
+            "pretrained_autoencoder_baseline": _evaluate(x_eval, x_ae, x_g0, target, judges)}
+
+
+def _real_targets(task: ClassTask, cfg: Config, judges: Judges) -> dict:
+    """What the oracles make of real target-class images of the report split (None where it
+    holds none): how often the real thing passes, beside the counterfactuals' validity."""
+    x_real_t = _to_numpy_float(_report_originals(task, cfg, task.target))
+    real = {"n": int(len(x_real_t)), **(
+        _validity(x_real_t, task.target, judges) if len(x_real_t) else
+        dict.fromkeys(("validity", "validity_oracle2", "validity_both")))}
+    if len(x_real_t) and x_real_t.shape[-1] == 1:
+        real["holes"] = metrics.hole_shares(x_real_t)
+    return real
+
+
+def _choose_alpha_and_scale(cfg: Config, task: ClassTask, G, g_state, judges: Judges,
+                            alternate, g_predict, keys: dict, stages, log):
+    """The game's α (and the latent shift's factor t): trained at each of
+    ``cfg.alpha_select`` on the validation originals and chosen by
+    ``metrics.choose_candidate`` (each t scored on the same training), or α as given.
+    ``alternate(alpha, rounds, key)`` trains the game. Returns ``(alpha, the selection's
+    candidates or None, t, (G's state, the adversary's state, the game's history))``."""
+    scales = cfg.edit_scales or (1.0,)
+    if cfg.alpha_select or cfg.edit_scales:
+        alphas = cfg.alpha_select or (cfg.alpha,)
+        what = f"α among {alphas}" + (f" and t among {scales}" if cfg.edit_scales else "")
+        with stages("alpha_select", f"choosing {what} on the validation originals, "
+                                    f"{cfg.rounds} rounds each"):
+            x_val = _to_numpy_float(_report_originals(task, cfg, split="val"))
+            x_val_g0 = g_predict(g_state.params, x_val)
+            at_scale = {t: train.make_predict(_applied(G, t, cfg)) for t in scales}
+            trained, selection, pairs = [], [], []
+            for a in alphas:  # the same key for each: only α differs
+                trained.append(alternate(a, cfg.rounds, keys["cgen"]))
+                for t in scales:  # t changes only how G is applied, not its training
+                    pairs.append((len(trained) - 1, t))
+                    selection.append(_sweep_point(
+                        a, trained[-1][0], x_val, x_val_g0, at_scale[t],
+                        task.target, judges, log, " on validation",
+                        edit_scale=t if cfg.edit_scales else None))
+            i = metrics.choose_candidate(selection, cfg.select_min_retrieval)
+            (j, edit_scale), alpha = pairs[i], selection[i]["alpha"]
+            trained_g = trained[j]
+            log(f"  chose α={alpha:g}" + (f", t={edit_scale:g}" if cfg.edit_scales else ""))
+    else:
+        alpha, selection, edit_scale = cfg.alpha, None, 1.0
+        with stages("cgen_train", f"cGen alternation at α={alpha:g}, {cfg.rounds} rounds"):
+            trained_g = alternate(alpha, cfg.rounds, keys["cgen"])
+    return alpha, selection, edit_scale, trained_g
+
+
 def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
          task: ClassTask | None = None, data_dir=None, download: bool = True,
          progress: bool = True, log=print) -> dict:
@@ -809,32 +865,8 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
             g_average=cfg.g_average, progress=progress,
             desc=f"cGen α={alpha:g}")
 
-    scales = cfg.edit_scales or (1.0,)
-    if cfg.alpha_select or cfg.edit_scales:
-        alphas = cfg.alpha_select or (cfg.alpha,)
-        what = f"α among {alphas}" + (f" and t among {scales}" if cfg.edit_scales else "")
-        with stages("alpha_select", f"choosing {what} on the validation originals, "
-                                    f"{cfg.rounds} rounds each"):
-            x_val = _to_numpy_float(_report_originals(task, cfg, split="val"))
-            x_val_g0 = g_predict(g_state.params, x_val)
-            at_scale = {t: train.make_predict(_applied(G, t, cfg)) for t in scales}
-            trained, selection, pairs = [], [], []
-            for a in alphas:  # the same key for each: only α differs
-                trained.append(alternate(a, cfg.rounds, keys["cgen"]))
-                for t in scales:  # t changes only how G is applied, not its training
-                    pairs.append((len(trained) - 1, t))
-                    selection.append(_sweep_point(
-                        a, trained[-1][0], x_val, x_val_g0, at_scale[t],
-                        task.target, judges, log, " on validation",
-                        edit_scale=t if cfg.edit_scales else None))
-            i = choose_alpha(selection, cfg.select_min_retrieval)
-            (j, edit_scale), alpha = pairs[i], selection[i]["alpha"]
-            g_final, c_final, cgen_hist = trained[j]
-            log(f"  chose α={alpha:g}" + (f", t={edit_scale:g}" if cfg.edit_scales else ""))
-    else:
-        alpha, selection, edit_scale = cfg.alpha, None, 1.0
-        with stages("cgen_train", f"cGen alternation at α={alpha:g}, {cfg.rounds} rounds"):
-            g_final, c_final, cgen_hist = alternate(alpha, cfg.rounds, keys["cgen"])
+    alpha, selection, edit_scale, (g_final, c_final, cgen_hist) = _choose_alpha_and_scale(
+        cfg, task, G, g_state, judges, alternate, g_predict, keys, stages, log)
     G_out = _applied(G, edit_scale, cfg)  # G as it is applied
     g_out_predict = train.make_predict(G_out)
     x_g0 = g_predict(g_state.params, x_eval)
@@ -842,26 +874,14 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
     result = _evaluate(x_eval, x_cf, x_g0, task.target, judges)
     result["ms_per_counterfactual"] = metrics.ms_per_item(
         functools.partial(train.jit_apply, G_out, g_final.params), x_eval)
-    # The pre-trained autoencoder alone: G₀ itself, or the proposal / reconstruction that
-    # pre-training fitted for the residual generators.
-    x_ae = train.make_predict(G, method=ae_method)(g_state.params, x_eval)
-    baselines = {"identity_baseline": _evaluate(x_eval, x_eval, x_g0, task.target, judges),
-                 "pretrained_autoencoder_baseline": _evaluate(x_eval, x_ae, x_g0, task.target,
-                                                              judges)}
+    baselines = _baselines(G, ae_method, g_state, x_eval, x_g0, task.target, judges)
     with stages("alpha_sweep", f"α sweep {cfg.sweep_alphas}, {cfg.sweep_rounds} rounds each"):
         sweep = [_sweep_point(alpha, alternate(alpha, cfg.sweep_rounds, k)[0], x_eval, x_g0,
                               g_out_predict, task.target, judges, log,
                               edit_scale=edit_scale if cfg.edit_scales else None)
                  for alpha, k in zip(cfg.sweep_alphas,
                                      jax.random.split(keys["sweep"], len(cfg.sweep_alphas)))]
-    # What the oracles make of real target-class images of the report split (None where it
-    # holds none): how often the real thing passes, beside the counterfactuals' validity.
-    x_real_t = _to_numpy_float(_report_originals(task, cfg, task.target))
-    real_targets = {"n": int(len(x_real_t)), **(
-        _validity(x_real_t, task.target, judges) if len(x_real_t) else
-        dict.fromkeys(("validity", "validity_oracle2", "validity_both")))}
-    if len(x_real_t) and x_real_t.shape[-1] == 1:
-        real_targets["holes"] = metrics.hole_shares(x_real_t)
+    real_targets = _real_targets(task, cfg, judges)
     cfg = dataclasses.replace(cfg, alpha=alpha)  # the α used, chosen or given
     names = task.class_names
     results = {
@@ -901,18 +921,8 @@ def run_keys(seed: int) -> dict:
     return keys
 
 
-def choose_alpha(candidates: list[dict], min_retrieval: float = 0.9) -> int:
-    """The index of the candidate (an ``_evaluate`` dict) with the highest ``validity_both``
-    among those with ``identity_retrieval_pixel >= min_retrieval`` and not collapsed; else
-    among those not collapsed; else among those with that retrieval; else among all. Ties go
-    to the first."""
-    keeps = [c["identity_retrieval_pixel"] >= min_retrieval for c in candidates]
-    pools = ([i for i, c in enumerate(candidates) if keeps[i] and not c["collapsed"]],
-             [i for i, c in enumerate(candidates) if not c["collapsed"]],
-             [i for i in range(len(candidates)) if keeps[i]],
-             list(range(len(candidates))))
-    pool = next(p for p in pools if p)
-    return max(pool, key=lambda i: (candidates[i]["validity_both"], -i))
+# The α selection's rule, kept under its old name (it lives in ``metrics`` now).
+choose_alpha = metrics.choose_candidate
 
 
 def _sweep_point(alpha, g_state, x_eval, x_g0, g_predict, target, judges, log,
