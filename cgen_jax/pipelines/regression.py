@@ -279,6 +279,45 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: boo
         return _run(cfg, out_dir, seed=seed, progress=progress, log=log)
 
 
+def _start_generator(cfg: Config, scene, G, ae_method, key, x_train, sample, ckpt: Path,
+                     stages, *, seed: int, progress: bool):
+    """G's starting params, a report of how they were made, and the denoiser (the pre-trained
+    autoencoder, or None): the cube generator starts as the identity (initialised on
+    ``sample``) with neither; the autoencoder forms are pre-trained on ``x_train`` (cached
+    under ``ckpt``)."""
+    if cfg.generator == "cubes":
+        return G.init(key, as_float(sample))["params"], {"pretrained": False}, None
+    with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(x_train)} "
+                "scenes"):
+        g0_params, g0_report = cached(
+            ckpt / "generator_pretrained",
+            {"arch": cfg.arch, "generator": cfg.generator, "ae_epochs": cfg.ae_epochs,
+             "lr": cfg.lr, "batch_size": cfg.batch_size, "n_scenes": cfg.n_scenes,
+             "seed": seed, "val_fraction": cfg.val_fraction, "scene": scene.cfg},
+            lambda: _pretrain_generator(cfg, G, ae_method, key, x_train, progress))
+    return g0_params, g0_report, functools.partial(train.make_predict(G, method=ae_method),
+                                                   g0_params)
+
+
+def _verify_all(cfg: Config, vscene, key, x_eval, x_raw, x_cf, denoise, says, p_params,
+                thr: float):
+    """The MJX verdicts: on the reported counterfactuals ``x_cf`` (and, when they are
+    denoised, on G's raw output ``x_raw``), on the originals (the identity) and on the
+    autoencoder's reconstructions. Returns ``(x_cf's verify_arm result, its summary, the raw
+    output's summary, the baselines' summaries)``."""
+    def check(x, k):
+        v = verify.verify_arm(vscene, k, x_eval, x, match_m=cfg.match_m, move_m=cfg.move_m)
+        return v, {**_summary(v, says(p_params, x)[:, 0] < thr), **_edit_metrics(x_eval, x)}
+
+    k_cf, k_raw, k_id, k_ae = jax.random.split(key, 4)
+    v, result = check(x_cf, k_cf)
+    before = check(x_raw, k_raw)[1] if cfg.denoise else result  # x_raw is x_cf
+    baselines = {"identity_baseline": check(x_eval, k_id)[1]}
+    if denoise is not None:
+        baselines["autoencoder_baseline"] = check(denoise(x_eval), k_ae)[1]
+    return v, result, before, baselines
+
+
 def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bool = True,
          log=print) -> dict:
     """Run the arm regression cGen experiment and write its outputs to ``out_dir``.
@@ -314,20 +353,9 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bo
         p_report.update(_surrogate_report(cfg, p_params, images[va_s], label[va_s],
                                           scene.cfg.delta_m))
     G, ae_method = _generator(cfg, scene.cfg)
-    if cfg.generator == "cubes":  # starts as the identity: no pre-training, no denoiser
-        g0_params = G.init(keys["g_pre"], as_float(images[:1]))["params"]
-        g0_report, denoise = {"pretrained": False}, None
-    else:
-        with stages("pretrain_generator", f"pre-training G as an autoencoder on {len(tr)} "
-                    "scenes"):
-            g0_params, g0_report = cached(
-                ckpt / "generator_pretrained",
-                {"arch": cfg.arch, "generator": cfg.generator, "ae_epochs": cfg.ae_epochs,
-                 "lr": cfg.lr, "batch_size": cfg.batch_size, "n_scenes": cfg.n_scenes,
-                 "seed": seed, "val_fraction": cfg.val_fraction, "scene": scene.cfg},
-                lambda: _pretrain_generator(cfg, G, ae_method, keys["g_pre"], images[tr],
-                                            progress))
-        denoise = functools.partial(train.make_predict(G, method=ae_method), g0_params)
+    g0_params, g0_report, denoise = _start_generator(cfg, scene, G, ae_method, keys["g_pre"],
+                                                     images[tr], images[:1], ckpt, stages,
+                                                     seed=seed, progress=progress)
     # Failing: the hop rule and the classical controller both say the target is not reached.
     failing = seen & ~data["reached_target"] & (label > 0)
     x_orig = images[tr[failing[tr]]][: cfg.max_train_failing]
@@ -362,17 +390,9 @@ def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bo
     says = pr.make_predict_fn(cfg.surrogate)
     thr = scene.cfg.delta_m / 2
 
-    def check(x, key):
-        v = verify.verify_arm(vscene, key, x_eval, x, match_m=cfg.match_m, move_m=cfg.move_m)
-        return v, {**_summary(v, says(p_params, x)[:, 0] < thr), **_edit_metrics(x_eval, x)}
-
-    k_cf, k_raw, k_id, k_ae = jax.random.split(keys["verify"], 4)
     with stages("verify", "verifying in MJX: parse, match, rebuild, execute"):
-        v, result = check(x_cf, k_cf)
-        before = check(x_raw, k_raw)[1] if cfg.denoise else result  # x_raw is x_cf
-        baselines = {"identity_baseline": check(x_eval, k_id)[1]}
-        if denoise is not None:
-            baselines["autoencoder_baseline"] = check(denoise(x_eval), k_ae)[1]
+        v, result, before, baselines = _verify_all(cfg, vscene, keys["verify"], x_eval, x_raw,
+                                                   x_cf, denoise, says, p_params, thr)
     results = {
         "n_failing": int(len(x_eval)), **result, "loss_parts": parts,
         "ms_per_counterfactual": ms, "before_denoising": before, **baselines,
