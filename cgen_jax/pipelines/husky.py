@@ -586,6 +586,69 @@ def key_of(seed: int, stage: str) -> jax.Array:
 SPACES = ("scene", "latent", "both")
 
 
+def _scene_block(cfg: Config, prep: Prepared, out: Path, controllers, lay, poses, goals, th,
+                 pair_regime, arrays: dict, stages, log, *, seed: int) -> dict:
+    """``run``'s scene-space part: each controller's searches over the deck, every deck driven
+    in MJX (``husky_scene.by_mode``), its figures and arrays (into ``arrays``). Returns
+    {name: {"scene": mode -> summary}}."""
+    rows_by = {}
+    k_scene = key_of(seed, "scene")
+    scene_res = {}
+    for name in controllers:
+        k_scene, k_n = jax.random.split(k_scene)
+        sp = search.SearchParams(None, prep.critic_params, prep.controllers[name])
+        rows = {}
+        scene_res[name] = husky_scene.by_mode(
+            cfg.scene_search, prep.scene, prep.predict, prep.critic, sp, lay, poses, goals,
+            k_n, verify=cfg.verify, thetas=th, stages=stages, name=name)
+        for mode, r in scene_res[name].items():
+            rows[mode] = husky_scene.summarise(r, th)
+            rows[mode]["by_regime"] = {
+                rg: husky_scene._outcome(r, pair_regime == rg) for rg in hk.REGIMES}
+            arrays.update({f"{name}_{mode}_counterfactuals": r["image"],
+                           f"{name}_{mode}_verified": r["verified"],
+                           f"{name}_{mode}_pose": r["pose"]})
+            husky_scene.figure(prep.scene, r, husky_scene.pick_examples(r, th),
+                               out / f"scene_{name}_{mode}.png",
+                               title=f"controller {name} ({CONTROLLERS[name]}), scene "
+                                     f"counterfactuals ({mode}), driven in MJX")
+            log(f"[husky] controller {name} scene/{mode}: verified "
+                f"{rows[mode]['verified_rate']:.2f} {rows[mode]['verified_ci']}, "
+                f"unrealisable {rows[mode]['unrealisable_rate']:.3f}, random "
+                + str({b: round(x['verified_rate'], 2) for b, x in
+                       rows[mode].get('random', {}).items()}))
+        rows_by[name] = {"scene": rows}
+    husky_scene.soft_hard_figure({f"{n} {m}": r for n, d in scene_res.items()
+                                  for m, r in d.items()}, out / "soft_hard_gap.png",
+                                 title="P's goal error, relaxed vs projected deck")
+    return rows_by
+
+
+def _latent_row(res: dict, v: dict, recon: dict, prep: Prepared, sc: dict, recon_x, goals, th,
+                pair_regime, t_call: float, *, first: bool) -> dict:
+    """One controller's latent-search row of ``run``: the summary of its searches ``res`` and
+    their MJX verdicts ``v``, by regime, the critic's view, and the VAE reconstruction's own
+    verdicts ``recon`` as the baseline."""
+    row = summarise(res, v, goals, th)
+    row["search_s"] = round(t_call, 3)  # the first controller's includes compilation
+    row["search_includes_compile"] = first
+    row["ms_per_search"] = 1e3 * t_call / len(goals)  # one search a pair
+    row["critic_real_prob"] = _critic_means(prep, sc["images"], recon_x, res["x_cf"])
+    row["by_regime"] = {r: summarise(_select(res, pair_regime == r),
+                                     _select(v, pair_regime == r), goals[pair_regime == r],
+                                     th[pair_regime == r])
+                        for r in hk.REGIMES}
+    for r in row["by_regime"].values():
+        r.pop("per_goal")
+    row["reconstruction_baseline"] = {
+        "verified_improvement_rate": float(np.mean(recon["improved"])),
+        "unrealisable_rate": float(1.0 - np.mean(recon["realisable"])),
+        "modifications": {k: _mean(recon[k]) for k in ("added", "removed", "moved")},
+        "verified_improvement_by_goal": {
+            f"{t:g}": float(np.mean(recon["improved"][th == t])) for t in np.unique(th)}}
+    return row
+
+
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
         controllers=tuple(CONTROLLERS), progress: bool = True, log=print,
         preset: str | None = None, space: str = "scene") -> dict:
@@ -629,35 +692,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
               scene_idx, "theta_deg": th, "goals": goals}
     pair_regime = sc["regime"][scene_idx]
     if space != "latent":
-        k_scene = key_of(seed, "scene")
-        scene_res = {}
-        for name in controllers:
-            k_scene, k_n = jax.random.split(k_scene)
-            sp = search.SearchParams(None, prep.critic_params, prep.controllers[name])
-            rows = {}
-            scene_res[name] = husky_scene.by_mode(
-                cfg.scene_search, prep.scene, prep.predict, prep.critic, sp, lay, poses, goals,
-                k_n, verify=cfg.verify, thetas=th, stages=stages, name=name)
-            for mode, r in scene_res[name].items():
-                rows[mode] = husky_scene.summarise(r, th)
-                rows[mode]["by_regime"] = {
-                    rg: husky_scene._outcome(r, pair_regime == rg) for rg in hk.REGIMES}
-                arrays.update({f"{name}_{mode}_counterfactuals": r["image"],
-                               f"{name}_{mode}_verified": r["verified"],
-                               f"{name}_{mode}_pose": r["pose"]})
-                husky_scene.figure(prep.scene, r, husky_scene.pick_examples(r, th),
-                                   out / f"scene_{name}_{mode}.png",
-                                   title=f"controller {name} ({CONTROLLERS[name]}), scene "
-                                         f"counterfactuals ({mode}), driven in MJX")
-                log(f"[husky] controller {name} scene/{mode}: verified "
-                    f"{rows[mode]['verified_rate']:.2f} {rows[mode]['verified_ci']}, "
-                    f"unrealisable {rows[mode]['unrealisable_rate']:.3f}, random "
-                    + str({b: round(x['verified_rate'], 2) for b, x in
-                           rows[mode].get('random', {}).items()}))
-            results["controllers"][name] = {"scene": rows}
-        husky_scene.soft_hard_figure({f"{n} {m}": r for n, d in scene_res.items()
-                                      for m, r in d.items()}, out / "soft_hard_gap.png",
-                                     title="P's goal error, relaxed vs projected deck")
+        results["controllers"].update(_scene_block(cfg, prep, out, controllers, lay, poses,
+                                                   goals, th, pair_regime, arrays, stages, log,
+                                                   seed=seed))
     if space == "scene":
         results["timings_s"] = {**stages.timings_s,
                                 "total_s": round(time.perf_counter() - t_start, 3)}
@@ -680,23 +717,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
             recon = vh.verify_husky(prep.scene, prep.predict, prep.controllers[name],
                                     recon_x[scene_idx], lay, poses, goals, cfg.verify,
                                     key=k_r)
-        row = summarise(res, v, goals, th)
-        row["search_s"] = round(t_call, 3)  # the first controller's includes compilation
-        row["search_includes_compile"] = name == controllers[0]
-        row["ms_per_search"] = 1e3 * t_call / len(xs)
-        row["critic_real_prob"] = _critic_means(prep, sc["images"], recon_x, res["x_cf"])
-        row["by_regime"] = {r: summarise(_select(res, pair_regime == r),
-                                         _select(v, pair_regime == r), goals[pair_regime == r],
-                                         th[pair_regime == r])
-                            for r in hk.REGIMES}
-        for r in row["by_regime"].values():
-            r.pop("per_goal")
-        row["reconstruction_baseline"] = {
-            "verified_improvement_rate": float(np.mean(recon["improved"])),
-            "unrealisable_rate": float(1.0 - np.mean(recon["realisable"])),
-            "modifications": {k: _mean(recon[k]) for k in ("added", "removed", "moved")},
-            "verified_improvement_by_goal": {
-                f"{t:g}": float(np.mean(recon["improved"][th == t])) for t in np.unique(th)}}
+        row = _latent_row(res, v, recon, prep, sc, recon_x, goals, th, pair_regime, t_call,
+                          first=name == controllers[0])
         if space == "both":
             results["controllers"][name]["latent"] = row
         else:
