@@ -78,6 +78,10 @@ def r1_penalty(c_apply: Apply, c_params, x_real: jax.Array) -> jax.Array:
     return jnp.mean(jnp.sum(grad.reshape(len(grad), -1) ** 2, axis=1))
 
 
+# make_cgen_steps is long (about 180 lines) on purpose: its two jitted steps and their loss
+# closures share the static choices (distances, critic loss, prices, the alternatives), and the
+# closure keeps those out of every traced signature; split, each piece would take a dozen
+# static arguments.
 def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None, *,
                     kind_g: losses.Kind = "mse", kind_c: losses.Kind = "mse",
                     t_c: float = 1.0, critic: str = "bce", r1_gamma: float = 0.0,
