@@ -1,7 +1,9 @@
 """Redraw augment_seeds.png from seeds.json: each model's tour completion per seed (dots), mean
 and 95 % t-interval over seeds, on the held-out cones + barriers layouts (left) and on the
-augmented controller's failure decks of a fresh draw (right). python figures.py"""
+augmented controller's failure decks of a fresh draw (right), into FOLDER/augment_seeds.png:
+python figures.py [FOLDER] (default: this folder; also ../robustness_augment_a_cpu_seeds)."""
 import json
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -10,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-here = Path(__file__).parent
+here = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).parent
 s = json.loads((here / "seeds.json").read_text())
 aug = s["augment"]
 models = list(aug["models"])

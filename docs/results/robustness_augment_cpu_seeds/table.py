@@ -1,11 +1,13 @@
-"""Print this folder's README tables from its JSON (seeds.json and seed_<s>/results.json):
-python table.py"""
+"""Print an augmentation folder's README tables from its JSON (seeds.json and
+seed_<s>/results.json): python table.py [FOLDER] (default: this folder; also
+../robustness_augment_a_cpu_seeds)."""
 import json
+import sys
 from pathlib import Path
 
 from cgen_jax.pipelines.common import mean_ci as ci
 
-here = Path(__file__).parent
+here = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).parent
 s = json.loads((here / "seeds.json").read_text())
 aug = s["augment"]
 seeds = s["seeds"]
