@@ -23,11 +23,11 @@ import time
 import jax
 import numpy as np
 
-from cgen_jax.control import goals as gl
 from cgen_jax.io import write_json
 from cgen_jax.pipelines import husky
 from cgen_jax.pipelines import robustness as rp
 from cgen_jax.pipelines.common import Stages
+from cgen_jax.scenes.husky import goals as gl
 
 
 def main(argv=None) -> dict:

@@ -48,13 +48,13 @@ from scene_search import N_CONTROLLERS, N_GOALS, N_SCENARIOS, SPEED_MPS, _decks,
 from search import _models, xla_cost  # noqa: E402
 
 from cgen_jax import search  # noqa: E402
-from cgen_jax.control import goals as gl  # noqa: E402
 from cgen_jax.control import predictors as pr  # noqa: E402
 from cgen_jax.io import write_json  # noqa: E402
 from cgen_jax.pipelines import husky, husky_scene  # noqa: E402
-from cgen_jax.sim import husky as hk  # noqa: E402
-from cgen_jax.sim import husky_space as hs  # noqa: E402
-from cgen_jax.sim import render as rd  # noqa: E402
+from cgen_jax.scenes import render as rd  # noqa: E402
+from cgen_jax.scenes.husky import goals as gl  # noqa: E402
+from cgen_jax.scenes.husky import sim as hk  # noqa: E402
+from cgen_jax.scenes.husky import space as hs  # noqa: E402
 
 
 def _time(f, args, repeats: int) -> float:

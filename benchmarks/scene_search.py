@@ -52,12 +52,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import search
-from cgen_jax.control import goals as gl
 from cgen_jax.control import predictors as pr
 from cgen_jax.io import write_json
 from cgen_jax.pipelines import husky, husky_scene
-from cgen_jax.sim import husky as hk
-from cgen_jax.sim import husky_space as hs
+from cgen_jax.scenes.husky import goals as gl
+from cgen_jax.scenes.husky import sim as hk
+from cgen_jax.scenes.husky import space as hs
 
 sys.path.insert(0, str(Path(__file__).parent))
 from search import _models  # noqa: E402  (beside this script)

@@ -28,13 +28,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from cgen_jax import verify_husky as vh
-from cgen_jax.control import mpc
 from cgen_jax.control import predictors as pr
 from cgen_jax.io import write_json
 from cgen_jax.pipelines import husky
-from cgen_jax.sim import demos as dm
-from cgen_jax.sim import husky as hk
+from cgen_jax.scenes.husky import verify as vh
+from cgen_jax.scenes.husky import controller as mpc
+from cgen_jax.scenes.husky import demos as dm
+from cgen_jax.scenes.husky import sim as hk
 
 
 def _time(fn, *args, repeat: int = 3) -> float:

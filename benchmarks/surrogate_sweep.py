@@ -23,10 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import nets
-from cgen_jax.io import atomic_write
 from cgen_jax.control import predictors as pr
-from cgen_jax.sim import arm as am
-from cgen_jax.sim import datasets as ds
+from cgen_jax.io import atomic_write
+from cgen_jax.scenes import datasets as ds
+from cgen_jax.scenes.arm import sim as am
 
 _p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 _p.add_argument("n_train_max", nargs="?", type=int, default=40000,

@@ -28,10 +28,10 @@ from cgen_jax.losses import LossParts, Weights, classification_weights, d_c, d_g
     regression_weights
 from cgen_jax.train import fit
 
-# Loaded on first use: the MuJoCo-backed parts (``cgen_jax.sim``, ``cgen_jax.control``), so
+# Loaded on first use: the MuJoCo-backed parts (``cgen_jax.scenes``, ``cgen_jax.control``), so
 # that importing the package does not start MuJoCo / MJX, and the experiment pipelines and
 # figures (``cgen_jax.pipelines``, ``cgen_jax.plots``), which import matplotlib.
-_LAZY = ("control", "pipelines", "plots", "sim")
+_LAZY = ("control", "pipelines", "plots", "scenes", "sim")
 
 
 def __getattr__(name):
@@ -42,6 +42,6 @@ def __getattr__(name):
 
 __all__ = ["CGenSteps", "LossParts", "Weights", "cgen", "checkpoint", "classification_weights",
            "control", "d_c", "d_g", "d_p", "data", "fit", "io", "losses", "make_cgen_steps",
-           "metrics", "nets", "pipelines", "plots", "regression_weights", "sim", "train",
+           "metrics", "nets", "pipelines", "plots", "regression_weights", "scenes", "train",
            "train_cgen"]
 __version__ = "0.3.0"

@@ -14,6 +14,7 @@ any JAX function), so any JAX model plugs in. The loss parts are always returned
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Callable, NamedTuple
 
@@ -368,3 +369,59 @@ def _mean_rows(rows: list[dict]) -> dict:
     if not rows:
         return {}
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "epoch"}
+
+
+# ------------------------------------------- the improved game's class signals and prior
+# The classification critic game keeps the class classifier frozen and enters it as the
+# predictor p_apply (wanted output t_r), beside a real-vs-generated critic.
+
+
+def code_prior(G, g_params, x_target) -> functools.partial:
+    """The code prior of the improved game (``make_cgen_steps(prior=...)``): ``x' ->
+    losses.code_prior_hinge(Enc(x'), bank, scale)``, which prices a counterfactual whose code
+    under G's frozen encoder (Flax module ``G`` with an ``encode`` method, params ``g_params``)
+    lies far from every real target's. The bank: the codes of the real targets ``x_target``;
+    the scale: their median nearest-neighbour distance (``losses.code_scale``)."""
+    bank = train.make_predict(G, method="encode")(g_params, x_target)
+    scale = losses.code_scale(bank)
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"code_prior: the real targets' codes lie {scale} apart (duplicates or a "
+                         f"collapsed encoder); pre-train G longer or set code_prior_weight=0")
+    # g_params are closure constants of the jitted steps: no gradient reaches them
+    return functools.partial(_code_prior, G, g_params, jnp.asarray(bank), scale)
+
+
+def _code_prior(G, g_params, bank, scale, x_cf):
+    return losses.code_prior_hinge(G.apply({"params": g_params}, x_cf, method="encode"), bank,
+                                   scale)
+
+
+@dataclasses.dataclass(frozen=True)
+class ClassProbability:
+    """``sigmoid(apply(params, x))``: the frozen class classifier's P(target), [B, 1], as the
+    predictor output whose wanted value is 1 (hashable, like the apply it wraps)."""
+
+    apply: Apply
+    ensemble: bool = False  # params stacked on a leading axis: the members' mean
+
+    def __call__(self, params, x):
+        return _mean_over_members(lambda p: jax.nn.sigmoid(self.apply(p, x)), params,
+                                  self.ensemble)
+
+
+@dataclasses.dataclass(frozen=True)
+class ClassShortfall:
+    """``softplus(margin - apply(params, x))``: how far the frozen classifier's logit falls short
+    of ``margin``, [B, 1], as the predictor output whose wanted value is 0."""
+
+    apply: Apply
+    margin: float
+    ensemble: bool = False
+
+    def __call__(self, params, x):
+        return _mean_over_members(lambda p: jax.nn.softplus(self.margin - self.apply(p, x)),
+                                  params, self.ensemble)
+
+
+def _mean_over_members(fn, params, ensemble: bool):
+    return jnp.mean(jax.vmap(fn)(params), axis=0) if ensemble else fn(params)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import io
 import json
 import os
 from pathlib import Path
@@ -75,12 +76,37 @@ def to_jsonable(obj):
     return json.loads(json.dumps(obj, default=_jsonable))
 
 
+def dumps(obj, levels: int = 2, _indent: str = "") -> str:
+    """``obj`` as JSON text whose first ``levels`` levels of objects are indented, a key a
+    line, and whose deeper values are written compactly on their key's line: readable at a
+    glance and diffable, at a third of fully indented JSON's size (what ``write_json``
+    writes). ``json.loads`` reads it back to the same value."""
+    if levels and isinstance(obj, dict) and obj:
+        inner = _indent + " "
+        keys = json.loads(json.dumps({k: None for k in obj}, default=_jsonable))  # as JSON keys
+        lines = [f"{inner}{json.dumps(k)}: {dumps(v, levels - 1, inner)}"
+                 for k, v in zip(keys, obj.values())]
+        return "{\n" + ",\n".join(lines) + "\n" + _indent + "}"
+    return json.dumps(obj, default=_jsonable, separators=(",", ":"))
+
+
 def write_json(path: str | os.PathLike, obj) -> Path:
-    """Write ``obj`` as indented JSON, atomically (see ``to_jsonable`` for what is accepted)."""
-    text = json.dumps(obj, indent=2, default=_jsonable)
+    """Write ``obj`` as JSON (``dumps``), atomically (see ``to_jsonable`` for what is
+    accepted)."""
+    text = dumps(obj)
     with atomic_write(path, "w") as f:
-        f.write(text)
+        f.write(text + "\n")
     return Path(path)
+
+
+def columns(rows: list) -> dict | list:
+    """Rows of one table (dicts with the same keys, e.g. one a goal) as one dict of columns,
+    nested dicts column by column: ``[{"a": 1, "b": {"c": 2}}, {"a": 3, "b": {"c": 4}}] ->
+    {"a": [1, 3], "b": {"c": [2, 4]}}``, the key names written once. Anything else (an empty
+    list, rows of other keys, not dicts) is returned as it is."""
+    if rows and all(isinstance(r, dict) and r.keys() == rows[0].keys() for r in rows):
+        return {k: columns([r[k] for r in rows]) for k in rows[0]}
+    return rows
 
 
 def write_npz(path: str | os.PathLike, **arrays) -> Path:
@@ -91,7 +117,23 @@ def write_npz(path: str | os.PathLike, **arrays) -> Path:
 
 
 def write_figure(fig, path: str | os.PathLike, *, dpi: int = 110) -> Path:
-    """Save a matplotlib ``Figure`` as PNG, atomically."""
+    """Save a matplotlib ``Figure`` as PNG, atomically, in 256 colours (``quantize_png``)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    buf.seek(0)
     with atomic_write(path) as f:
-        fig.savefig(f, format="png", dpi=dpi, bbox_inches="tight")
+        f.write(quantize_png(buf.getvalue()))
     return Path(path)
+
+
+def quantize_png(data: bytes) -> bytes:
+    """A PNG's bytes re-encoded with an adaptive palette of 256 colours (median cut, no
+    dithering): a third of the size of matplotlib's RGBA for plots and image grids alike, at
+    no difference the eye sees in either."""
+    from PIL import Image
+
+    image = Image.open(io.BytesIO(data)).convert("RGB")
+    out = io.BytesIO()
+    image.quantize(256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(
+        out, format="png", optimize=True)
+    return out.getvalue()

@@ -308,7 +308,7 @@ def test_code_prior_and_erase_price_against_loops_in_the_loss_and_the_game(key, 
     x = np.asarray(jax.random.uniform(key, (12,) + ARCH.image_shape))
     g = nets.LatentShiftGenerator(ARCH, hidden=16)
     params = train.create_autoencoder_state(g, key, x, 1e-3).params
-    fn = classification.code_prior(g, params, x[:8])
+    fn = cgen.code_prior(g, params, x[:8])
     codes = g.apply({"params": params}, x, method="encode")
     want = losses.code_prior_hinge(codes[8:], codes[:8], losses.code_scale(np.asarray(codes[:8])))
     np.testing.assert_allclose(fn(x[8:]), want, rtol=1e-4)
@@ -323,7 +323,7 @@ def test_code_prior_and_erase_price_against_loops_in_the_loss_and_the_game(key, 
                                     code_prior_weight=0.5)
     assert cfg.code_prior_weight == 0.5
     with pytest.raises(ValueError, match="real targets' codes lie 0.0 apart"):
-        classification.code_prior(g, params, np.repeat(x[:1], 3, axis=0))  # one code, thrice
+        cgen.code_prior(g, params, np.repeat(x[:1], 3, axis=0))  # one code, thrice
     # a task with one training target: refused before any training
     y = np.array([0] * 11 + [8])
     task = classification.ClassTask("t", x, y, x, y, 0, 8, 10, tuple(map(str, range(10))))
@@ -388,14 +388,14 @@ def test_add_only_latent_shift_keeps_every_pixel_and_still_learns(key):
 
 
 def test_class_margin_signal_is_the_logit_shortfall():
-    from cgen_jax.pipelines.classification import _Shortfall
+    from cgen_jax.cgen import ClassShortfall as _Shortfall
 
     logits = jnp.array([[-5.0], [0.0], [2.0], [9.0]])
     out = _Shortfall(lambda p, x: x, 2.0)(None, logits)
     np.testing.assert_allclose(out, jax.nn.softplus(2.0 - logits), rtol=1e-6)
     assert float(out[-1, 0]) < 1e-3 < float(out[0, 0])  # no push once C is sure enough
     # An ensemble (params stacked on a leading axis): the members' mean signal.
-    from cgen_jax.pipelines.classification import _Probability
+    from cgen_jax.cgen import ClassProbability as _Probability
 
     scaled = lambda p, x: x * p["w"]  # noqa: E731
     members = {"w": jnp.array([1.0, 3.0])}
@@ -696,7 +696,7 @@ def test_the_game_adds_its_prices_to_l_g_and_trains_only_the_shift(key):
     pa, pb = (gm.steps.parts(moved, batch, c_params=c.params, weights=w) for gm in (a, b))
     x0, x_cf = batch["x"], np.asarray(nets.apply_fn(g)(moved, batch["x"]))
     want = (1.5 * losses.identity_hinge(x0, x_cf, plain.identity_ratio)
-            + 2.0 * cl.code_prior(g, moved, x[y == 8])(x_cf)
+            + 2.0 * cgen.code_prior(g, moved, x[y == 8])(x_cf)
             + 0.5 * np.mean(np.maximum(x0 - x_cf, 0.0)))
     assert float(want) > 0
     np.testing.assert_allclose(pb["l_g"], pa["l_g"] + want, rtol=1e-4)
@@ -707,7 +707,7 @@ def test_the_game_adds_its_prices_to_l_g_and_trains_only_the_shift(key):
                                + 0.5 * pb["price_erase"], want, rtol=1e-4)
     np.testing.assert_allclose(pb["price_identity"], losses.identity_hinge(
         x0, x_cf, plain.identity_ratio), rtol=1e-5)
-    np.testing.assert_allclose(pb["price_prior"], cl.code_prior(g, moved, x[y == 8])(x_cf),
+    np.testing.assert_allclose(pb["price_prior"], cgen.code_prior(g, moved, x[y == 8])(x_cf),
                                rtol=1e-5)
     np.testing.assert_allclose(pb["price_erase"], np.mean(np.maximum(x0 - x_cf, 0.0)), rtol=1e-5)
     stepped, logged = b.steps.generator(g_state, batch, c_params=c.params, weights=w)

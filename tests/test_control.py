@@ -11,13 +11,15 @@ import numpy as np
 import pytest
 
 from cgen_jax import checkpoint, nets, train
-from cgen_jax.control import classical, goals, mpc
 from cgen_jax.control import predictors as pr
 from cgen_jax.io import DataError
 from cgen_jax.pipelines import controllers
-from cgen_jax.sim import demos as dm
-from cgen_jax.sim import arm as am
-from cgen_jax.sim import husky as hk
+from cgen_jax.scenes.arm import controller as classical
+from cgen_jax.scenes.arm import sim as am
+from cgen_jax.scenes.husky import goals
+from cgen_jax.scenes.husky import controller as mpc
+from cgen_jax.scenes.husky import demos as dm
+from cgen_jax.scenes.husky import sim as hk
 from tests.test_experiments import _check_provenance
 
 

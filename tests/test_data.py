@@ -198,3 +198,46 @@ def test_celeba_errors(tmp_path, case, match):
     with pytest.raises(DataError, match=match):
         load_celeba(folder, attribute="Glasses" if case == "unknown_attr" else "Smiling",
                     cache=False, progress=False)
+
+
+def test_written_json_reads_back_the_same_and_is_compact(tmp_path):
+    import json
+
+    from cgen_jax.io import columns, dumps, write_json
+
+    obj = {"a": 1, "b": {"c": [1.5, None, {"d": np.float32(0.25)}], "e": {"f": np.arange(3)}},
+           3: "x", "nan": float("nan"), "nested": {"x": {"y": {"z": [True, "s"]}}}}
+    path = write_json(tmp_path / "r.json", obj)
+    back = json.loads(path.read_text())
+    want = json.loads(json.dumps(obj, default=lambda o: np.asarray(o).tolist()))
+    assert json.dumps(back, sort_keys=True) == json.dumps(want, sort_keys=True)
+    lines = path.read_text().splitlines()
+    assert lines[0] == "{" and ' "a": 1,' in lines and '  "e": {"f":[0,1,2]}' in lines
+    assert len(dumps(want)) < len(json.dumps(want, indent=2)) * 0.8
+    rows = [{"t": 1.0, "n": 2, "ci": [0, 1], "e": {"k": 1}}, {"t": 2.0, "n": 3, "ci": [1, 2],
+                                                             "e": {"k": 2}}]
+    assert columns(rows) == {"t": [1.0, 2.0], "n": [2, 3], "ci": [[0, 1], [1, 2]],
+                             "e": {"k": [1, 2]}}
+    assert columns([]) == [] and columns([{"a": 1}, {"b": 1}]) == [{"a": 1}, {"b": 1}]
+
+
+def test_a_written_figure_is_a_256_colour_png_of_the_same_picture(tmp_path):
+    import io
+
+    from matplotlib.figure import Figure
+
+    from cgen_jax.io import write_figure
+
+    fig = Figure(figsize=(3, 2))
+    ax = fig.add_subplot()
+    ax.imshow(np.random.default_rng(0).random((16, 16, 3)))
+    ax.plot([0, 15], [0, 15], "r-")
+    path = write_figure(fig, tmp_path / "f.png")
+    image = Image.open(path)
+    assert image.format == "PNG" and image.mode == "P" and len(image.getcolors(256)) <= 256
+    raw = io.BytesIO()
+    fig.savefig(raw, format="png", dpi=110, bbox_inches="tight")
+    full = np.asarray(Image.open(raw).convert("RGB"), np.float32)
+    assert full.shape == np.asarray(image.convert("RGB")).shape
+    assert np.abs(full - np.asarray(image.convert("RGB"), np.float32)).mean() < 4.0  # of 255
+    assert path.stat().st_size < raw.getbuffer().nbytes

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from cgen_jax.data.common import DataError
-from cgen_jax.sim import datasets as ds
-from cgen_jax.sim import demos as dm
-from cgen_jax.sim import husky as hk
+from cgen_jax.scenes import datasets as ds
+from cgen_jax.scenes.husky import demos as dm
+from cgen_jax.scenes.husky import sim as hk
 from tests.test_experiments import _check_provenance
 
 

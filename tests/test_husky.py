@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cgen_jax import verify_husky as vh
 from cgen_jax.control import predictors as pr
 from cgen_jax.pipelines import husky
-from cgen_jax.sim import datasets as ds
-from cgen_jax.sim import husky as hk
+from cgen_jax.scenes import datasets as ds
+from cgen_jax.scenes.husky import verify as vh
+from cgen_jax.scenes.husky import sim as hk
 
 SIZE = 32
 
@@ -173,7 +173,8 @@ def test_pipeline_tiny_end_to_end_and_reuse(tmp_path):
         pooled = row["pooled"]  # both sets driven: at least either's rate, costs added
         assert pooled["verified_rate"] >= max(row["verified_rate"], sc_["verified_rate"])
         assert pooled["mjx_rollouts_per_pair"] == 2 * cfg.scene_search.restarts
-        assert len(row["per_goal"]) == cfg.n_goals
+        assert len(row["per_goal"]["theta_deg"]) == cfg.n_goals  # columns, a row a goal
+        assert len(row["per_goal"]["verified_rate"]) == cfg.n_goals
         assert (tmp_path / f"scene_a_{mode}.png").is_file()
     assert scene["controllers"]["a"]["scene"]["environment"]["edits"]["robot_turn_abs_deg"] == 0
     assert (tmp_path / "soft_hard_gap.png").is_file()

@@ -11,8 +11,8 @@ import pytest
 from cgen_jax import search
 from cgen_jax.pipelines import husky_failure as hf
 from cgen_jax.pipelines import husky_scene
-from cgen_jax.sim import husky as hk
-from cgen_jax.sim import husky_space as hs
+from cgen_jax.scenes.husky import sim as hk
+from cgen_jax.scenes.husky import space as hs
 
 HORIZON = 6.0  # s: 6 m up the first side (10 m long), short of its corner
 

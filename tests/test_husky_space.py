@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from cgen_jax import nets, search
-from cgen_jax.sim import husky as hk
-from cgen_jax.sim import husky_space as hs
-from cgen_jax.sim import render as rd
+from cgen_jax.scenes import render as rd
+from cgen_jax.scenes.husky import sim as hk
+from cgen_jax.scenes.husky import space as hs
 
 SIZE = 16
 ARCH = nets.rgb_arch(SIZE, 4, 8)

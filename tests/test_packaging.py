@@ -118,7 +118,8 @@ def test_the_readmes_tables_are_what_their_json_gives(tmp_path):
 
 # The package's layers: the generic modules (the cGen game, searches, networks, metrics, I/O)
 # know no scene; the library (everything but the pipelines) knows no pipeline.
-SCENES = ("cgen_jax.sim", "cgen_jax.control", "cgen_jax.verify", "cgen_jax.verify_husky")
+SCENES = ("cgen_jax.scenes", "cgen_jax.sim", "cgen_jax.control.classical", "cgen_jax.control.mpc",
+          "cgen_jax.control.goals", "cgen_jax.verify", "cgen_jax.verify_husky")
 GENERIC = ("nets", "losses", "train", "cgen", "search", "metrics", "robustness", "plots", "io",
            "checkpoint", "data")
 
@@ -155,4 +156,38 @@ def test_generic_modules_import_no_scene_and_the_library_no_pipeline():
             bad += [f"{mod} imports the pipeline {i}" for i in imports
                     if _under(i, ("cgen_jax.pipelines",))]
     assert not bad, "; ".join(sorted(bad))
-    assert _under("cgen_jax.sim.arm", SCENES) and not _under("cgen_jax.simulate", SCENES)
+    assert _under("cgen_jax.scenes.arm.sim", SCENES) and not _under("cgen_jax.simulate", SCENES)
+
+
+def test_nothing_here_imports_a_moved_path_and_each_old_path_is_its_new_module():
+    """The scene code moved into ``cgen_jax.scenes`` (one room a scene); no file of the
+    repository's code imports an old path, and each old path, imported, warns and is the new
+    module itself."""
+    from cgen_jax._moved import MOVED
+
+    old = (*MOVED, "cgen_jax.sim")
+    shims = {REPO / "cgen_jax" / "_moved.py", *(REPO / "cgen_jax" / "sim").glob("*.py"),
+             *(REPO / "cgen_jax" / f"{m.split('.')[-1]}.py" for m in MOVED
+               if m.count(".") == 1 and m not in ("cgen_jax.sim",)),
+             *(REPO / "cgen_jax" / "control" / f"{m.split('.')[-1]}.py" for m in MOVED
+               if m.startswith("cgen_jax.control."))}
+    bad = []
+    for folder in ("cgen_jax", "tests", "experiments", "benchmarks"):
+        for f in sorted((REPO / folder).rglob("*.py")):
+            if f not in shims:
+                bad += [f"{f.relative_to(REPO)} imports {i}" for i in _imports(f)
+                        if _under(i, old)]
+    for nb in sorted((REPO / "notebooks").glob("*.ipynb")):
+        bad += [f"{nb.name} imports {m}" for m in old
+                if f"from {m} import" in nb.read_text() or f"import {m}\\n" in nb.read_text()]
+    assert not bad, "; ".join(bad)
+    code = ("import importlib, warnings\n"
+            "from cgen_jax._moved import MOVED\n"
+            "for o, n in MOVED.items():\n"
+            "    with warnings.catch_warnings(record=True) as w:\n"
+            "        warnings.simplefilter('always')\n"
+            "        assert importlib.import_module(o) is importlib.import_module(n), o\n"
+            "    assert any(issubclass(x.category, DeprecationWarning) for x in w), o\n"
+            "print('ok', len(MOVED))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert out.returncode == 0 and out.stdout.startswith("ok"), out.stderr[-2000:]

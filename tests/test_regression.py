@@ -9,11 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cgen_jax import cgen, losses, nets, train, verify
+from cgen_jax import cgen, losses, nets, train
 from cgen_jax.control import predictors as pr
 from cgen_jax.pipelines import regression
-from cgen_jax.sim import arm as am
-from cgen_jax.sim import datasets as ds
+from cgen_jax.scenes import datasets as ds
+from cgen_jax.scenes.arm import verify
+from cgen_jax.scenes.arm import sim as am
 from tests.test_experiments import _check_provenance, _load_script
 
 SCENE = am.ArmScene()
@@ -119,7 +120,7 @@ def test_a_faint_blob_is_not_a_cube():
     blob = img.copy()
     green = np.asarray(am.PALETTE[1], np.float32)
     blob[30:33, 40:43] = 0.3 * blob[30:33, 40:43] + 0.7 * green  # a faint 3x3 smudge
-    from cgen_jax.control import classical
+    from cgen_jax.scenes.arm import controller as classical
     assert len(classical.detect_objects(blob)["cubes"]) == 2
     p = verify.parse_arm(blob, cfg, 8)
     assert len(p.cubes) == 1 and p.faint == 1

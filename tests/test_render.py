@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cgen_jax.sim import render as rd
+from cgen_jax.scenes import render as rd
 
 CAM = rd.camera([0.0, 0.0], jnp.pi / 2, 6.4)  # 64 px over 6.4 m: 0.1 m per pixel
 

@@ -147,7 +147,7 @@ def test_robustness_tiny_end_to_end(tiny_run):
 def test_augmentation_retrains_on_demos_of_the_counterfactual_decks(tiny_run, monkeypatch):
     """The augmentation's plumbing with every deck made realisable (one cone taken away):
     demos on both deck sets, two retrained controllers, every model toured and swept."""
-    from cgen_jax.control import goals as gl
+    from cgen_jax.scenes.husky import goals as gl
     from cgen_jax.pipelines import husky, robustness
     from cgen_jax.pipelines.common import Stages
 
@@ -313,9 +313,9 @@ def test_failure_augmentation_adds_the_failure_decks_against_random_and_source_d
 
 
 def test_ground_truth_tours_every_controller_on_the_same_fresh_layouts(tiny_run):
-    from cgen_jax.control import mpc
+    from cgen_jax.scenes.husky import controller as mpc
     from cgen_jax.pipelines import husky, robustness
-    from cgen_jax.sim import husky as hk
+    from cgen_jax.scenes.husky import sim as hk
 
     cfg, out, _ = tiny_run
     prep = husky.prepare(cfg.husky, out, seed=0, progress=False, log=lambda m: 0)
@@ -449,7 +449,7 @@ def test_variant_demos_are_nested_subsets_of_the_base_controllers():
 
 def test_fresh_scenarios_put_the_robot_on_the_walkway_clear_of_obstacles():
     from cgen_jax.pipelines import husky, robustness
-    from cgen_jax.sim import husky as hk
+    from cgen_jax.scenes.husky import sim as hk
     scene = hk.HuskyScene(husky.get_config("tiny").scene)
     sc = robustness.fresh_scenarios(scene, jax.random.key(0), 3)
     assert sc["images"].shape == (9, 16, 16, 3) and list(sc["group"][::3]) == [
@@ -477,7 +477,7 @@ def test_controller_report_takes_any_predictor(tmp_path):
     from cgen_jax import search
     from cgen_jax.control import predictors as pr
     from cgen_jax.pipelines import husky, husky_scene, robustness
-    from cgen_jax.sim import husky as hk
+    from cgen_jax.scenes.husky import sim as hk
     cfg = husky.get_config("tiny")
     scene = hk.HuskyScene(cfg.scene)
     mod = pr.module(cfg.controller)

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cgen_jax.sim import arm as am
-from cgen_jax.sim import husky as hk
+from cgen_jax.scenes.arm import sim as am
+from cgen_jax.scenes.husky import sim as hk
 
 
 @pytest.fixture(scope="module")
@@ -214,7 +214,7 @@ def test_importing_the_scenes_prints_nothing():
     """mjx's notice about its absent optional Warp backend is kept off stdout."""
     import subprocess
     import sys
-    out = subprocess.run([sys.executable, "-c", "import cgen_jax.sim.husky, cgen_jax.sim.arm"],
+    out = subprocess.run([sys.executable, "-c", "import cgen_jax.scenes.husky.sim, cgen_jax.scenes.arm.sim"],
                          capture_output=True, text=True, check=True)
     assert out.stdout == ""
 

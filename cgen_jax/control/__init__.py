@@ -1,5 +1,11 @@
-"""Controllers: the arm's classical vision controller, learned predictors, closed-loop MPC, goals."""
+"""Learned predictors (``predictors``: the CNN controllers and surrogates of both scenes).
 
-from cgen_jax.control import classical, goals, mpc, predictors
+The scene-specific controllers moved into their scene's room: the arm's classical vision
+controller to ``cgen_jax.scenes.arm.controller``, the Husky's closed-loop MPC and goals to
+``cgen_jax.scenes.husky.controller`` / ``goals``; ``cgen_jax.control.classical``, ``mpc`` and
+``goals`` are deprecated aliases of them (``cgen_jax._moved``).
+"""
 
-__all__ = ["classical", "goals", "mpc", "predictors"]
+from cgen_jax.control import predictors
+
+__all__ = ["predictors"]

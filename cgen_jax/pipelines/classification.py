@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train
@@ -677,7 +676,7 @@ def _game(cfg: Config, task: ClassTask, G, g_params, c_state, class_params, key,
               identity_ratio=cfg.identity_ratio, erase_weight=cfg.erase_weight)
     x_target = task.train_x[task.train_y == task.target]
     if cfg.code_prior_weight:
-        kw.update(prior=code_prior(G, g_params, x_target), prior_weight=cfg.code_prior_weight)
+        kw.update(prior=cgen.code_prior(G, g_params, x_target), prior_weight=cfg.code_prior_weight)
     x_real = task.train_x if cfg.critic_real == "all" else x_target
     if cfg.method == "paper":
         return Game(cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), **kw),
@@ -686,61 +685,12 @@ def _game(cfg: Config, task: ClassTask, G, g_params, c_state, class_params, key,
     critic = train.create_state(C, key, task.train_x[:1], cfg.c_lr)
     many = cfg.n_classifiers > 1
     if cfg.class_loss == "margin":
-        signal, wanted = _Shortfall(nets.apply_fn(C), cfg.class_margin, many), 0.0
+        signal, wanted = cgen.ClassShortfall(nets.apply_fn(C), cfg.class_margin, many), 0.0
     else:
-        signal, wanted = _Probability(nets.apply_fn(C), many), 1.0
+        signal, wanted = cgen.ClassProbability(nets.apply_fn(C), many), 1.0
     steps = cgen.make_cgen_steps(nets.apply_fn(G), nets.apply_fn(C), signal, **kw)
     return Game(steps, critic, x_real, class_params, np.full((n, 1), wanted, np.float32),
                 lambda a: losses.check_weights((1.0 - a, cfg.critic_weight, a)))
-
-
-def code_prior(G, g_params, x_target) -> functools.partial:
-    """``x' -> losses.code_prior_hinge(Enc(x'), bank, scale)``: the bank the codes of the real
-    targets ``x_target`` under G's frozen encoder (``G.encode``), the scale their median
-    nearest-neighbour distance (``losses.code_scale``)."""
-    bank = train.make_predict(G, method="encode")(g_params, x_target)
-    scale = losses.code_scale(bank)
-    if not (np.isfinite(scale) and scale > 0):
-        raise ValueError(f"code_prior: the real targets' codes lie {scale} apart (duplicates or a "
-                         f"collapsed encoder); pre-train G longer or set code_prior_weight=0")
-    # g_params are closure constants of the jitted steps: no gradient reaches them
-    return functools.partial(_code_prior, G, g_params, jnp.asarray(bank), scale)
-
-
-def _code_prior(G, g_params, bank, scale, x_cf):
-    return losses.code_prior_hinge(G.apply({"params": g_params}, x_cf, method="encode"), bank,
-                                   scale)
-
-
-@dataclasses.dataclass(frozen=True)
-class _Probability:
-    """``sigmoid(apply(params, x))``: the frozen class classifier's P(target), [B, 1], as the
-    predictor output whose wanted value is 1 (hashable, like the apply it wraps)."""
-
-    apply: nets.ModuleApply
-    ensemble: bool = False  # params stacked on a leading axis: the members' mean
-
-    def __call__(self, params, x):
-        return _mean_over_members(lambda p: jax.nn.sigmoid(self.apply(p, x)), params,
-                                  self.ensemble)
-
-
-@dataclasses.dataclass(frozen=True)
-class _Shortfall:
-    """``softplus(margin - apply(params, x))``: how far the frozen classifier's logit falls short
-    of ``margin``, [B, 1], as the predictor output whose wanted value is 0."""
-
-    apply: nets.ModuleApply
-    margin: float
-    ensemble: bool = False
-
-    def __call__(self, params, x):
-        return _mean_over_members(lambda p: jax.nn.softplus(self.margin - self.apply(p, x)),
-                                  params, self.ensemble)
-
-
-def _mean_over_members(fn, params, ensemble: bool):
-    return jnp.mean(jax.vmap(fn)(params), axis=0) if ensemble else fn(params)
 
 
 # ----------------------------------------------------------------------------- run

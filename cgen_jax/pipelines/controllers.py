@@ -16,14 +16,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import checkpoint, nets, plots
-from cgen_jax.control import classical, goals, mpc
 from cgen_jax.control import predictors as pr
 from cgen_jax.io import write_json
 from cgen_jax.pipelines import make_data
 from cgen_jax.pipelines.common import Stages, device_kind, pick, provenance, resumable
-from cgen_jax.sim import arm as am
-from cgen_jax.sim import datasets as ds
-from cgen_jax.sim import husky as hk
+from cgen_jax.scenes import datasets as ds
+from cgen_jax.scenes.arm import controller as classical
+from cgen_jax.scenes.arm import sim as am
+from cgen_jax.scenes.husky import goals
+from cgen_jax.scenes.husky import controller as mpc
+from cgen_jax.scenes.husky import sim as hk
 
 # Controller name -> the regime of the demonstrations it learns from (the paper's a, b, c).
 CONTROLLERS = {"a": "cones+barriers", "b": "cones", "c": "none"}

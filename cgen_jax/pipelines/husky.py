@@ -26,15 +26,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import cgen, nets, plots, search, train
-from cgen_jax import verify_husky as vh
-from cgen_jax.control import goals as gl
 from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
-from cgen_jax.io import DataError, to_jsonable, write_json, write_npz
+from cgen_jax.io import DataError, columns, to_jsonable, write_json, write_npz
 from cgen_jax.pipelines import husky_scene
 from cgen_jax.pipelines.common import Stages, cached, device_kind, pick, provenance
-from cgen_jax.sim import datasets as ds
-from cgen_jax.sim import husky as hk
+from cgen_jax.scenes import datasets as ds
+from cgen_jax.scenes.husky import verify as vh
+from cgen_jax.scenes.husky import goals as gl
+from cgen_jax.scenes.husky import sim as hk
 
 # Controller name -> the regime of the demonstrations it learns from (the paper's a, b, c).
 CONTROLLERS = {"a": "cones+barriers", "b": "cones", "c": "none"}
@@ -558,7 +558,7 @@ def summarise(res: dict, v: dict, goals, thetas) -> dict:
         # The rebuilt decks exist only for realisable counterfactuals: before / after paired
         # on those pairs alone.
         "realisable": _paired(v, ok),
-        "per_goal": per_goal}
+        "per_goal": columns(per_goal)}  # a column a measure
 
 
 def _paired(v: dict, ok) -> dict:

@@ -34,12 +34,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import metrics, plots, search
-from cgen_jax.control import mpc
 from cgen_jax.pipelines import husky_scene
-from cgen_jax.sim import demos
-from cgen_jax.sim import husky as hk
-from cgen_jax.sim import husky_space as hs
-from cgen_jax.sim import render as rd
+from cgen_jax.scenes import render as rd
+from cgen_jax.scenes.husky import controller as mpc
+from cgen_jax.scenes.husky import demos
+from cgen_jax.scenes.husky import sim as hk
+from cgen_jax.scenes.husky import space as hs
 
 PROBE_S = 15.0  # s: the drive that ranks the edits (kinematic) and confirms them (MJX)
 EXPERT_EXTRA_S = 5.0  # s: the expert drives the same stretch and this much further

@@ -27,10 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from cgen_jax import plots, search
-from cgen_jax import verify_husky as vh
+from cgen_jax.io import columns
 from cgen_jax.pipelines import common
-from cgen_jax.sim import husky as hk
-from cgen_jax.sim import husky_space as hs
+from cgen_jax.scenes.husky import verify as vh
+from cgen_jax.scenes.husky import sim as hk
+from cgen_jax.scenes.husky import space as hs
 
 MODES = ("pose", "environment")  # the robot's pose offset on / obstacle edits only
 
@@ -447,8 +448,8 @@ def summarise(res: dict, thetas) -> dict:
            "evaluations_per_pair": int(res["evaluations_per_pair"]),
            "restart_chosen": np.bincount(res["restart"]).tolist(),
            "verified_edits": verified_edits(res)}
-    row["per_goal"] = [{"theta_deg": float(t), **_outcome(res, thetas == t)}
-                       for t in np.unique(thetas)]
+    row["per_goal"] = columns([{"theta_deg": float(t), **_outcome(res, thetas == t)}
+                               for t in np.unique(thetas)])  # a column a measure
     for name in ("random", "screened"):  # "objective": the score the draws were ranked by
         if name in res:
             row[name] = {f"{b:g}x": {"draws": int(r["draws"]),

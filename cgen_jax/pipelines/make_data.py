@@ -17,11 +17,11 @@ import numpy as np
 from cgen_jax import plots
 from cgen_jax.io import write_json
 from cgen_jax.pipelines.common import Stages, device_kind, pick, provenance
-from cgen_jax.sim import arm as am
-from cgen_jax.sim import datasets as ds
-from cgen_jax.sim import demos as dm
-from cgen_jax.sim import husky as hk
-from cgen_jax.sim import render as rd
+from cgen_jax.scenes import datasets as ds
+from cgen_jax.scenes import render as rd
+from cgen_jax.scenes.arm import sim as am
+from cgen_jax.scenes.husky import demos as dm
+from cgen_jax.scenes.husky import sim as hk
 
 
 @dataclasses.dataclass(frozen=True)

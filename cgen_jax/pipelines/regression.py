@@ -6,7 +6,7 @@ then trains G against a real-vs-generated critic C (from scratch) with P frozen,
 ``α·L_g + β·L_c + γ·L_p(P(x'), 0)`` (the cGen engine, ``cgen_jax.cgen``), one generator epoch
 then one critic epoch. Held-out failing scenes are turned into counterfactuals, passed through
 the pre-trained autoencoder to remove noise (the paper's denoising step), and verified without
-trusting P (``cgen_jax.verify``): the classical controller on the image, then the image parsed
+trusting P (``cgen_jax.scenes.arm.verify``): the classical controller on the image, then the image parsed
 into objects, matched to the original's, rebuilt in MJX and executed.
 
 Writes ``results.json`` (last), ``counterfactuals.npz``, ``counterfactuals.png`` and orbax
@@ -27,16 +27,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train, verify
-from cgen_jax.control import classical
+from cgen_jax import cgen, checkpoint, losses, metrics, nets, plots, train
 from cgen_jax.control import predictors as pr
 from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.losses import check_weight
 from cgen_jax.pipelines.common import (Stages, cached, device_kind, finished_results, pick,
                                        provenance, resumable, run_record)
-from cgen_jax.sim import arm as am
-from cgen_jax.sim import datasets as ds
+from cgen_jax.scenes import datasets as ds
+from cgen_jax.scenes.arm import verify
+from cgen_jax.scenes.arm import controller as classical
+from cgen_jax.scenes.arm import sim as am
 
 
 @dataclasses.dataclass(frozen=True)

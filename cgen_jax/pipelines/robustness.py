@@ -31,9 +31,6 @@ import numpy as np
 
 from cgen_jax import metrics, nets, plots, search
 from cgen_jax import robustness as rb
-from cgen_jax import verify_husky as vh
-from cgen_jax.control import goals as gl
-from cgen_jax.control import mpc
 from cgen_jax.data.common import as_float
 from cgen_jax.io import write_json, write_npz
 from cgen_jax.metrics import over_seeds
@@ -41,8 +38,11 @@ from cgen_jax.pipelines import husky, husky_failure, husky_scene
 from cgen_jax.pipelines.common import (Stages, base_parser, cached, device_kind,
                                        finished_results, pick, provenance, run_record,
                                        runs_line, same_config)
-from cgen_jax.sim import datasets as ds
-from cgen_jax.sim import husky as hk
+from cgen_jax.scenes import datasets as ds
+from cgen_jax.scenes.husky import verify as vh
+from cgen_jax.scenes.husky import goals as gl
+from cgen_jax.scenes.husky import controller as mpc
+from cgen_jax.scenes.husky import sim as hk
 
 
 @dataclasses.dataclass(frozen=True)

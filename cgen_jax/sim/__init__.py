@@ -1,16 +1,12 @@
-"""Simulated scenes in MuJoCo MJX, the top-down renderer, the scripted demonstrator, datasets."""
+"""Moved to ``cgen_jax.scenes``: its modules are deprecated aliases (``cgen_jax._moved``)."""
 
-import contextlib
-import io
-import sys
+import warnings
 
-# mujoco.mjx prints "Failed to import warp: ..." on import when its optional Warp backend is
-# absent (it is not used here); keep that notice off stdout and pass on anything else.
-with contextlib.redirect_stdout(io.StringIO()) as _out:
-    from mujoco import mjx  # noqa: F401
-sys.stdout.write("".join(line for line in _out.getvalue().splitlines(True)
-                         if "import warp" not in line and "import mujoco_warp" not in line))
+from cgen_jax._moved import package_getattr
 
-from cgen_jax.sim import demos, husky, render  # noqa: E402
+warnings.warn("cgen_jax.sim moved to cgen_jax.scenes (cgen_jax.scenes.husky.sim, ...); import "
+              "that instead", DeprecationWarning, stacklevel=2)
 
-__all__ = ["demos", "husky", "render"]
+
+def __getattr__(name):
+    return package_getattr(__name__, name)
