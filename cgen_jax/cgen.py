@@ -268,6 +268,8 @@ def make_cgen_steps(g_apply: Apply, c_apply: Apply, p_apply: Apply | None = None
     return CGenSteps(generator_step, discriminator_step, loss_parts)
 
 
+# train_cgen is 66 lines, 23 of them its docstring: the alternation's loop, one epoch of G then
+# one of C a round, reads best whole.
 def train_cgen(steps: CGenSteps, g_state: TrainState, c_state: TrainState, x_orig, x_real,
                key: jax.Array, *, rounds: int, weights: losses.Weights, batch_size: int,
                g_epochs: int = 1, c_epochs: int = 1, p_params=None, t_r=None,

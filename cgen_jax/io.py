@@ -76,18 +76,31 @@ def to_jsonable(obj):
     return json.loads(json.dumps(obj, default=_jsonable))
 
 
-def dumps(obj, levels: int = 2, _indent: str = "") -> str:
-    """``obj`` as JSON text whose first ``levels`` levels of objects are indented, a key a
-    line, and whose deeper values are written compactly on their key's line: readable at a
-    glance and diffable, at a third of fully indented JSON's size (what ``write_json``
-    writes). ``json.loads`` reads it back to the same value."""
+def dumps(obj, levels: int = 2) -> str:
+    """``obj`` (see ``to_jsonable``) as JSON text whose first ``levels`` levels of objects are
+    indented, a key a line, and whose deeper values are written compactly on their key's line,
+    every float to 7 significant digits (float32's precision; NaN and infinities as they
+    are): readable at a glance and diffable, at a third of the size of fully indented JSON
+    (what ``write_json`` writes)."""
+    return _dumps(_round(to_jsonable(obj)), levels, "")
+
+
+def _round(obj):
+    if isinstance(obj, float):
+        return float(f"{obj:.7g}")
+    if isinstance(obj, dict):
+        return {k: _round(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_round(v) for v in obj]
+    return obj
+
+
+def _dumps(obj, levels: int, indent: str) -> str:
     if levels and isinstance(obj, dict) and obj:
-        inner = _indent + " "
-        keys = json.loads(json.dumps({k: None for k in obj}, default=_jsonable))  # as JSON keys
-        lines = [f"{inner}{json.dumps(k)}: {dumps(v, levels - 1, inner)}"
-                 for k, v in zip(keys, obj.values())]
-        return "{\n" + ",\n".join(lines) + "\n" + _indent + "}"
-    return json.dumps(obj, default=_jsonable, separators=(",", ":"))
+        inner = indent + " "
+        lines = [f"{inner}{json.dumps(k)}: {_dumps(v, levels - 1, inner)}" for k, v in obj.items()]
+        return "{\n" + ",\n".join(lines) + "\n" + indent + "}"
+    return json.dumps(obj, separators=(",", ":"))
 
 
 def write_json(path: str | os.PathLike, obj) -> Path:

@@ -473,6 +473,8 @@ def _pad(tree, pad: int):
     return jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), tree)
 
 
+# batch_search is 63 lines, 23 of them its docstring: the argument checks and the choice of
+# vmap, lax.map chunks or a mesh, each a few lines.
 def batch_search(decode, critic: Apply, predict: Apply, params: SearchParams, xs,
                  goals, keys: jax.Array, *, cfg: SearchConfig, encode: Apply | None = None,
                  chunk_size: int | None = None, shard: bool = False,

@@ -136,6 +136,8 @@ def _epoch_means(metrics: list[Mapping[str, jax.Array]]) -> dict[str, float]:
     return {k: float(v) for k, v in jax.device_get(means).items()}
 
 
+# fit is 70 lines, 28 of them its docstring: the one training loop every model uses (epochs,
+# batches, resume, history), kept in one place on purpose.
 def fit(step: Step, state, data: Mapping[str, np.ndarray], key: jax.Array, *, epochs: int,
         batch_size: int, step_key: bool = False, on_epoch: Callable | None = None,
         max_steps: int | None = None, desc: str = "train", progress: bool = True,

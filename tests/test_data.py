@@ -214,6 +214,8 @@ def test_written_json_reads_back_the_same_and_is_compact(tmp_path):
     lines = path.read_text().splitlines()
     assert lines[0] == "{" and ' "a": 1,' in lines and '  "e": {"f":[0,1,2]}' in lines
     assert len(dumps(want)) < len(json.dumps(want, indent=2)) * 0.8
+    assert json.loads(dumps({"x": 0.123456789, "y": [1e-12 / 3]})) == {"x": 0.1234568,
+                                                                      "y": [3.333333e-13]}
     rows = [{"t": 1.0, "n": 2, "ci": [0, 1], "e": {"k": 1}}, {"t": 2.0, "n": 3, "ci": [1, 2],
                                                              "e": {"k": 2}}]
     assert columns(rows) == {"t": [1.0, 2.0], "n": [2, 3], "ci": [[0, 1], [1, 2]],

@@ -104,7 +104,9 @@ def test_the_readmes_tables_are_what_their_json_gives(tmp_path):
         (tmp_path / path.parent.relative_to(REPO)).mkdir(parents=True, exist_ok=True)
         (tmp_path / path.relative_to(REPO)).write_text(path.read_text())
     assert rp.render(readme, tmp_path) == readme
-    for name, key in (("robustness", None), ("mnist", "validity_both")):
+    results = (REPO / "docs" / "RESULTS.md").read_text()
+    assert rp.render(results, tmp_path) == results
+    for name, key, doc in (("robustness", None, readme), ("mnist", "validity_both", results)):
         path = tmp_path / rp.EXPERIMENTS[name].folder("quick") / "seeds.json"
         s = json.loads(path.read_text())
         if key is None:
@@ -112,7 +114,7 @@ def test_the_readmes_tables_are_what_their_json_gives(tmp_path):
         else:
             s[key]["mean"] -= 0.1
         path.write_text(json.dumps(s))
-        assert rp.render(readme, tmp_path) != readme
+        assert rp.render(doc, tmp_path) != doc
         path.write_text(json.dumps(json.loads((REPO / path.relative_to(tmp_path)).read_text())))
 
 
@@ -191,3 +193,55 @@ def test_nothing_here_imports_a_moved_path_and_each_old_path_is_its_new_module()
             "print('ok', len(MOVED))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert out.returncode == 0 and out.stdout.startswith("ok"), out.stderr[-2000:]
+
+
+def test_the_results_tree_holds_what_the_docs_cite_and_they_cite_nothing_gone():
+    """docs/results/ holds the reproduction's folders and the folders docs/RESULTS.md cites,
+    nothing else; a folder the docs name exists there, unless marked † (it left the tree; git
+    history keeps it)."""
+    from cgen_jax.pipelines import reproduce as rp
+
+    results = REPO / "docs" / "results"
+    tracked = subprocess.run(["git", "ls-files", "docs/results"], capture_output=True, text=True,
+                             cwd=REPO).stdout.split()
+    if not tracked:
+        pytest.skip("not a git checkout")
+    folders = {f.split("/")[2] for f in tracked}
+    docs = {p: p.read_text() for p in [REPO / "README.md", *(REPO / "docs").glob("*.md"),
+                                       REPO / "benchmarks" / "RESULTS.md"]}
+    cited_in_results = set(re.findall(r"(?<![\w/])([a-z0-9_]+(?:_seeds|_quick))(?![\w†])",
+                                      docs[REPO / "docs" / "RESULTS.md"]))
+    reproduce = {e.folder(p).split("/")[-1] for e in rp.EXPERIMENTS.values() for p in rp.PRESETS}
+    assert folders <= reproduce | cited_in_results, \
+        f"uncited folders in docs/results: {sorted(folders - reproduce - cited_in_results)}"
+    functions = set(re.findall(r"^def (\w+)", "".join(
+        f.read_text() for f in (REPO / "cgen_jax").rglob("*.py")), re.M))
+    gone = []  # a folder named, not marked † nor followed by the commit that holds it
+    for path, text in docs.items():
+        for m in re.finditer(r"docs/results/([A-Za-z0-9_]+)(?![\w{<])[^`\s)]*`?(†| [0-9a-f]{7}\b)?",
+                             text):
+            if not m.group(2) and not (results / m.group(1)).is_dir():
+                gone.append(f"{path.name}: {m.group(0)}")
+        for m in re.finditer(r"`([a-z0-9_]+_(?:seeds|quick|trials))`(†| [0-9a-f]{7}\b)?", text):
+            if (not m.group(2) and m.group(1) not in functions
+                    and not (results / m.group(1)).is_dir()):
+                gone.append(f"{path.name}: {m.group(0)}")
+    assert not gone, "cited but not in the tree (mark † if it left): " + "; ".join(gone)
+
+
+def test_no_function_over_60_lines_without_its_reason_beside_it():
+    """A function of the package over 60 lines has a comment directly above it (or above its
+    decorators) that says why it is long."""
+    import ast
+
+    bare = []
+    for f in sorted((REPO / "cgen_jax").rglob("*.py")):
+        lines = f.read_text().split("\n")
+        for node in ast.walk(ast.parse("\n".join(lines))):
+            if (isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+                    and node.end_lineno - node.lineno + 1 > 60):
+                above = lines[node.lineno - 2 - len(node.decorator_list)].strip()
+                if not above.startswith("#"):
+                    bare.append(f"{f.relative_to(REPO)}:{node.lineno} {node.name} "
+                                f"({node.end_lineno - node.lineno + 1} lines)")
+    assert not bare, "write why beside (or split): " + "; ".join(bare)

@@ -145,6 +145,8 @@ class Config:
     # (): t = 1, as trained.
     edit_scales: tuple[float, ...] = dataclasses.field(default=(), metadata=OMIT_DEFAULT)
 
+    # __post_init__ is 63 lines: one check a line, each with its one-line error; grouping them
+    # would hide none.
     def __post_init__(self):
         if self.dataset not in ("mnist", "celeba"):
             raise ValueError(f"dataset must be 'mnist' or 'celeba', got {self.dataset!r}")
@@ -225,9 +227,9 @@ PAPER_GAME = dict(kind_g="mse", kind_c="mse", alpha=0.8, g_epochs=1, c_epochs=1,
 # Until 2026-12-17 the paper presets reported on the validation originals.
 # Until 2026-12-15 the "paper" presets added three generator epochs per round, Adam steps of
 # 3e-5 in the alternation and Gaussian noise on C's pre-training images (0.3 MNIST, 0.1
-# CelebA); docs/LOG.md keeps those runs under their settings.
+# CelebA); docs/LOG.md (at d6bda9f) keeps those runs under their settings.
 
-# The improved game (trials in docs/LOG.md; each deviation from PAPER_GAME listed in
+# The improved game (trials in docs/LOG.md at d6bda9f; each deviation from PAPER_GAME listed in
 # docs/guide.md): a critic trained from scratch on real digits/faces vs G's (hinge, R1) beside the
 # frozen class classifier C (trained with shifts), decoded edits (the latent-shift generator
 # on a frozen autoencoder of all training images), L1 + L2 proximity, α = 0.5, Adam 3e-4, G
@@ -237,7 +239,7 @@ IMPROVED_GAME = dict(method="critic", generator="latent_shift", g_pretrain_data=
                      critic_weight=0.1, critic_real="all", g_epochs=1, c_epochs=1, g_lr=3e-4,
                      c_lr=3e-4, c_shift_px=2, g_average=0.8, alpha=0.5, report_split="test")
 
-# MNIST's prices of shape and identity for the improved game (docs/LOG.md, "A code prior
+# MNIST's prices of shape and identity for the improved game (docs/LOG.md at d6bda9f, "A code prior
 # and an erase price" and "Session 19"; each listed in docs/guide.md): the identity price (w 40,
 # margin ρ 0.6: each counterfactual nearer its own zero than 0.6 times any other's), the code
 # prior (w 1: x' should encode near some real eight), the erase price (w 10: keep the zero's
@@ -696,8 +698,6 @@ def _game(cfg: Config, task: ClassTask, G, g_params, c_state, class_params, key,
 # ----------------------------------------------------------------------------- run
 
 
-# run is about 88 lines, 16 of them docstring: it reads top to bottom as the experiment's
-# stages (each a helper call under one Stages timer), which splitting would only scatter.
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, task: ClassTask | None = None,
         data_dir=None, download: bool = True, progress: bool = True, log=print) -> dict:
     """`_run` with every training checkpointed each epoch under ``out_dir/resume`` (removed
@@ -765,6 +765,8 @@ def _choose_alpha_and_scale(cfg: Config, task: ClassTask, G, g_state, judges: Ju
     return alpha, selection, edit_scale, trained_g
 
 
+# _run is 93 lines, 16 of them its docstring: it reads top to bottom as the experiment's stages
+# (each a helper call under one Stages timer), which splitting would only scatter.
 def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0,
          task: ClassTask | None = None, data_dir=None, download: bool = True,
          progress: bool = True, log=print) -> dict:

@@ -97,7 +97,7 @@ def deterministic_gpu(environ=None, *, started: bool | None = None) -> bool:
     unless it already names ``xla_gpu_deterministic_ops`` (set it ``=false`` to opt out). With
     it, two processes (and two H100 machines on two days) trained the robustness GPU preset's
     demos, controllers, VAE and critic bit for bit alike, in the same time as without it
-    (docs/results/gpu_determinism). No effect on the CPU.
+    (docs/results/gpu_determinism at d6bda9f). No effect on the CPU.
 
     XLA reads the flag when JAX starts its backends, so this does nothing once they have
     started (``started``: whether they have; None asks JAX) and returns whether the flag is in

@@ -151,6 +151,8 @@ def _expert_passes(scene, keys, layouts, horizon_s: float) -> np.ndarray:
     return (np.asarray(r.collisions) == 0)[:n]
 
 
+# failure_edits is 81 lines, 20 of them its docstring: draw edits, rank them by the kinematic
+# drive, confirm the smallest in MJX; the three steps share their arrays.
 def failure_edits(cfg: FailureConfig, scene: hk.HuskyScene, predict, params, layouts: hk.Layout,
                   key) -> dict:
     """The smallest verified failure-inducing edit of each deck for one controller.

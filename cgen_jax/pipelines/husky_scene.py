@@ -195,6 +195,8 @@ def _draws(cfg: SceneSearchConfig, budgets, per_draw: int) -> dict:
     return draws
 
 
+# counterfactual_decks is 86 lines, 20 of them its docstring: search, project, check, drive, in
+# that order, on the same batch of pairs.
 def counterfactual_decks(cfg: SceneSearchConfig, scene: hk.HuskyScene, predict, critic,
                          params: search.SearchParams, layouts: hk.Layout, poses, goals, key,
                          *, mode: str = "pose", verify: vh.HuskyVerifyConfig =

@@ -319,6 +319,8 @@ def _verify_all(cfg: Config, vscene, key, x_eval, x_raw, x_cf, denoise, says, p_
     return v, result, before, baselines
 
 
+# _run is 92 lines: the arm experiment's stages top to bottom (data, controller, surrogate, G,
+# the game, verification), each under one Stages timer.
 def _run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, progress: bool = True,
          log=print) -> dict:
     """Run the arm regression cGen experiment and write its outputs to ``out_dir``.

@@ -65,6 +65,11 @@ EXPERIMENTS = {e.name: e for e in (
                {p: ("--preset", p, "--augment", "b", "--augment-tours", "256")
                 for p in ("quick", "gpu")},
                {"quick": (0, 1, 2, 3, 4), "gpu": (0, 1, 2)}, own_seeds=True),
+    # The same for a, competent among cones and barriers, on its own failures: KING's setting.
+    Experiment("robustness_augment_a", "robustness",
+               {p: ("--preset", p, "--augment", "a", "--augment-tours", "256")
+                for p in ("quick", "gpu")},
+               {"quick": (0, 1, 2, 3, 4), "gpu": (0, 1, 2)}, own_seeds=True),
     Experiment("arm", "arm", {"quick": ("--preset", "quick"), "gpu": ("--preset", "gpu")},
                {"quick": (0, 1, 2), "gpu": (0, 1, 2)}, own_seeds=True),
     Experiment("mnist", "mnist", {"quick": ("--preset", "improved"),
@@ -217,7 +222,7 @@ def _stale(e: Experiment, preset: str, s: dict, root: Path = ROOT) -> str | None
     if e.name == "arm":
         if not same_config(s.get("config"), regression.get_config(e.flags(preset)["--preset"])):
             return "its runs' config is not the preset's"
-    elif e.name == "robustness_augment":
+    elif e.name.startswith("robustness_augment"):
         if (s.get("augment") or {}).get("decks") != "failure":
             return "its augmentation is not the failure decks --augment runs"
         cfg, folder = _augment_config(e, preset), root / e.folder(preset)
@@ -275,21 +280,8 @@ def results_table(root: Path = ROOT) -> str:
                              f"{stale}; `python experiments/reproduce.py --preset {preset} "
                              f"--only {name}` | – | – |")
                 continue
-            if name == "robustness_augment":
-                aug, tours = s["augment"], s["augment"]["models"]
-                pp = aug["paired_progress"]
-                res = ("tours completed, b + counterfactual / random / source decks: "
-                       + " / ".join(mean_ci(tours[f"b+{k}"]["completion_rate"], ".2f")
-                                    for k in ("cf", "random", "source"))
-                       + f" (b alone {mean_ci(tours['b']['completion_rate'], '.2f')}); progress "
-                       f"cf − random {mean_ci(pp['b+cf - b+random'], '+.3f')}: "
-                       f"{pp['b+cf - b+random']['verdict']}; cf − source "
-                       f"{mean_ci(pp['b+cf - b+source'], '+.3f')}: "
-                       f"{pp['b+cf - b+source']['verdict']}")
-                if pf := aug.get("paired_progress_failure_decks"):
-                    res += (f"; on b's failure decks of a fresh draw, progress cf − random "
-                            f"{mean_ci(pf['b+cf - b+random'], '+.3f')}: "
-                            f"{pf['b+cf - b+random']['verdict']}")
+            if name.startswith("robustness_augment"):
+                res = _augment_row(s["augment"], e.flags(preset)["--augment"])
             elif name == "arm":
                 res = (f"MJX-verified success {mean_ci(s['mjx_success_rate'])}; classical on the "
                        f"image {mean_ci(s['classical_success_rate'])}; unmodified "
@@ -305,6 +297,24 @@ def results_table(root: Path = ROOT) -> str:
             lines.append(f"| {name} | {label} | {', '.join(map(str, s['seeds']))} | {res} | "
                          f"{seed_minutes(s)} | {line} (`{e.folder(preset)}/seeds.json`) |")
     return "\n".join(lines) + "\n"
+
+
+def _augment_row(aug: dict, c: str) -> str:
+    """An augmentation summary's row: controller ``c``'s tours with each deck set, and the
+    paired progress differences with their verdicts."""
+    tours, pp = aug["models"], aug["paired_progress"]
+    res = (f"tours completed, {c} + counterfactual / random / source decks: "
+           + " / ".join(mean_ci(tours[f"{c}+{k}"]["completion_rate"], ".2f")
+                        for k in ("cf", "random", "source"))
+           + f" ({c} alone {mean_ci(tours[c]['completion_rate'], '.2f')}); progress cf − random "
+           f"{mean_ci(pp[f'{c}+cf - {c}+random'], '+.3f')}: {pp[f'{c}+cf - {c}+random']['verdict']}"
+           f"; cf − source {mean_ci(pp[f'{c}+cf - {c}+source'], '+.3f')}: "
+           f"{pp[f'{c}+cf - {c}+source']['verdict']}")
+    if pf := aug.get("paired_progress_failure_decks"):
+        res += (f"; on {c}'s failure decks of a fresh draw, progress cf − random "
+                f"{mean_ci(pf[f'{c}+cf - {c}+random'], '+.3f')}: "
+                f"{pf[f'{c}+cf - {c}+random']['verdict']}")
+    return res
 
 
 def render(text: str, root: Path = ROOT) -> str:

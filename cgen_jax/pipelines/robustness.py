@@ -146,6 +146,7 @@ def get_config(preset: str, **overrides) -> Config:
     return pick(PRESETS, preset, **overrides)
 
 
+# parser is 63 lines: one add_argument a flag, with its help; argparse boilerplate.
 def parser(description: str = "The paper's robustness analysis end to end."
            ) -> argparse.ArgumentParser:
     """``experiments/robustness.py``'s flags: ``common.base_parser``'s and its own. Parse them
@@ -397,6 +398,8 @@ def _scene_row(res: dict, n_s: int, n_g: int, sc: dict) -> dict:
             "unrealisable_rate": float(1.0 - ok.mean()), "per_scenario": per_scenario}
 
 
+# _measure_controller is 80 lines: one controller's measures in the order results.json lists
+# them (noise, latent sweep, scene modes, failure edits), each a call.
 def _measure_controller(cfg: Config, prep: husky.Prepared, name: str, sc: dict, goals, thetas,
                         fns: dict, stages, log, *, space: str, out: Path, k_noise, k_s, k_v,
                         k_sc) -> dict:
@@ -594,6 +597,8 @@ def _augment(cfg: Config, prep: husky.Prepared, out: Path, results: dict, name: 
                               progress=progress)
 
 
+# run is 93 lines, 16 of them its docstring: the analysis's stages top to bottom, each a helper
+# call (_check_run, _measure_controller, _second_draw, _truth_and_ranks, _augment, _figures).
 def run(cfg: Config, out_dir: str | os.PathLike, *, seed: int = 0, fresh: bool = False,
         progress: bool = True, log=print, preset: str | None = None,
         augment: str | None = None, space: str = "scene") -> dict:
@@ -925,6 +930,8 @@ def fresh_scenarios(scene: hk.HuskyScene, key, per_regime: int, regimes=hk.REGIM
     return out
 
 
+# controller_report is 83 lines, 23 of them its docstring: the bring-your-own-controller entry
+# point's argument checks, then the same measures as run.
 def controller_report(predict, params: dict, out_dir=None, *, scene: hk.HuskyScene, key,
                       truth_layouts: int = 64, scenarios_per_regime: int = 4, n_goals: int = 19,
                       speed_mps: float | None = None,
@@ -1092,6 +1099,8 @@ def _decks_figure(prep: husky.Prepared, src, cf, poses, path, k: int = 6,
                               path, title=title)
 
 
+# augment_controller is 96 lines: select the pool's decks, tour them with the demonstrator,
+# retrain, score every model on the same layouts; one block of results.json built in order.
 def augment_controller(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, name: str,
                        sc: dict, goals, fns: dict, search_keys: tuple, before: dict,
                        stages: Stages, log=print, progress: bool = True) -> dict:
@@ -1241,6 +1250,8 @@ def one_per_group(mask, group, cost) -> np.ndarray:
     return out
 
 
+# augment_scene is 88 lines, 15 of them its docstring: augment_controller's steps on scene-space
+# decks.
 def augment_scene(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, name: str,
                   stages: Stages, log=print, progress: bool = True) -> dict:
     """Counterfactual data augmentation as KING did it, in scene space: controller ``name``'s
@@ -1347,6 +1358,8 @@ def _take(tree, mask):
     return jax.tree.map(lambda a: np.asarray(a)[mask], tree)
 
 
+# augment_failure is 85 lines, 15 of them its docstring: augment_controller's steps on failure
+# decks, as KING did it.
 def augment_failure(cfg: Config, prep: husky.Prepared, out: Path, *, seed: int, name: str,
                     stages: Stages, log=print, progress: bool = True) -> dict:
     """Counterfactual data augmentation as KING did it: controller ``name``'s smallest

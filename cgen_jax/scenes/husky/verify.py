@@ -269,6 +269,8 @@ def overlapping(scene_cfg: hk.HuskyConfig, cones: np.ndarray, barriers: np.ndarr
     return ""
 
 
+# rebuild is 68 lines: parse a frame's blobs by colour, match them to the deck's obstacles in
+# view, keep those out of view; the steps share their arrays.
 def rebuild(scene_cfg: hk.HuskyConfig, original: hk.Layout, pose: np.ndarray, parse: HuskyParse,
             cfg: HuskyVerifyConfig = HuskyVerifyConfig()) -> tuple[hk.Layout | None, dict, str]:
     """The deck the parsed frame depicts, seen from ``pose``: the original layout's obstacles
