@@ -1,11 +1,13 @@
 """Redraw failure_<name>.png from failure_<name>.npz (written by run.py's FIG_DIR, i.e.
-``robustness.failures(out=)``): python docs/results/robustness_failure_quick/figures.py"""
+``robustness.failures(out=)``; they left the tree after d6bda9f, ``git checkout d6bda9f --
+docs/results/robustness_failure_quick/'*.npz'`` puts them back):
+python docs/results/robustness_failure_quick/figures.py"""
 from pathlib import Path
 
 import numpy as np
 
 from cgen_jax.pipelines import husky, husky_failure
-from cgen_jax.sim import husky as hk
+from cgen_jax.scenes.husky import sim as hk
 
 here = Path(__file__).parent
 scene = hk.HuskyScene(husky.get_config("quick").scene)
