@@ -1,5 +1,5 @@
 """CelebA counterfactuals, no-attribute -> attribute:
-python experiments/celeba.py --attribute Eyeglasses --preset improved.
+python experiments/celeba.py --attribute Eyeglasses [--preset cpu|improved|improved_gpu].
 
 Writes DIR/results.json, counterfactuals.png, counterfactuals.npz, alpha_tradeoff.png and
 checkpoints/ (DIR: --out, default runs/celeba_<attribute>_<preset>).
@@ -15,7 +15,7 @@ from cgen_jax.pipelines.common import base_parser, main_guard
 
 def main(argv=None) -> int:
     p = base_parser(__doc__.split("\n\n")[0], classification.PRESETS["celeba"],
-                    default="improved")
+                    default="cpu")
     p.add_argument("--attribute", default="Eyeglasses",
                    help="CelebA attribute to add, e.g. Eyeglasses or Smiling (default Eyeglasses)")
     classification.add_alpha_arguments(p)

@@ -12,7 +12,7 @@ import pytest
 
 from cgen_jax import checkpoint, nets, train
 from cgen_jax.control import predictors as pr
-from cgen_jax.io import DataError
+from cgen_jax.io import DataError, dumps
 from cgen_jax.pipelines import controllers
 from cgen_jax.scenes.arm import controller as classical
 from cgen_jax.scenes.arm import sim as am
@@ -242,7 +242,7 @@ def test_controllers_experiment_tiny(tiny_data, tmp_path):
     on_disk = json.loads((tmp_path / "results.json").read_text())
     assert on_disk["arm"]["n_scenes"] == 16
     _check_provenance(on_disk)
-    assert on_disk == json.loads(json.dumps(res))  # what is returned is what is written
+    assert on_disk == json.loads(dumps(res))  # what is returned is what is written (7 digits)
     assert res["arm"]["n_train"] + res["arm"]["n_val"] <= 16
     bins = res["arm"]["accuracy_by_margin"]
     assert sum(b["n"] for b in bins) == res["arm"]["n_val"]

@@ -11,6 +11,7 @@ import jax
 import numpy as np
 import pytest
 
+from cgen_jax.io import dumps
 from tests.conftest import REPO
 
 
@@ -225,7 +226,7 @@ def test_readme_api_snippet_runs_as_written(mnist_dir, tmp_path, monkeypatch):
     assert scope["x_cf"].shape == scope["x"].shape
     # Its last lines are the MNIST experiment end to end (the CLI is the CelebA test's).
     res = _check_outputs(tmp_path / "runs" / "mnist_tiny", 28, 28, 1)
-    assert res == json.loads(json.dumps(scope["results"]))  # returned = written
+    assert res == json.loads(dumps(scope["results"]))  # returned = written (7 digits)
     assert res["original_class"] == "0" and res["target_class"] == "8"
     assert [r["alpha"] for r in res["alpha_sweep"]] == [0.2, 0.8]
     assert res["config"]["dataset"] == "mnist" and res["seed"] == 0

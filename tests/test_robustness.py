@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from cgen_jax import robustness as rb
+from cgen_jax.io import dumps
 
 
 def linear(params, x):  # P(x) = w · mean(x) on ten outputs: Δ(η) is known in closed form
@@ -420,7 +421,8 @@ def test_variants_the_second_draw_latent_path_and_rank_agreement(tiny_run, tmp_p
     assert ra["measures"]["pose_verified_rate"]["mjx_rollouts"] > 0
     assert (tmp_path / "rank_agreement.png").stat().st_size > 1000
     first = json.loads((out / "results.json").read_text())["controllers"]["a"]
-    assert without_timings(res["controllers"]["a"]["scene"]) == without_timings(first["scene"])
+    assert (without_timings(json.loads(dumps(res["controllers"]["a"]["scene"])))
+            == without_timings(first["scene"]))  # as written: 7 significant digits
     draw2 = res["second_draw"]
     assert draw2["n_scenarios"] == 3
     for name in "abc":

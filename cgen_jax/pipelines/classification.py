@@ -267,6 +267,20 @@ CELEBA_ORACLE2 = dict(oracle2_widths=(16, 32, 64, 128), oracle2_stem_stride=2, o
 # strokes: with MSE for both distances the (1-α) = 0.2 weight of a per-pixel-mean d_g is too
 # weak at α = 0.8 and G erases parts of the digit (docs/LOG.md reports both). "paper": the
 # paper's game (PAPER_GAME) with larger networks, for a GPU. "tiny": tests and smoke runs.
+
+# CelebA's `improved`, CPU-sized in time, not in G: the GPU preset's autoencoder (width 32,
+# latent 128, 40 epochs), whose edits differ per face where width 8 or 16, or 20 epochs, paste
+# one smear on all (docs/LOG.md at d6bda9f), with its convolutions as matrix products (the
+# same functions of the same params, 20x faster on XLA:CPU at width 32); C and the critic at
+# width 8 (4x wider: the same on the smile; the glasses flagged at either width), α chosen on
+# validation, no sweep.
+CELEBA_IMPROVED = Config(nets.rgb64_arch(32, 128, "matmul"), nets.rgb64_arch(16, 64, "matmul"),
+                         "celeba", clf_arch=nets.rgb64_arch(8, 64, "matmul"), ae_epochs=40,
+                         clf_epochs=3, oracle_epochs=4, im_ae_epochs=2, rounds=8,
+                         sweep_alphas=(), alpha_select=(0.5, 0.6, 0.7), c_noise_std=0.1,
+                         oracle2_epochs=8, **IMPROVED_GAME, **CELEBA_ORACLE2)
+
+
 PRESETS: dict[str, dict[str, Config]] = {
     "mnist": {
         "quick": Config(nets.mnist_arch(16, 32), nets.mnist_arch(24, 32), ae_epochs=30,
@@ -303,17 +317,15 @@ PRESETS: dict[str, dict[str, Config]] = {
                         ae_epochs=40, clf_epochs=10, oracle_epochs=10, im_ae_epochs=20, rounds=6,
                         **PAPER_GAME, sweep_alphas=(0.0, 0.2, 0.5, 0.8, 0.9, 0.95, 1.0),
                         sweep_rounds=6),
-        # CPU-sized in time, not in G: the GPU preset's autoencoder (width 32, latent 128, 40
-        # epochs), whose edits differ per face where width 8 or 16, or 20 epochs, paste one
-        # smear on all (docs/LOG.md), with its convolutions as matrix products (the same
-        # functions of the same params, 20x faster on XLA:CPU at width 32); C and the critic
-        # at width 8 (4x wider: the same on the smile; the glasses flagged at either width),
-        # α chosen on validation, no sweep.
-        "improved": Config(nets.rgb64_arch(32, 128, "matmul"), nets.rgb64_arch(16, 64, "matmul"),
-                           "celeba", clf_arch=nets.rgb64_arch(8, 64, "matmul"), ae_epochs=40,
-                           clf_epochs=3, oracle_epochs=4, im_ae_epochs=2, rounds=8,
-                           sweep_alphas=(), alpha_select=(0.5, 0.6, 0.7), c_noise_std=0.1,
-                           oracle2_epochs=8, **IMPROVED_GAME, **CELEBA_ORACLE2),
+        "improved": CELEBA_IMPROVED,
+        # The CPU default, sized to 15 minutes on a 2-core CPU: `improved` with G's autoencoder
+        # pre-trained 12 epochs (not 40), 4 rounds (not 8) and α fixed at 0.7, which every
+        # selection of `improved` / `improved_gpu` chose. Real at its size, and it says what
+        # it cannot do: an autoencoder trained this briefly edits every face alike, and the run
+        # flags itself collapsed (docs/RESULTS.md); `improved` (31 to 53 min) is the CPU
+        # preset whose smiles are not.
+        "cpu": dataclasses.replace(CELEBA_IMPROVED, ae_epochs=12, rounds=4, alpha_select=(),
+                                   alpha=0.7),
         "improved_gpu": Config(nets.rgb64_arch(32, 128), nets.rgb64_arch(32, 128), "celeba",
                                ae_epochs=40, clf_epochs=10, oracle_epochs=10, im_ae_epochs=20,
                                rounds=8, sweep_alphas=(0.3, 0.7), sweep_rounds=8,

@@ -50,7 +50,7 @@ class Experiment(NamedTuple):
 
 def _celeba(attr: str) -> Experiment:
     return Experiment(f"celeba_{attr.lower()}", "celeba",
-                      {"quick": ("--preset", "improved", "--attribute", attr),
+                      {"quick": ("--preset", "cpu", "--attribute", attr),
                        "gpu": ("--preset", "improved_gpu", "--attribute", attr)},
                       {"quick": (0, 1, 2), "gpu": (0, 1, 2)})
 
