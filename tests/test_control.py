@@ -260,7 +260,7 @@ def test_controllers_experiment_tiny(tiny_data, tmp_path):
     from cgen_jax.pipelines.common import without_timings
     again = controllers.run(controllers.get_config("tiny"), tmp_path / "again",
                             data_dir=data_dir, progress=False)
-    assert without_timings(json.loads(json.dumps(again))) == without_timings(on_disk)
+    assert without_timings(json.loads(dumps(again))) == without_timings(on_disk)
     with pytest.raises(ValueError, match="unknown preset 'huge'; choose one of quick, paper"):
         controllers.get_config("huge")
     with pytest.raises(ValueError, match="unknown config field"):
