@@ -160,6 +160,12 @@ def test_provenance_takes_the_source_commit_of_a_copy(monkeypatch):
     assert (p["commit"], p["clean"], p["commit_from"]) == ("abc1234", True, "CGEN_COMMIT")
     monkeypatch.setenv("CGEN_CLEAN", "0")
     assert provenance()["clean"] is False
+    # Within fixed_source (a script's main_guard) the state it was entered with is kept.
+    from cgen_jax.pipelines.common import fixed_source
+    with fixed_source():
+        monkeypatch.setenv("CGEN_COMMIT", "def5678")
+        assert provenance()["commit"] == "abc1234"
+    assert provenance()["commit"] == "def5678"
 
 
 def test_cli_rejects_alpha_out_of_range(mnist_dir, tmp_path, capsys):

@@ -58,9 +58,12 @@ def provenance() -> dict:
     A copy of a checkout whose .git is not the source's (a remote machine's copy of the work
     tree) names the source's commit in ``CGEN_COMMIT`` and, when the source's tree was clean,
     ``CGEN_CLEAN=1``: they are recorded instead of the copy's git state, with
-    ``"commit_from": "CGEN_COMMIT"``."""
+    ``"commit_from": "CGEN_COMMIT"``.
+
+    In a script (``main_guard``) the git state is the one its process started from
+    (``fixed_source``), so a commit or an edit while a long run goes on is not taken for its
+    source."""
     import importlib.metadata as md
-    import subprocess
 
     versions = {}
     for name in PACKAGES:
@@ -68,6 +71,17 @@ def provenance() -> dict:
             versions[name] = md.version(name)
         except md.PackageNotFoundError:
             versions[name] = None
+    commit, clean, given = _SOURCE_AT_START or _source()
+    return {"versions": versions, "device": device_kind(), "backend": jax.default_backend(),
+            "device_count": jax.device_count(), "host_cpu": host_cpu(),
+            "commit": commit, "clean": clean, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            **given}
+
+
+def _source() -> tuple[str | None, bool | None, dict]:
+    """(commit, clean, how it was given) of this checkout now (see ``provenance``)."""
+    import subprocess
+
     root = Path(__file__).resolve().parents[2]
     commit = clean = None
     try:
@@ -79,14 +93,25 @@ def provenance() -> dict:
         clean = not dirty
     except (OSError, subprocess.SubprocessError):
         pass
-    given = {}
     if os.environ.get("CGEN_COMMIT"):
-        commit, clean = os.environ["CGEN_COMMIT"], os.environ.get("CGEN_CLEAN") == "1"
-        given = {"commit_from": "CGEN_COMMIT"}
-    return {"versions": versions, "device": device_kind(), "backend": jax.default_backend(),
-            "device_count": jax.device_count(), "host_cpu": host_cpu(),
-            "commit": commit, "clean": clean, "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            **given}
+        return os.environ["CGEN_COMMIT"], os.environ.get("CGEN_CLEAN") == "1", {
+            "commit_from": "CGEN_COMMIT"}
+    return commit, clean, {}
+
+
+_SOURCE_AT_START: tuple | None = None
+
+
+@contextlib.contextmanager
+def fixed_source():
+    """Within it, ``provenance`` reports the git state of the moment it was entered
+    (``main_guard`` enters it as a script starts)."""
+    global _SOURCE_AT_START
+    before, _SOURCE_AT_START = _SOURCE_AT_START, _source()
+    try:
+        yield
+    finally:
+        _SOURCE_AT_START = before
 
 
 DETERMINISTIC_GPU = "--xla_gpu_deterministic_ops=true"
@@ -318,10 +343,12 @@ def base_parser(description: str, presets: Sequence[str], *, data_dir: bool = Tr
 
 def main_guard(fn: Callable[[], object]) -> int:
     """Run ``fn`` with deterministic GPU kernels (``deterministic_gpu``); a data or
-    configuration error prints one line on stderr and exits 2."""
+    configuration error prints one line on stderr and exits 2. The results' provenance names
+    the git state the script started from (``fixed_source``)."""
     deterministic_gpu()
     try:
-        fn()
+        with fixed_source():
+            fn()
     except (DataError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
