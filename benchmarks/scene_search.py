@@ -1,4 +1,4 @@
-"""Throughput of the scene-space search (``sim.husky_space.SceneSpace``), measured in one run.
+"""Throughput of the scene-space search (``scenes.husky.space.SceneSpace``), measured in one run.
 
     python benchmarks/scene_search.py [--preset quick|gpu] [--steps K] [--restarts R]
                                       [--loop-steps K2] [--batch 256] [--loop 16]
@@ -23,14 +23,14 @@
 
 The networks are the preset's architectures at random initial weights (``benchmarks/search.py``'s
 ``_models``; three predictor param sets for the three controllers): a search's time does not
-depend on the weights' values. Decks are drawn by ``sim.husky.sample_layouts`` ("cones+barriers"),
-robot poses on the walkway's centre-line at uniform random arc lengths, heading along it; goals
+depend on the weights' values. Decks are drawn by ``scenes.husky.sim.sample_layouts``
+("cones+barriers"), robot poses on the walkway's centre-line at uniform random arc lengths, heading along it; goals
 are the pipeline's 19 rays over [-45°, 45°] at the quick run's demonstrated speed. ``SearchConfig
 .loop`` is left "auto" (a host loop over one jitted step on the CPU, one ``lax.scan`` elsewhere).
 Prints one line per measurement and writes JSON (settings, device, versions, git commit, every
 time in ``*_s`` fields, the ratios) to ``--out`` (default
 ``benchmarks/results/scene_search_<preset>_<platform>.json``) after every measurement. The
-scene imports MuJoCo (``sim.husky``): a machine without it needs the ``mujoco`` and
+scene imports MuJoCo (``scenes.husky.sim``): a machine without it needs the ``mujoco`` and
 ``mujoco-mjx`` wheels.
 """
 

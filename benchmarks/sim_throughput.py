@@ -9,7 +9,7 @@ replaying the actions the MJX worlds took, *without* rendering (which flatters t
 Also reported: MJX physics alone (the same action replay); the learned controller's closed
 loop (``mpc.batch_rollout``: render, the preset's CNN predictor, waypoint tracking, MJX; the
 predictor at its initial weights, whose values do not change the time), in control steps per
-second; and the verification stage (``verify_husky.verify_husky``: parse each frame, rebuild
+second; and the verification stage (``scenes.husky.verify.verify_husky``: parse each frame, rebuild
 its deck, drive the controller 5 s from the scenario's pose in the original and the rebuilt
 scene, one batched rollout) in scenes per second, on unmodified frames rendered at the tours'
 start poses (all realisable: the full path). Ratios are measured in one run, on one machine;

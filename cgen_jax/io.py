@@ -85,6 +85,13 @@ def dumps(obj, levels: int = 2) -> str:
     return _dumps(_round(to_jsonable(obj)), levels, "")
 
 
+def as_written(obj):
+    """``obj`` as ``write_json`` writes it and ``json.loads`` reads it back (``to_jsonable``,
+    floats to 7 significant digits): what a spec or config read back from a file is compared
+    with."""
+    return _round(to_jsonable(obj))
+
+
 def _round(obj):
     if isinstance(obj, float):
         return float(f"{obj:.7g}")
@@ -114,11 +121,12 @@ def write_json(path: str | os.PathLike, obj) -> Path:
 
 def columns(rows: list) -> dict | list:
     """Rows of one table (dicts with the same keys, e.g. one a goal) as one dict of columns,
-    nested dicts column by column: ``[{"a": 1, "b": {"c": 2}}, {"a": 3, "b": {"c": 4}}] ->
-    {"a": [1, 3], "b": {"c": [2, 4]}}``, the key names written once. Anything else (an empty
-    list, rows of other keys, not dicts) is returned as it is."""
+    the key names written once: ``[{"a": 1, "b": [2]}, {"a": 3, "b": [4]}] -> {"a": [1, 3],
+    "b": [[2], [4]]}``. One level only, so the layout does not depend on the values (a
+    column of dicts stays a list of dicts). Anything else (an empty list, rows of other keys,
+    not dicts) is returned as it is."""
     if rows and all(isinstance(r, dict) and r.keys() == rows[0].keys() for r in rows):
-        return {k: columns([r[k] for r in rows]) for k in rows[0]}
+        return {k: [r[k] for r in rows] for k in rows[0]}
     return rows
 
 

@@ -210,7 +210,7 @@ class LatentSpace:
     """The paper's search space: ``z`` a VAE latent, x' = D(z) (or the decoded change applied
     to the original: ``SearchConfig.form``), the critic in the objective.
 
-    A search space is a hashable object with the methods below (``sim.husky_space.SceneSpace``
+    A search space is a hashable object with the methods below (``scenes.husky.space.SceneSpace``
     is the other one): ``start`` gives z0 (and what ``render`` needs besides z), ``render``
     maps z to the counterfactual image (``frac`` in [0, 1] is the search's progress, for
     spaces that anneal), ``price`` adds the space's own prices to the objective, and a space
@@ -252,7 +252,7 @@ def as_space(decode, encode=None):
         return decode
     if encode is None:
         raise ValueError("a latent search needs encode=(vae_params, x) -> (mean, logvar); or "
-                         "pass a search space (e.g. sim.husky_space.SceneSpace) as decode")
+                         "pass a search space (e.g. scenes.husky.space.SceneSpace) as decode")
     return LatentSpace(decode, encode)
 
 
@@ -299,7 +299,7 @@ def single_search(decode, critic: Apply, predict: Apply, params: SearchParams,
     Args:
       decode: ``(generator_params, z [1, L]) -> images [1, H, W, C]`` in [0, 1] (with
         ``encode``: the latent space), or a search space (``LatentSpace``,
-        ``sim.husky_space.SceneSpace``; ``encode`` then unused).
+        ``scenes.husky.space.SceneSpace``; ``encode`` then unused).
       critic: ``(critic_params, images [1, H, W, C]) -> logits [1, 1]`` ("real" > 0).
       predict: the frozen controller ``(predictor_params, images [1, ...]) -> [1, ...]``.
       params: ``SearchParams``.

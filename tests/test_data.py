@@ -219,7 +219,7 @@ def test_written_json_reads_back_the_same_and_is_compact(tmp_path):
     rows = [{"t": 1.0, "n": 2, "ci": [0, 1], "e": {"k": 1}}, {"t": 2.0, "n": 3, "ci": [1, 2],
                                                              "e": {"k": 2}}]
     assert columns(rows) == {"t": [1.0, 2.0], "n": [2, 3], "ci": [[0, 1], [1, 2]],
-                             "e": {"k": [1, 2]}}
+                             "e": [{"k": 1}, {"k": 2}]}  # one level: dicts stay rows
     assert columns([]) == [] and columns([{"a": 1}, {"b": 1}]) == [{"a": 1}, {"b": 1}]
 
 
@@ -236,10 +236,26 @@ def test_a_written_figure_is_a_256_colour_png_of_the_same_picture(tmp_path):
     ax.plot([0, 15], [0, 15], "r-")
     path = write_figure(fig, tmp_path / "f.png")
     image = Image.open(path)
-    assert image.format == "PNG" and image.mode == "P" and len(image.getcolors(256)) <= 256
+    assert image.format == "PNG" and image.mode == "P" and len(image.getpalette()) <= 3 * 256
     raw = io.BytesIO()
     fig.savefig(raw, format="png", dpi=110, bbox_inches="tight")
     full = np.asarray(Image.open(raw).convert("RGB"), np.float32)
     assert full.shape == np.asarray(image.convert("RGB")).shape
     assert np.abs(full - np.asarray(image.convert("RGB"), np.float32)).mean() < 4.0  # of 255
     assert path.stat().st_size < raw.getbuffer().nbytes
+
+
+def test_a_config_read_back_from_its_json_is_the_same_config():
+    """A float finer than the written precision still matches once read back (``same_config``
+    compares with ``io.as_written``), so finished runs and checkpoints are found again."""
+    import dataclasses
+    import json
+
+    from cgen_jax.io import dumps
+    from cgen_jax.pipelines import classification
+    from cgen_jax.pipelines.common import same_config
+
+    cfg = classification.get_config("mnist", "tiny", alpha=0.123456789)
+    saved = json.loads(dumps(dataclasses.asdict(cfg)))
+    assert saved["alpha"] == 0.1234568 and same_config(saved, cfg)
+    assert not same_config({**saved, "alpha": 0.5}, cfg)

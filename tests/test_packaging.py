@@ -1,5 +1,6 @@
 """The install a user runs is the one CI runs, its pins sit inside the package's bounds, and it
 runs around the known crash of the jaxlib it pins."""
+import json
 import os
 import re
 import subprocess
@@ -130,10 +131,14 @@ GENERIC = ("nets", "losses", "train", "cgen", "search", "metrics", "robustness",
 def _imports(path: Path) -> set[str]:
     """Every module ``path`` imports, at any depth of its code (``from cgen_jax import sim``
     counts as ``cgen_jax.sim``)."""
+    return _imports_of(path.read_text())
+
+
+def _imports_of(source: str) -> set[str]:
     import ast
 
     found = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             found |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
@@ -175,14 +180,15 @@ def test_nothing_here_imports_a_moved_path_and_each_old_path_is_its_new_module()
              *(REPO / "cgen_jax" / "control" / f"{m.split('.')[-1]}.py" for m in MOVED
                if m.startswith("cgen_jax.control."))}
     bad = []
-    for folder in ("cgen_jax", "tests", "experiments", "benchmarks"):
+    for folder in ("cgen_jax", "tests", "experiments", "benchmarks", "docs"):
         for f in sorted((REPO / folder).rglob("*.py")):
             if f not in shims:
                 bad += [f"{f.relative_to(REPO)} imports {i}" for i in _imports(f)
                         if _under(i, old)]
     for nb in sorted((REPO / "notebooks").glob("*.ipynb")):
-        bad += [f"{nb.name} imports {m}" for m in old
-                if f"from {m} import" in nb.read_text() or f"import {m}\\n" in nb.read_text()]
+        cells = json.loads(nb.read_text())["cells"]
+        code = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+        bad += [f"{nb.name} imports {i}" for i in _imports_of(code) if _under(i, old)]
     assert not bad, "; ".join(bad)
     code = ("import importlib, warnings\n"
             "from cgen_jax._moved import MOVED\n"
@@ -209,7 +215,8 @@ def test_the_results_tree_holds_what_the_docs_cite_and_they_cite_nothing_gone():
         pytest.skip("not a git checkout")
     folders = {f.split("/")[2] for f in tracked}
     docs = {p: p.read_text() for p in [REPO / "README.md", *(REPO / "docs").glob("*.md"),
-                                       REPO / "benchmarks" / "RESULTS.md"]}
+                                       REPO / "benchmarks" / "RESULTS.md",
+                                       *results.glob("*/README.md")]}
     cited_in_results = set(re.findall(r"(?<![\w/])([a-z0-9_]+(?:_seeds|_quick))(?![\w†])",
                                       docs[REPO / "docs" / "RESULTS.md"]))
     reproduce = {e.folder(p).split("/")[-1] for e in rp.EXPERIMENTS.values() for p in rp.PRESETS}
@@ -219,20 +226,19 @@ def test_the_results_tree_holds_what_the_docs_cite_and_they_cite_nothing_gone():
         f.read_text() for f in (REPO / "cgen_jax").rglob("*.py")), re.M))
     gone = []  # a folder named, not marked † nor followed by the commit that holds it
     for path, text in docs.items():
-        for m in re.finditer(r"docs/results/([A-Za-z0-9_]+)(?![\w{<])[^`\s)]*`?(†| [0-9a-f]{7}\b)?",
-                             text):
-            if not m.group(2) and not (results / m.group(1)).is_dir():
-                gone.append(f"{path.name}: {m.group(0)}")
+        for m in re.finditer(r"(?<![0-9a-f]{7}:)docs/results/([A-Za-z0-9_]+)(?![\w{<])[^`\s)]*`?"
+                             r"(†| [0-9a-f]{7}\b)?", text):  # <commit>:docs/results/... is cited
+            if not m.group(2) and m.group(1) not in folders:  # tracked, not merely on disk
+                gone.append(f"{path.relative_to(REPO)}: {m.group(0)}")
         for m in re.finditer(r"`([a-z0-9_]+_(?:seeds|quick|trials))`(†| [0-9a-f]{7}\b)?", text):
-            if (not m.group(2) and m.group(1) not in functions
-                    and not (results / m.group(1)).is_dir()):
-                gone.append(f"{path.name}: {m.group(0)}")
+            if not m.group(2) and m.group(1) not in functions and m.group(1) not in folders:
+                gone.append(f"{path.relative_to(REPO)}: {m.group(0)}")
     assert not gone, "cited but not in the tree (mark † if it left): " + "; ".join(gone)
 
 
 def test_no_function_over_60_lines_without_its_reason_beside_it():
-    """A function of the package over 60 lines has a comment directly above it (or above its
-    decorators) that says why it is long."""
+    """A function of the package over 60 lines has a comment just above it (or above its
+    decorators) that says why it is long: ``# <name> is N lines: ...``."""
     import ast
 
     bare = []
@@ -241,8 +247,9 @@ def test_no_function_over_60_lines_without_its_reason_beside_it():
         for node in ast.walk(ast.parse("\n".join(lines))):
             if (isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
                     and node.end_lineno - node.lineno + 1 > 60):
-                above = lines[node.lineno - 2 - len(node.decorator_list)].strip()
-                if not above.startswith("#"):
+                start = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+                above = "\n".join(lines[max(0, start - 6):start - 1])
+                if not re.search(rf"^\s*# {node.name} is (long|\d+ lines|about)", above, re.M):
                     bare.append(f"{f.relative_to(REPO)}:{node.lineno} {node.name} "
                                 f"({node.end_lineno - node.lineno + 1} lines)")
     assert not bare, "write why beside (or split): " + "; ".join(bare)

@@ -214,7 +214,8 @@ def test_importing_the_scenes_prints_nothing():
     """mjx's notice about its absent optional Warp backend is kept off stdout."""
     import subprocess
     import sys
-    out = subprocess.run([sys.executable, "-c", "import cgen_jax.scenes.husky.sim, cgen_jax.scenes.arm.sim"],
+    out = subprocess.run([sys.executable, "-c",
+                          "import cgen_jax.scenes.husky.sim, cgen_jax.scenes.arm.sim"],
                          capture_output=True, text=True, check=True)
     assert out.stdout == ""
 

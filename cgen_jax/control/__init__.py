@@ -6,6 +6,11 @@ controller to ``cgen_jax.scenes.arm.controller``, the Husky's closed-loop MPC an
 ``goals`` are deprecated aliases of them (``cgen_jax._moved``).
 """
 
+from cgen_jax._moved import package_getattr
 from cgen_jax.control import predictors
 
 __all__ = ["predictors"]
+
+
+def __getattr__(name):  # cgen_jax.control.mpc etc.: the deprecated aliases
+    return package_getattr(__name__, name)

@@ -254,7 +254,7 @@ MNIST_SHAPE = dict(identity_weight=40.0, identity_ratio=0.6, code_prior_weight=1
                    alpha_select=(0.7, 0.75, 0.8), edit_scales=(1.0, 1.125, 1.25, 1.375, 1.5))
 # The GPU preset's wide G (32-64) can edit more gently at a given t, so its t reaches 2, and its
 # erase price stays 3: at 10 its seed 1 was flagged (universality 0.61), at 3 none of the three
-# (CPU stand-ins on cached pre-training; docs/LOG.md, "Session 19").
+# (CPU stand-ins on cached pre-training; docs/LOG.md at d6bda9f, "Session 19").
 MNIST_GPU_SHAPE = MNIST_SHAPE | dict(erase_weight=3.0,
                                      edit_scales=(1.0, 1.125, 1.25, 1.375, 1.5, 1.75, 2.0))
 
@@ -265,8 +265,8 @@ CELEBA_ORACLE2 = dict(oracle2_widths=(16, 32, 64, 128), oracle2_stem_stride=2, o
 
 # "quick": CPU-sized, with d_g = BCE (the paper's loss option), which keeps the original's
 # strokes: with MSE for both distances the (1-α) = 0.2 weight of a per-pixel-mean d_g is too
-# weak at α = 0.8 and G erases parts of the digit (docs/LOG.md reports both). "paper": the
-# paper's game (PAPER_GAME) with larger networks, for a GPU. "tiny": tests and smoke runs.
+# weak at α = 0.8 and G erases parts of the digit (docs/LOG.md at d6bda9f reports both). "paper":
+# the paper's game (PAPER_GAME) with larger networks, for a GPU. "tiny": tests and smoke runs.
 
 # CelebA's `improved`, CPU-sized in time, not in G: the GPU preset's autoencoder (width 32,
 # latent 128, 40 epochs), whose edits differ per face where width 8 or 16, or 20 epochs, paste
@@ -296,7 +296,8 @@ PRESETS: dict[str, dict[str, Config]] = {
                            **IMPROVED_GAME, **MNIST_SHAPE),
         # The same game at the width of the session-13/15 trials: G's autoencoder 32-64 wide
         # (30 epochs), C and the critic 16-32, both oracles 10 epochs; no sweep. Measured on
-        # the CPU (40 min there from scratch; docs/LOG.md), its GPU run is owed.
+        # the CPU (40 min there from scratch; docs/LOG.md at d6bda9f); on one H100,
+        # docs/results/mnist_gpu_seeds.
         "improved_gpu": Config(nets.mnist_arch(32, 64), nets.mnist_arch(24, 32), ae_epochs=30,
                                clf_arch=nets.mnist_arch(16, 32), clf_epochs=3,
                                oracle_epochs=10, oracle2_epochs=10, im_ae_epochs=5, rounds=16,
@@ -706,6 +707,8 @@ def _game(cfg: Config, task: ClassTask, G, g_params, c_state, class_params, key,
     return Game(steps, critic, x_real, class_params, np.full((n, 1), wanted, np.float32),
                 lambda a: losses.check_weights((1.0 - a, cfg.critic_weight, a)))
 
+
+code_prior = cgen.code_prior  # its place before 2026-12-25
 
 # ----------------------------------------------------------------------------- run
 

@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from cgen_jax import checkpoint, train
-from cgen_jax.io import DataError, atomic_write, to_jsonable, write_json
+from cgen_jax.io import DataError, as_written, atomic_write, write_json
 
 C = TypeVar("C")
 
@@ -179,8 +179,8 @@ def same_config(saved, config, ignore: tuple[str, ...] = ()) -> bool:
     if not isinstance(saved, dict):
         return False
     saved = {k: v for k, v in saved.items() if k not in ignore}
-    want = {k: v for k, v in to_jsonable(dataclasses.asdict(config)).items() if k not in ignore}
-    defaults = {f.name: to_jsonable(f.default) for f in dataclasses.fields(config)
+    want = {k: v for k, v in as_written(dataclasses.asdict(config)).items() if k not in ignore}
+    defaults = {f.name: as_written(f.default) for f in dataclasses.fields(config)
                 if f.default is not dataclasses.MISSING}
     new = {k for k in set(want) - set(saved) if k in defaults and want[k] == defaults[k]}
     return {k: v for k, v in want.items() if k not in new} == saved
@@ -244,7 +244,7 @@ def cached(path: Path, spec: dict, train_fn: Callable[[], tuple[object, dict]]):
     same ``spec`` saved them there (``path.json`` holds the spec and the report)."""
     path = Path(path)
     meta = path.parent / f"{path.name}.json"
-    spec = to_jsonable(spec)
+    spec = as_written(spec)
     if path.is_dir() and meta.is_file():
         saved = json.loads(meta.read_text())
         if saved.get("spec") == spec:
@@ -286,7 +286,7 @@ def cached_result(path: Path, spec: dict, compute: Callable[[], object]):
     inputs' ``digest`` and the ``source_digest``) pickled at ``path``. Returns (value, reused).
     The file is written atomically, after ``compute`` returns."""
     path = Path(path)
-    spec = to_jsonable(spec)
+    spec = as_written(spec)
     if path.is_file():
         try:
             with open(path, "rb") as f:
@@ -309,7 +309,7 @@ def resumable(directory: Path, spec: dict):
     folder (another spec) is removed first, and the folder is removed when the block
     completes."""
     directory = Path(directory)
-    spec = to_jsonable(spec)
+    spec = as_written(spec)
     spec_file = directory / "spec.json"
     if directory.is_dir() and (not spec_file.is_file()
                                or json.loads(spec_file.read_text()) != spec):

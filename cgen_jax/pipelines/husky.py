@@ -105,12 +105,12 @@ def _controller(size: int, width: int, epochs: int, **kw) -> pr.PredictorConfig:
 PRESETS = {
     # CPU default (this 2-core machine): 32-pixel frames. 96 demos a regime: with 32, the
     # controller trained on cones + barriers completed 0.11 of its fresh tours, with 96 0.80
-    # (docs/results/controller_floor_trials at d6bda9f); the VAE and critic keep about their number of
-    # updates on the 3x frames (epochs 10 -> 4, 3 -> 1). Its baseline is the screened one
-    # (random edits scored by the closed loop: the stronger and the cheaper of the two,
-    # docs/LOG.md), pooled with the gradient search. 4 restarts a pair, not 8: the main
-    # job's 15-minute budget on this CPU; on controller a, pooled 0.905 against 0.921 with the
-    # pose on, 0.405 against 0.437 with obstacle edits only (docs/results/restarts_trials at d6bda9f).
+    # (docs/results/controller_floor_trials at d6bda9f); the VAE and critic keep about their number
+    # of updates on the 3x frames (epochs 10 -> 4, 3 -> 1). Its baseline is the screened one (random
+    # edits scored by the closed loop: the stronger and the cheaper of the two, docs/LOG.md at
+    # d6bda9f), pooled with the gradient search. 4 restarts a pair, not 8: the main job's 15-minute
+    # budget on this CPU; on controller a, pooled 0.905 against 0.921 with the pose on, 0.405
+    # against 0.437 with obstacle edits only (docs/results/restarts_trials at d6bda9f).
     "quick": Config(hk.HuskyConfig(image_size=32), _controller(32, 16, 10),
                     nets.rgb_arch(32, 8, 32), nets.rgb_arch(32, 8), search.SearchConfig(),
                     demos=96, vae_epochs=4, critic_epochs=1,

@@ -3,7 +3,7 @@ confirmed by driving it: the paper's "level of modification to the environment t
 the controller to cease to be operational".
 
 For each deck (a fresh layout, the robot at the tour's start corner) ``failure_edits`` draws
-random local edits of its obstacles (``husky_space.random_edit``: add, remove or move up to
+random local edits of its obstacles (``scenes.husky.space.random_edit``: add, remove or move up to
 ``start_edits`` obstacles near the robot's view; the robot's pose is left alone, because a
 turn of the robot costs every controller about the same) and ranks them with
 ``FailureScore``: the controller's kinematic closed loop on the edited deck (pure JAX, one
@@ -85,7 +85,7 @@ def _penetration(space: hs.SceneSpace, deck: hs.Deck, pose) -> jax.Array:
 
 
 def _count(parts: dict, x: hs.SceneInstance, deck: hs.Deck) -> jax.Array:
-    """``edit_count`` from the deck's ``husky_space.edit_parts`` (hard)."""
+    """``edit_count`` from the deck's ``scenes.husky.space.edit_parts`` (hard)."""
     lay = x.layout
     far = lambda a, b: jnp.linalg.norm(a - b, axis=-1) > hs.MOVED_MIN_M  # noqa: E731
     moved = (jnp.sum(jnp.asarray(lay.cone_mask) * deck.cone_p * far(deck.cone_xy, lay.cone_xy))
@@ -96,7 +96,7 @@ def _count(parts: dict, x: hs.SceneInstance, deck: hs.Deck) -> jax.Array:
 
 def edit_count(space: hs.SceneSpace, x: hs.SceneInstance, deck: hs.Deck) -> jax.Array:
     """Obstacle edits of a hard deck against the original (an integer): added, removed and
-    moved (by more than ``husky_space.MOVED_MIN_M``) obstacles."""
+    moved (by more than ``scenes.husky.space.MOVED_MIN_M``) obstacles."""
     return _count(hs.edit_parts(space, x, deck, hard=True), x, deck)
 
 

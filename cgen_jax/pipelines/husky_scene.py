@@ -2,15 +2,16 @@
 project it, check it exactly, drive it in MJX, and beside it the random baseline at equal
 budget.
 
-``counterfactual_decks`` runs ``search.batch_search`` over ``sim.husky_space.SceneSpace``
+``counterfactual_decks`` runs ``search.batch_search`` over ``scenes.husky.space.SceneSpace``
 (restarts batched with the instances), projects every result to a hard deck and pose
-(``husky_space.project_batch``), tests it (``husky_space.check_deck``: an unrealisable deck is
-counted with its reason, never dropped), and drives the controller in MJX on the original and
-on the counterfactual deck from its (possibly offset) pose (``verify_husky.verify_decks``).
+(``scenes.husky.space.project_batch``), tests it (``scenes.husky.space.check_deck``: an
+unrealisable deck is counted with its reason, never dropped), and drives the controller in MJX
+on the original and on the counterfactual deck from its (possibly offset) pose
+(``scenes.husky.verify.verify_decks``).
 The random baseline (``search.random_search``: random local edits of the same deck, scored by
 the same objective) gets budgets of multiples of the gradient search's controller
 evaluations and is driven the same way; the screened baseline is the same search with each
-draw scored by the kinematic closed loop (``husky_space.closed_loop_score``), and ``pool``
+draw scored by the kinematic closed loop (``scenes.husky.space.closed_loop_score``), and ``pool``
 joins its driven decks to the gradient search's. ``summarise`` turns one such result into the
 numbers of ``results.json``; ``figure`` draws it.
 """
@@ -41,7 +42,7 @@ class SceneSearchConfig:
     """How the scene counterfactuals are searched and compared.
 
     Attributes:
-      space: what may change and its prices (``husky_space.SceneSpaceConfig``); the
+      space: what may change and its prices (``scenes.husky.space.SceneSpaceConfig``); the
         "environment" mode is the same with the robot's pose fixed.
       search: the gradient search (steps, Adam's step, L_p's unit; α, β, γ the paper's).
       restarts: searches per pair, batched with the pairs (the first from the original deck,
@@ -50,9 +51,9 @@ class SceneSearchConfig:
         evaluations one gradient search of a pair spends (all restarts); 0: no baseline.
       screened_budgets: the same for the *screened* random baseline (simulation-based
         falsification with a cheap simulator): each random edit scored by the controller's
-        kinematic closed loop on it (``control.mpc.kinematic_rollout``, one controller pass a
-        control step of the 5 s drive) instead of one view, the best ``restarts`` driven in
-        MJX. () : not run.
+        kinematic closed loop on it (``scenes.husky.controller.kinematic_rollout``, one
+        controller pass a control step of the 5 s drive) instead of one view, the best
+        ``restarts`` driven in MJX. () : not run.
       modes: which of "pose" and "environment" to run.
       chunk_size: searches at a time (None: one vmap over all of them).
     """
@@ -128,7 +129,7 @@ def _edits(before: hk.Layout, after: hk.Layout, pose0, pose1) -> dict:
 def _project_and_drive(space, scene, predict, params, xs, z, layouts, poses, goals, vcfg,
                        key, objective, k: int = 1, before: dict | None = None) -> dict:
     """Project, check and drive ``k`` candidate decks per pair (``z`` and ``objective``
-    instance-major, N·k; ``verify_husky.verify_decks``, the originals driven once, or not
+    instance-major, N·k; ``scenes.husky.verify.verify_decks``, the originals driven once, or not
     again when ``before`` holds their drives); per pair keep the verified candidate with the
     lowest driven error, or, where none is verified, the one with the lowest objective.
     Returns the kept candidates' numbers (N rows) and, to show what the choice by execution
@@ -377,6 +378,11 @@ EDIT_KEYS = ("cones_added", "cones_removed", "barriers_added", "barriers_removed
              "moved_m", "robot_turn_deg", "robot_shift_m")
 
 
+# The measures of the per-goal breakdown, a column each (the row above it has them all).
+PER_GOAL = ("n", "verified_rate", "verified_ci", "improved_rate", "unrealisable_rate",
+            "new_collision_rate", "closed_loop_error_before", "closed_loop_error_after")
+
+
 def _outcome(r: dict, sel=None) -> dict:
     """The verified / improved / halved / unrealisable rates and the edits of one batch of
     driven decks (``sel`` bool [N] restricts it)."""
@@ -450,8 +456,8 @@ def summarise(res: dict, thetas) -> dict:
            "evaluations_per_pair": int(res["evaluations_per_pair"]),
            "restart_chosen": np.bincount(res["restart"]).tolist(),
            "verified_edits": verified_edits(res)}
-    row["per_goal"] = columns([{"theta_deg": float(t), **_outcome(res, thetas == t)}
-                               for t in np.unique(thetas)])  # a column a measure
+    row["per_goal"] = columns([{"theta_deg": float(t), **{k: v for k, v in _outcome(
+        res, thetas == t).items() if k in PER_GOAL}} for t in np.unique(thetas)])
     for name in ("random", "screened"):  # "objective": the score the draws were ranked by
         if name in res:
             row[name] = {f"{b:g}x": {"draws": int(r["draws"]),

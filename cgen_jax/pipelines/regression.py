@@ -6,8 +6,8 @@ then trains G against a real-vs-generated critic C (from scratch) with P frozen,
 ``α·L_g + β·L_c + γ·L_p(P(x'), 0)`` (the cGen engine, ``cgen_jax.cgen``), one generator epoch
 then one critic epoch. Held-out failing scenes are turned into counterfactuals, passed through
 the pre-trained autoencoder to remove noise (the paper's denoising step), and verified without
-trusting P (``cgen_jax.scenes.arm.verify``): the classical controller on the image, then the image parsed
-into objects, matched to the original's, rebuilt in MJX and executed.
+trusting P (``cgen_jax.scenes.arm.verify``): the classical controller on the image, then the
+image parsed into objects, matched to the original's, rebuilt in MJX and executed.
 
 Writes ``results.json`` (last), ``counterfactuals.npz``, ``counterfactuals.png`` and orbax
 checkpoints; the surrogate and the pre-trained G are reused from ``checkpoints/`` when a run of
@@ -117,7 +117,7 @@ def _surrogate(width: int, epochs: int) -> pr.PredictorConfig:
                               shift_px=2, target_scale=0.3, lr_schedule="cosine")
 
 
-# What the CPU default adds to the paper's game, each measured (docs/LOG.md, arm trials):
+# What the CPU default adds to the paper's game, each measured (docs/LOG.md at d6bda9f, arm trials):
 # whole rendered cubes as the edit (the paper's autoencoder G and the masked residual fool
 # the surrogate with faint patterns that either vanish in the denoising pass or are not
 # cubes), L1 + L2 proximity, L_p over x' and four views shifted by 2 px, in units of 0.3 m
@@ -234,7 +234,7 @@ def _loss_parts(steps: cgen.CGenSteps, weights, g_params, c_params, p_params, x)
 
 
 def _summary(v: dict, surrogate_ok: np.ndarray) -> dict:
-    """Rates, means and histograms of one ``verify.verify_arm`` result."""
+    """Rates, means and histograms of one ``scenes.arm.verify.verify_arm`` result."""
     n = len(v["mjx_success"])
     out = {"n": int(n), "mjx_success_rate": float(v["mjx_success"].mean()),
            "classical_success_rate": float(np.mean(v["classical_outcome"] == 0)),

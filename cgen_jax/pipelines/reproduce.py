@@ -21,7 +21,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from cgen_jax import metrics, plots
-from cgen_jax.io import to_jsonable, write_json
+from cgen_jax.io import as_written, write_json
 from cgen_jax.pipelines import classification, regression, robustness
 from cgen_jax.pipelines.common import (finished_results, mean_ci, run_record, runs_line,
                                        same_config)
@@ -102,7 +102,7 @@ def class_finished(path, exp: Experiment, preset: str, seed: int) -> dict | None
     a = exp.flags(preset)
     dataset = "mnist" if exp.script == "mnist" else "celeba"
     over = {"attribute": a["--attribute"]} if "--attribute" in a else {}
-    want = to_jsonable(dataclasses.asdict(classification.get_config(dataset, a["--preset"],
+    want = as_written(dataclasses.asdict(classification.get_config(dataset, a["--preset"],
                                                                     **over)))
     got = dict(r.get("config") or {})
     alphas = want["alpha_select"] or (want["alpha"],)  # the α a run of the preset may use

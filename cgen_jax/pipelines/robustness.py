@@ -950,7 +950,7 @@ def controller_report(predict, params: dict, out_dir=None, *, scene: hk.HuskySce
         ``Batched`` for the closed loop's single frames).
       params: name -> that controller's params (one or more controllers).
       out_dir: where ``results.json`` and the figures go (None: nothing written).
-      scene: the Husky scene the controllers see (``sim.husky.HuskyScene``: its image size is
+      scene: the Husky scene the controllers see (``scenes.husky.sim.HuskyScene``: its image size is
         theirs); key: the one PRNG key everything is drawn from.
       truth_layouts: fresh layouts a regime for the ground truth (closed-loop tours in MJX).
       scenarios_per_regime, n_goals: the counterfactual pairs (``fresh_scenarios`` × goal rays

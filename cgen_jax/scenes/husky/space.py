@@ -409,7 +409,7 @@ class SceneSpace:
 
     def closed_loop_points(self, policy, deck: Deck, softness=0.0) -> jax.Array:
         """The controller's positions [5, 2] at +1 .. +5 s, in the deck's start robot frame,
-        driven on ``deck`` by ``control.mpc.kinematic_rollout``."""
+        driven on ``deck`` by ``scenes.husky.controller.kinematic_rollout``."""
         path = mpc.kinematic_rollout(self.scene, policy, mpc.MPCConfig(horizon_s=CLOSED_LOOP_S),
                                      deck.layout(), deck.pose, softness=softness)
         per_s = int(round(1.0 / self.scene.cfg.control_dt_s))
@@ -681,7 +681,7 @@ def check_deck(scene_cfg: hk.HuskyConfig, layout: hk.Layout, pose, *,
     """The exact test of one hard deck and robot pose: "" when MJX can build it as a deck the
     scene could hold, else the first reason it cannot. Tested: at most one obstacle a slot;
     every footprint (cone discs, barrier rectangles, the robot's rectangle) on the walkway
-    within ``walkway_tol_m``; no two obstacles overlapping (``verify_husky.overlapping``); no
+    within ``walkway_tol_m``; no two obstacles overlapping (``scenes.husky.verify.overlapping``); no
     obstacle on the robot; finite numbers."""
     from cgen_jax.scenes.husky.verify import overlapping  # verify_husky imports scene modules only
 

@@ -459,7 +459,7 @@ def verify_decks(scene: hk.HuskyScene, predict, params, layouts_before: hk.Layou
         counterfactual decks (hard ``Layout`` batches) and poses, N·k of them for k
         candidates an original (instance-major: candidate j of original i is row i·k + j);
         goals [N, 5, 2].
-      realisable: bool [N·k] (e.g. ``husky_space.check_deck`` passed); default all.
+      realisable: bool [N·k] (e.g. ``scenes.husky.space.check_deck`` passed); default all.
       before: the ``*_before`` entries of an earlier result on the same originals: they are
         not driven again.
 
