@@ -327,6 +327,9 @@ PRESETS: dict[str, dict[str, Config]] = {
         # preset whose smiles are not.
         "cpu": dataclasses.replace(CELEBA_IMPROVED, ae_epochs=12, rounds=4, alpha_select=(),
                                    alpha=0.7),
+        # The GPU preset. What it cannot do: Eyeglasses is flagged collapsed on 2 of 3 seeds
+        # (one pair of frames alike on every face; docs/results/celeba_eyeglasses_gpu_seeds),
+        # where the smile is not on any (celeba_smiling_gpu_seeds).
         "improved_gpu": Config(nets.rgb64_arch(32, 128), nets.rgb64_arch(32, 128), "celeba",
                                ae_epochs=40, clf_epochs=10, oracle_epochs=10, im_ae_epochs=20,
                                rounds=8, sweep_alphas=(0.3, 0.7), sweep_rounds=8,
