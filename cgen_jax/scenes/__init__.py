@@ -15,6 +15,7 @@ The generic modules (``nets``, ``losses``, ``train``, ``cgen``, ``search``, ``me
 """
 
 import contextlib
+import importlib
 import io
 import sys
 
@@ -25,6 +26,10 @@ with contextlib.redirect_stdout(io.StringIO()) as _out:
 sys.stdout.write("".join(line for line in _out.getvalue().splitlines(True)
                          if "import warp" not in line and "import mujoco_warp" not in line))
 
-from cgen_jax.scenes import arm, husky, render  # noqa: E402
+__all__ = ["arm", "husky", "render", "datasets", "common"]
 
-__all__ = ["arm", "husky", "render"]
+
+def __getattr__(name):  # the modules load on first use: one of them does not pull in the rest
+    if name in __all__:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
