@@ -82,7 +82,7 @@ def dumps(obj, levels: int = 2) -> str:
     every float to 7 significant digits (float32's precision; NaN and infinities as they
     are): readable at a glance and diffable, at a third of the size of fully indented JSON
     (what ``write_json`` writes)."""
-    return _dumps(_round(to_jsonable(obj)), levels, "")
+    return _dumps(as_written(obj), levels, "")
 
 
 def as_written(obj):
