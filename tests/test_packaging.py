@@ -174,11 +174,8 @@ def test_nothing_here_imports_a_moved_path_and_each_old_path_is_its_new_module()
     from cgen_jax._moved import MOVED
 
     old = (*MOVED, "cgen_jax.sim")
-    shims = {REPO / "cgen_jax" / "_moved.py", *(REPO / "cgen_jax" / "sim").glob("*.py"),
-             *(REPO / "cgen_jax" / f"{m.split('.')[-1]}.py" for m in MOVED
-               if m.count(".") == 1 and m not in ("cgen_jax.sim",)),
-             *(REPO / "cgen_jax" / "control" / f"{m.split('.')[-1]}.py" for m in MOVED
-               if m.startswith("cgen_jax.control."))}
+    shims = {REPO / "cgen_jax" / "_moved.py", REPO / "cgen_jax" / "sim" / "__init__.py",
+             *(REPO / f"{m.replace('.', '/')}.py" for m in MOVED)}  # each old path's file
     bad = []
     for folder in ("cgen_jax", "tests", "experiments", "benchmarks", "docs"):
         for f in sorted((REPO / folder).rglob("*.py")):
